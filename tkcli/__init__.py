@@ -1,0 +1,3 @@
+"""tkcli: configuration and diagnostics for Tendonkindle TK actuators over CANopen."""
+
+__version__ = "0.1.0"

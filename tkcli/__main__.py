@@ -1,0 +1,3 @@
+from tkcli.cli.main import main
+
+main()

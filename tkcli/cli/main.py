@@ -1,0 +1,213 @@
+"""The ``tkcli`` group: global options, lazy subcommands, and the error boundary.
+
+Subcommand modules are imported only when their command runs, so ``tkcli --help`` and
+``tkcli --version`` stay well under the cost of importing canopen (DESIGN §11).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from tkcli import __version__
+from tkcli.cli.runtime import Runtime, set_json
+from tkcli.errors import TkError
+
+# name -> (module:attribute, short help); the short help is here so --help imports nothing
+COMMANDS: dict[str, tuple[str, str]] = {
+    "scan": ("tkcli.cli.cmd_scan:scan", "Find every node on the bus and identify it."),
+    "info": ("tkcli.cli.cmd_read:info", "Everything a node tells about itself."),
+    "get": ("tkcli.cli.cmd_read:get", "Read named parameters."),
+    "set": ("tkcli.cli.cmd_write:set_", "Write named parameters (read back, optional save)."),
+    "set-node-id": ("tkcli.cli.cmd_write:set_node_id", "Change a node's ID (verified)."),
+    "set-baud": ("tkcli.cli.cmd_write:set_baud", "Change the bitrate of one or all nodes."),
+    "set-impedance": ("tkcli.cli.cmd_write:set_impedance", "Tune Kp, Kd, theta_ref, tau_sat."),
+    "mode": ("tkcli.cli.cmd_write:mode", "Read or set the control mode."),
+    "save": ("tkcli.cli.cmd_write:save", "Store the configuration to EEPROM."),
+    "restore-defaults": ("tkcli.cli.cmd_write:restore_defaults",
+                         "Restore factory defaults (0x1011), reset, report."),
+    "faults": ("tkcli.cli.cmd_faults:faults", "Decode active faults and history; clear them."),
+    "status": ("tkcli.cli.cmd_faults:status", "One line per node: NMT, drive, mode, fault."),
+    "monitor": ("tkcli.cli.cmd_monitor:monitor", "Stream position, velocity, torque, temps."),
+    "dump": ("tkcli.cli.cmd_profile:dump", "Write a bus file from live devices."),
+    "diff": ("tkcli.cli.cmd_profile:diff", "Compare a bus file with the devices."),
+    "apply": ("tkcli.cli.cmd_profile:apply", "Bring the devices to a bus or gain file."),
+    "sdo": ("tkcli.cli.cmd_read:sdo", "Raw SDO read and write of any object."),
+    "nmt": ("tkcli.cli.cmd_read:nmt", "Send NMT commands (start, stop, preop, reset...)."),
+    "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
+    "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
+}
+
+
+def available_commands() -> dict[str, tuple[str, str]]:
+    out = {}
+    for name, (target, short) in COMMANDS.items():
+        module = target.split(":")[0]
+        if importlib.util.find_spec(module) is not None:
+            out[name] = (target, short)
+    return out
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(available_commands())
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        entry = available_commands().get(cmd_name)
+        if entry is None:
+            return None
+        module, _, attr = entry[0].partition(":")
+        cmd = getattr(importlib.import_module(module), attr)
+        assert isinstance(cmd, click.Command)
+        return cmd
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, short) for name, (_, short) in available_commands().items()]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+def _bitrate(ctx: click.Context, param: click.Parameter, value: str | None) -> int | None:
+    if value is None:
+        return None
+    from tkcli.device.model import parse_bitrate
+
+    try:
+        return parse_bitrate(value)
+    except TkError as exc:
+        raise click.BadParameter(exc.message) from None
+
+
+def _timeout(ctx: click.Context, param: click.Parameter, value: str | None) -> float:
+    if value is None:
+        return 0.3
+    try:
+        t = float(value)
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is not a number of seconds") from None
+    if not 0.001 <= t <= 60:
+        raise click.BadParameter(f"{value} is out of range; allowed: 0.001 to 60 s")
+    return t
+
+
+EPILOG = """\b
+Examples:
+  tkcli -i sim scan                 # the bundled virtual actuators
+  tkcli -i socketcan -c can0 scan   # a real bus
+  tkcli -i sim get 3 kp
+  tkcli -i sim faults all --clear
+
+Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
+5 refused by device, 6 verification failed, 7 partial, 8 fault active,
+9 mismatch, 130 interrupted.  See tkcli(1)."""
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]},
+             epilog=EPILOG)
+@click.version_option(__version__, "-V", "--version", prog_name="tkcli",
+                      message="%(prog)s %(version)s")
+@click.option("-i", "--interface", envvar="TKCLI_INTERFACE", metavar="NAME",
+              help="python-can interface (socketcan, pcan, kvaser, slcan, remote, ...) or "
+                   "'sim' for the virtual actuators. [env: TKCLI_INTERFACE]")
+@click.option("-c", "--channel", envvar="TKCLI_CHANNEL", metavar="CHANNEL",
+              help="Interface channel (can0, PCAN_USBBUS1, ws://127.0.0.1:N/ ...). "
+                   "[env: TKCLI_CHANNEL]")
+@click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", callback=_bitrate,
+              help="Bitrate: 250000, 250k, 500k, 1M. Default: as the adapter is "
+                   "configured. [env: TKCLI_BITRATE]")
+@click.option("--timeout", envvar="TKCLI_TIMEOUT", metavar="S", callback=_timeout,
+              help="SDO response timeout in seconds (default 0.3). [env: TKCLI_TIMEOUT]")
+@click.option("--sim-state", envvar="TKCLI_SIM_STATE", metavar="PATH",
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="State file of the virtual actuators. [env: TKCLI_SIM_STATE]")
+@click.option("--json", "json_", is_flag=True, expose_value=False, callback=set_json,
+              help="Output one JSON document (streams: one object per line).")
+@click.option("--debug", is_flag=True, help="Show tracebacks and library logs.")
+@click.pass_context
+def cli(ctx: click.Context, interface: str | None, channel: str | None, bitrate: int | None,
+        timeout: float, sim_state: Path | None, debug: bool) -> None:
+    """Configure and diagnose Tendonkindle TK actuators over CANopen."""
+    rt = ctx.ensure_object(Runtime)
+    rt.interface = interface.strip().lower() if interface else None
+    rt.channel, rt.bitrate, rt.timeout = channel, bitrate, timeout
+    rt.sim_state, rt.debug = sim_state, debug
+    _quiet_libraries(debug)
+
+
+def _quiet_libraries(debug: bool) -> None:
+    import logging
+
+    if debug:
+        logging.basicConfig(level=logging.DEBUG, stream=sys.stderr,
+                            format="%(name)s: %(message)s")
+        return
+    # canopen and python-can log transfer errors; tkcli reports them itself
+    for name in ("canopen", "can", "can_remote", "tkcli"):
+        log = logging.getLogger(name)
+        log.addHandler(logging.NullHandler())
+        log.propagate = False
+
+
+def _command_name(args: list[str]) -> str:
+    for a in args:
+        if a in COMMANDS:
+            return f"tkcli {a}"
+    return "tkcli"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the group, map every failure onto the exit codes of DESIGN §6."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    code = run(args)
+    sys.exit(code)
+
+
+def run(args: list[str], prog_name: str = "tkcli") -> int:
+    rt = Runtime()
+    try:
+        cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
+        return 0
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except click.exceptions.Abort:
+        click.echo("interrupted", err=True)
+        return 130
+    except click.UsageError as exc:
+        hint = f"see '{_command_name(args)} -h'"
+        return _report(rt, "usage", exc.format_message(), hint, 2)
+    except TkError as exc:
+        if rt.debug:
+            import traceback
+
+            traceback.print_exc()
+        return _report(rt, exc.kind, exc.message, exc.hint, exc.exit_code, exc.as_dict())
+    except KeyboardInterrupt:
+        return _report(rt, "interrupted", "interrupted", None, 130)
+    except BrokenPipeError:
+        return 0
+    except Exception as exc:
+        import traceback
+
+        if rt.debug:
+            traceback.print_exc()
+        msg = f"internal error: {type(exc).__name__}: {exc}"
+        return _report(rt, "internal", msg, "this is a bug in tkcli; please report it with "
+                       "the output of the same command with --debug", 1)
+
+
+def _report(rt: Runtime, kind: str, message: str, hint: str | None, code: int,
+            doc: dict[str, Any] | None = None) -> int:
+    line = f"error: {message}" + (f" ({hint})" if hint else "")
+    click.echo(line, err=True)
+    if rt.json:
+        from tkcli.render.output import dump_json
+
+        err = doc or {"type": kind, "message": message, "hint": hint, "node": None,
+                      "exit_code": code}
+        dump_json({"error": err})
+    return code

@@ -1,0 +1,74 @@
+"""Encoding of CiA 301 basic data types to and from SDO payload bytes."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+# EDS DataType code -> (short name, struct format or None for strings)
+DATA_TYPES: dict[int, tuple[str, str | None]] = {
+    0x0001: ("bool", "<?"),
+    0x0002: ("i8", "<b"),
+    0x0003: ("i16", "<h"),
+    0x0004: ("i32", "<i"),
+    0x0005: ("u8", "<B"),
+    0x0006: ("u16", "<H"),
+    0x0007: ("u32", "<I"),
+    0x0008: ("real32", "<f"),
+    0x0009: ("str", None),
+    0x000A: ("bytes", None),
+    0x0011: ("real64", "<d"),
+}
+_FMT = {name: fmt for name, fmt in DATA_TYPES.values()}
+
+INT_BOUNDS = {
+    "bool": (0, 1),
+    "i8": (-(2**7), 2**7 - 1),
+    "i16": (-(2**15), 2**15 - 1),
+    "i32": (-(2**31), 2**31 - 1),
+    "u8": (0, 2**8 - 1),
+    "u16": (0, 2**16 - 1),
+    "u32": (0, 2**32 - 1),
+}
+
+
+def is_float(dtype: str) -> bool:
+    return dtype in ("real32", "real64")
+
+
+def is_int(dtype: str) -> bool:
+    return dtype in INT_BOUNDS
+
+
+def size_of(dtype: str) -> int | None:
+    fmt = _FMT.get(dtype)
+    return struct.calcsize(fmt) if fmt else None
+
+
+def encode(dtype: str, value: int | float | str | bytes) -> bytes:
+    if dtype == "str":
+        return str(value).encode("latin-1")
+    if dtype == "bytes":
+        return bytes(value) if isinstance(value, (bytes, bytearray)) else bytes.fromhex(str(value))
+    fmt = _FMT[dtype]
+    if is_float(dtype):
+        return struct.pack(fmt, float(value))  # type: ignore[arg-type]
+    return struct.pack(fmt, int(value))  # type: ignore[arg-type]
+
+
+def decode(dtype: str, data: bytes) -> int | float | str | bytes:
+    if dtype == "str":
+        return data.split(b"\x00", 1)[0].decode("latin-1")
+    if dtype == "bytes":
+        return bytes(data)
+    fmt = _FMT[dtype]
+    size = struct.calcsize(fmt)
+    if len(data) < size:
+        data = data + b"\x00" * (size - len(data))
+    value = struct.unpack(fmt, data[:size])[0]
+    if dtype == "real32":
+        # show what the device holds, not float32 noise (20.100000381 -> 20.1)
+        return float(f"{value:.7g}") if math.isfinite(value) else float(value)
+    if dtype == "bool":
+        return int(value)
+    return value  # type: ignore[no-any-return]

@@ -1,0 +1,408 @@
+"""The TK device model, loaded from the shipped EDS plus ``tk.json`` and model files.
+
+Nothing else in tkcli types an index, a range or a fault text: they all come from here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from tkcli.device import codec
+from tkcli.device.eds import EdsEntry, EdsObject, read_eds
+from tkcli.errors import UsageError
+
+Value = int | float | str | bytes
+
+
+@dataclass(frozen=True)
+class Param:
+    """A named parameter of the TK actuator (DESIGN §3)."""
+
+    name: str
+    index: int
+    subindex: int
+    dtype: str
+    access: str
+    unit: str
+    minimum: float | None
+    maximum: float | None
+    default: Value | None
+    saved: bool
+    help: str
+    enum: str | None = None
+    scale: str | None = None
+    hex: bool = False
+
+    @property
+    def writable(self) -> bool:
+        return self.access in ("rw", "wo", "rww", "rwr")
+
+    @property
+    def object(self) -> str:
+        return format_object(self.index, self.subindex)
+
+    def range_text(self, maximum: float | None = None) -> str:
+        hi = self.maximum if maximum is None else maximum
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{_num(self.minimum)} to {_num(hi)}{unit}"
+
+
+@dataclass(frozen=True)
+class Fault:
+    code: int
+    slug: str
+    name: str
+    cause: str
+    recovery: str
+    error_register: int
+    known: bool = True
+
+    @property
+    def hex(self) -> str:
+        return f"0x{self.code:04X}"
+
+
+@dataclass(frozen=True)
+class ActuatorModel:
+    name: str
+    product_code: int
+    rated_torque_nm: float
+    data: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
+
+    def position_to_si(self, counts: int) -> float:
+        return counts * 2 * math.pi / float(self.data["position_counts_per_rev"])
+
+    def position_from_si(self, rad: float) -> int:
+        return round(rad * float(self.data["position_counts_per_rev"]) / (2 * math.pi))
+
+    def velocity_to_si(self, counts: int) -> float:
+        return counts * 2 * math.pi / float(self.data["velocity_counts_per_rev_per_s"])
+
+    def velocity_from_si(self, rad_s: float) -> int:
+        return round(rad_s * float(self.data["velocity_counts_per_rev_per_s"]) / (2 * math.pi))
+
+    def torque_to_si(self, per_mille: int) -> float:
+        return per_mille * self.rated_torque_nm / 1000.0
+
+    def torque_from_si(self, nm: float) -> int:
+        return round(nm * 1000.0 / self.rated_torque_nm)
+
+
+def format_object(index: int, subindex: int = 0) -> str:
+    return f"0x{index:04X}" if subindex == 0 else f"0x{index:04X}:{subindex}"
+
+
+def _num(v: float | None) -> str:
+    if v is None:
+        return "?"
+    if float(v).is_integer():
+        return str(int(v))
+    return f"{v:.6g}"
+
+
+def _float_or_none(text: str | None) -> float | None:
+    if text is None or text.strip() == "":
+        return None
+    t = text.strip()
+    try:
+        return float(int(t, 0))
+    except ValueError:
+        return float(t)
+
+
+def _default_value(entry: EdsEntry) -> Value | None:
+    if entry.default is None:
+        return None
+    if entry.dtype == "str":
+        return entry.default
+    if codec.is_float(entry.dtype):
+        return float(entry.default)
+    try:
+        return int(entry.default, 0)
+    except ValueError:
+        return None
+
+
+@dataclass(frozen=True)
+class ObjectRef:
+    """A resolved object: index, sub-index, type, and the named parameter if there is one."""
+
+    index: int
+    subindex: int
+    dtype: str
+    name: str
+    access: str
+    param: Param | None
+
+    @property
+    def text(self) -> str:
+        return format_object(self.index, self.subindex)
+
+
+class DeviceModel:
+    """Everything tkcli knows about the TK actuator, from the shipped data files."""
+
+    def __init__(
+        self,
+        eds_text: str,
+        eds_path: str,
+        data: dict[str, Any],
+        models: list[dict[str, Any]],
+    ) -> None:
+        self.eds_path = eds_path
+        self.objects: dict[int, EdsObject] = read_eds(eds_text)
+        self.vendor_id = int(data["vendor_id"], 0)
+        self.vendor_name: str = data["vendor_name"]
+        self.modes: dict[str, int] = dict(data["modes"])
+        self.mode_names: dict[int, str] = {v: k for k, v in self.modes.items()}
+        self.baud_table: dict[int, int] = {int(k): v for k, v in data["baud"].items()}
+        self.limits: dict[str, float] = dict(data["limits"])
+        self.faults: dict[int, Fault] = {}
+        for code_text, f in data["faults"].items():
+            code = int(code_text, 0)
+            self.faults[code] = Fault(code, f["slug"], f["name"], f["cause"], f["recovery"],
+                                      int(f["error_register"]))
+        self.params: dict[str, Param] = {}
+        for name, p in data["params"].items():
+            index, sub = parse_object_text(p["object"])
+            entry = self.entry(index, sub)
+            self.params[name] = Param(
+                name=name, index=index, subindex=sub, dtype=entry.dtype, access=entry.access,
+                unit=p.get("unit", ""), minimum=_float_or_none(entry.low),
+                maximum=_float_or_none(entry.high), default=_default_value(entry),
+                saved=bool(p.get("saved")), help=p.get("help", ""), enum=p.get("enum"),
+                scale=p.get("scale"), hex=bool(p.get("hex")),
+            )
+        self.models: dict[int, ActuatorModel] = {}
+        for m in models:
+            model = ActuatorModel(m["name"], int(m["product_code"], 0),
+                                  float(m["rated_torque_nm"]), m)
+            self.models[model.product_code] = model
+
+    # -- lookups ---------------------------------------------------------------------------
+
+    def entry(self, index: int, subindex: int = 0) -> EdsEntry:
+        obj = self.objects[index]
+        return obj.subs[subindex]
+
+    def param(self, name: str) -> Param:
+        key = name.strip().lower().replace("-", "_")
+        try:
+            return self.params[key]
+        except KeyError:
+            raise UsageError(
+                f"unknown parameter {name!r}; known: {', '.join(sorted(self.params))}"
+            ) from None
+
+    def writable_params(self) -> list[Param]:
+        return [p for p in self.params.values() if p.writable]
+
+    def fault(self, code: int) -> Fault:
+        if code in self.faults:
+            return self.faults[code]
+        return Fault(code, "unknown", "Unknown fault", "not in the TK fault table",
+                     "see the actuator's documentation for this code", 0, known=False)
+
+    def fault_by_name(self, text: str) -> Fault:
+        t = text.strip().lower()
+        for f in self.faults.values():
+            if t in (f.slug, f.name.lower(), f.hex.lower()):
+                return f
+        try:
+            return self.fault(int(t, 0))
+        except ValueError:
+            names = ", ".join(f.slug for f in self.faults.values())
+            raise UsageError(f"unknown fault {text!r}; known: {names}, or a code like 0x1000")\
+                from None
+
+    def model_for(self, product_code: int | None) -> ActuatorModel | None:
+        if product_code is None:
+            return None
+        return self.models.get(product_code)
+
+    def baud_index(self, text: str | int) -> int:
+        """``250k``/``500k``/``1M``, a bitrate in bit/s, or an index 0-2."""
+        t = str(text).strip()
+        if t.isdigit() and int(t) in self.baud_table:
+            return int(t)
+        try:
+            rate = parse_bitrate(t)
+        except UsageError:
+            rate = -1
+        for idx, r in self.baud_table.items():
+            if r == rate:
+                return idx
+        allowed = ", ".join(f"{format_bitrate(r)} ({i})" for i, r in self.baud_table.items())
+        raise UsageError(f"unsupported bitrate {text!r}; allowed: {allowed}")
+
+    def resolve(self, text: str) -> ObjectRef:
+        """``0x2010``, ``0x1018:4``, ``2010sub4`` or a parameter name."""
+        t = text.strip()
+        if t.lower().replace("-", "_") in self.params:
+            p = self.params[t.lower().replace("-", "_")]
+            return ObjectRef(p.index, p.subindex, p.dtype, p.name, p.access, p)
+        try:
+            index, sub = parse_object_text(t)
+        except ValueError:
+            raise UsageError(
+                f"unknown object {text!r}; use an index like 0x2010 or 0x1018:4, "
+                f"or a name: {', '.join(sorted(self.params))}"
+            ) from None
+        obj = self.objects.get(index)
+        if obj is None or sub not in obj.subs:
+            raise UsageError(f"object {format_object(index, sub)} is not in the TK EDS; "
+                             "its type is unknown")
+        entry = obj.subs[sub]
+        param = next((p for p in self.params.values()
+                      if p.index == index and p.subindex == sub), None)
+        return ObjectRef(index, sub, entry.dtype, entry.name, entry.access, param)
+
+    # -- validation ------------------------------------------------------------------------
+
+    def parse_value(self, param: Param, text: str | float | int,
+                    maximum: float | None = None) -> Value:
+        """Validate a user value against §3; raises UsageError naming the allowed range."""
+        if param.enum == "modes" and isinstance(text, str) and text.strip().lower() in self.modes:
+            return self.modes[text.strip().lower()]
+        if param.name == "baud" and isinstance(text, str):
+            return self.baud_index(text)
+        hi = param.maximum if maximum is None else maximum
+        if codec.is_float(param.dtype):
+            try:
+                value = float(text)
+            except (TypeError, ValueError):
+                raise UsageError(f"{param.name}={text!r} is not a number; "
+                                 f"allowed: {param.range_text(hi)}") from None
+            if not math.isfinite(value):
+                raise UsageError(f"{param.name}={text} is not a finite number; "
+                                 f"allowed: {param.range_text(hi)}")
+            self._check_range(param, value, hi)
+            return value
+        if codec.is_int(param.dtype):
+            try:
+                ivalue = int(str(text).strip(), 0)
+            except ValueError:
+                extra = ""
+                if param.enum == "modes":
+                    extra = f" or one of {', '.join(self.modes)}"
+                raise UsageError(f"{param.name}={text!r} is not an integer{extra}; "
+                                 f"allowed: {param.range_text(hi)}") from None
+            if param.enum == "modes":
+                if ivalue not in self.mode_names:
+                    allowed = ", ".join(f"{k} ({v})" for k, v in self.modes.items())
+                    raise UsageError(f"{param.name}={text} is not a control mode; "
+                                     f"allowed: {allowed}")
+                return ivalue
+            lo, top = codec.INT_BOUNDS[param.dtype]
+            if not lo <= ivalue <= top:
+                raise UsageError(f"{param.name}={text} does not fit {param.dtype}")
+            self._check_range(param, float(ivalue), hi)
+            return ivalue
+        return str(text)
+
+    def _check_range(self, param: Param, value: float, hi: float | None) -> None:
+        lo = param.minimum
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise UsageError(f"{param.name}={_num(value)} is out of range; "
+                             f"allowed: {param.range_text(hi)}")
+
+    def display(self, param: Param, value: Value) -> str:
+        """A value as a user reads it: modes by name, faults and codes in hex."""
+        if param.enum == "modes" and isinstance(value, int):
+            return self.mode_names.get(value, f"unknown ({value})")
+        if param.name == "firmware_version" and isinstance(value, int):
+            return format_firmware(value)
+        if param.name == "baud" and isinstance(value, int):
+            rate = self.baud_table.get(value)
+            return f"{value} ({format_bitrate(rate)})" if rate else f"{value} (invalid)"
+        if param.enum == "faults" and isinstance(value, int):
+            return "none" if value == 0 else f"0x{value:04X} {self.fault(value).name}"
+        if param.hex and isinstance(value, int):
+            return f"0x{value:0{2 * (codec.size_of(param.dtype) or 4)}X}"
+        return str(value)
+
+
+def parse_object_text(text: str) -> tuple[int, int]:
+    t = text.strip().lower()
+    if "sub" in t and ":" not in t:
+        head, _, tail = t.partition("sub")
+        return int(head, 16), int(tail, 16)
+    head, _, tail = t.partition(":")
+    index = int(head, 16) if not head.startswith("0x") else int(head, 0)
+    sub = int(tail, 0) if tail else 0
+    if not (0 <= index <= 0xFFFF and 0 <= sub <= 0xFF):
+        raise ValueError(text)
+    return index, sub
+
+
+def format_firmware(value: int) -> str:
+    return f"{(value >> 16) & 0xFF}.{(value >> 8) & 0xFF}.{value & 0xFF}"
+
+
+def format_bitrate(rate: int | None) -> str:
+    if rate is None:
+        return "?"
+    if rate % 1_000_000 == 0:
+        return f"{rate // 1_000_000}M"
+    if rate % 1000 == 0:
+        return f"{rate // 1000}k"
+    return str(rate)
+
+
+def parse_bitrate(text: str) -> int:
+    """``250000``, ``250k``, ``500k``, ``1M``, ``1m``."""
+    t = text.strip().lower().replace("bit/s", "").replace("bps", "")
+    mult = 1
+    if t.endswith("k"):
+        mult, t = 1000, t[:-1]
+    elif t.endswith("m"):
+        mult, t = 1_000_000, t[:-1]
+    try:
+        value = float(t) * mult
+    except ValueError:
+        raise UsageError(f"invalid bitrate {text!r}; use e.g. 250000, 250k, 500k or 1M")\
+            from None
+    if not value.is_integer() or not 10_000 <= value <= 8_000_000:
+        raise UsageError(f"invalid bitrate {text!r}; use e.g. 250000, 250k, 500k or 1M")
+    return int(value)
+
+
+@lru_cache(maxsize=4)
+def load_model(extra_model_dir: str | None = None) -> DeviceModel:
+    """The device model from package data, plus user model files from ``extra_model_dir``."""
+    base = resources.files("tkcli.data")
+    data = json.loads(base.joinpath("tk.json").read_text(encoding="utf-8"))
+    eds_res = base.joinpath(data["eds"])
+    eds_text = eds_res.read_text(encoding="utf-8")
+    models = [json.loads(p.read_text(encoding="utf-8"))
+              for p in sorted(base.joinpath("models").iterdir(), key=lambda p: p.name)
+              if p.name.endswith(".json")]
+    if extra_model_dir:
+        d = Path(extra_model_dir)
+        if d.is_dir():
+            for p in sorted(d.glob("*.json")):
+                try:
+                    m = json.loads(p.read_text(encoding="utf-8"))
+                    if m.get("format") != "tkcli-model":
+                        raise ValueError("format is not tkcli-model")
+                    int(m["product_code"], 0)
+                    float(m["rated_torque_nm"])
+                except (ValueError, KeyError, TypeError) as exc:
+                    raise UsageError(f"{p}: not a valid model file: {exc}") from None
+                models.append(m)
+    return DeviceModel(eds_text, str(eds_res), data, models)
+
+
+def sim_channel(name: str, bitrate: int) -> str:
+    """The in-process channel of a simulated bus at one bitrate.
+
+    python-can's virtual bus ignores bitrates, so each bitrate is its own channel: a node
+    whose active bitrate differs from the tool's is on another channel and stays silent.
+    """
+    return f"{name}@{bitrate}"

@@ -1,0 +1,1 @@
+"""One module per job; each takes a Link and returns plain dataclasses."""

@@ -1,0 +1,1 @@
+"""Human tables and JSON documents. Only this package and cli import rich."""

@@ -1,0 +1,1 @@
+"""The virtual TK actuator: CANopen slaves on canopen's LocalNode, with their state on disk."""

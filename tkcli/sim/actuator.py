@@ -1,0 +1,262 @@
+"""One simulated actuator: a canopen LocalNode whose object values live in ActuatorState.
+
+LocalNode answers the SDO protocol; the read and write callbacks here supply what it
+lacks (canopen-notes §4.6, §7.2): range checks with the right abort codes, store/restore
+signatures, EEPROM semantics, the drive objects and the error history.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from typing import Any
+
+from tkcli.device import codec
+from tkcli.device.model import DeviceModel, Param
+from tkcli.sim import drive
+from tkcli.sim.state import EEPROM_KEYS, RESTORE_KEYS, ActuatorState, factory_eeprom, rated_torque
+
+SAVE = 0x65766173  # "save"
+LOAD = 0x64616F6C  # "load"
+
+GENERIC_OBJECTS = {0x1000, 0x1001, 0x1008, 0x1009, 0x100A, 0x1017, 0x1018}
+
+
+class _Abort(Exception):
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+class SimActuator:
+    """The object dictionary behaviour of one actuator; frames are the bench's business."""
+
+    def __init__(self, state: ActuatorState, model: DeviceModel, od: Any,
+                 send: Callable[[int, bytes], None], clock: Callable[[], float]) -> None:
+        self.state = state
+        self.model = model
+        self.od = od
+        self._send = send
+        self._clock = clock
+        self.node: Any = None
+        self._by_object: dict[tuple[int, int], Param] = {
+            (p.index, p.subindex): p for p in model.params.values()}
+        self.build_node()
+
+    # -- canopen plumbing ----------------------------------------------------------------
+
+    def build_node(self) -> None:
+        """(Re)create the LocalNode at the active node ID (IDs are fixed per LocalNode)."""
+        import canopen
+        from canopen.sdo.exceptions import SdoAbortedError
+
+        node = canopen.LocalNode(self.state.node_id, self.od)
+        # LocalNode's heartbeat would use bus.send_periodic; the bench sends its own
+        node._write_callbacks.clear()
+
+        def read_cb(index: int, subindex: int, od: Any) -> Any:
+            try:
+                return self.read(index, subindex)
+            except _Abort as exc:
+                raise SdoAbortedError(exc.code) from None
+
+        def write_cb(index: int, subindex: int, od: Any, data: bytes) -> None:
+            try:
+                self.write(index, subindex, bytes(data))
+            except _Abort as exc:
+                raise SdoAbortedError(exc.code) from None
+
+        node.add_read_callback(read_cb)
+        node.add_write_callback(write_cb)
+        shim = _Shim(self._send)
+        node.network = shim
+        node.sdo.network = shim
+        node.emcy.network = shim
+        self.node = node
+
+    def on_sdo_request(self, data: bytes) -> None:
+        self.node.sdo.on_request(0x600 + self.state.node_id, bytearray(data), 0.0)
+
+    # -- object values -------------------------------------------------------------------
+
+    def read(self, index: int, subindex: int) -> Any:
+        a = self.state
+        if a.kind == "generic":
+            if index not in GENERIC_OBJECTS:
+                raise _Abort(0x06020000)
+            if index == 0x1000:
+                return 0x00000191  # CiA 401 I/O device
+        p = self._by_object.get((index, subindex))
+        if index == 0x1003:
+            if not a.has_history_object:
+                raise _Abort(0x06020000)
+            if subindex == 0:
+                return len(a.history)
+            if subindex > 8:
+                raise _Abort(0x06090011)
+            if subindex > len(a.history):
+                raise _Abort(0x08000024)
+            return a.history[subindex - 1]
+        if index in (0x1010, 0x1011) and subindex == 1:
+            return 1  # capability: saves/restores on command
+        if p is None:
+            return None  # LocalNode serves the EDS default
+        name = p.name
+        if name in a.ram:
+            return _as_type(p, a.ram[name])
+        values: dict[str, Any] = {
+            "firmware_version": a.firmware,
+            "vendor_id": a.vendor_id,
+            "product_code": a.product_code,
+            "revision": a.revision,
+            "serial": a.serial,
+            "device_name": a.device_name,
+            "hardware_version": a.hardware_version,
+            "software_version": f"{(a.firmware >> 16) & 0xFF}.{(a.firmware >> 8) & 0xFF}."
+                                f"{a.firmware & 0xFF}",
+            # the sensors resolve 0.1 °C
+            "winding_temp": round(a.winding_temp, 1),
+            "housing_temp": round(a.housing_temp, 1),
+            "last_fault": a.fault,
+            "error_code": a.fault,
+            "error_register": a.error_register,
+            "controlword": a.controlword,
+            "statusword": drive.statusword(a),
+            "op_mode": _op_mode(a),
+            "op_mode_display": _op_mode(a),
+        }
+        m = self.model.model_for(a.product_code)
+        if m is not None:
+            values["position"] = m.position_from_si(a.position)
+            values["velocity"] = m.velocity_from_si(a.velocity)
+            values["torque"] = max(-32768, min(32767, m.torque_from_si(a.torque)))
+        return values.get(name)
+
+    def write(self, index: int, subindex: int, data: bytes) -> None:
+        a = self.state
+        if a.kind == "generic" and index not in GENERIC_OBJECTS:
+            raise _Abort(0x06020000)
+        now = self._clock()
+        if index == 0x1010 and subindex == 1:
+            if struct.unpack("<I", data)[0] != SAVE:
+                raise _Abort(0x08000020)
+            for key in EEPROM_KEYS:
+                a.eeprom[key] = a.ram[key]
+            return
+        if index == 0x1011 and subindex == 1:
+            if struct.unpack("<I", data)[0] != LOAD:
+                raise _Abort(0x08000020)
+            a.restore_pending = True
+            return
+        if index == 0x1003:
+            if not a.has_history_object:
+                raise _Abort(0x06020000)
+            if subindex != 0 or data[0] != 0:
+                raise _Abort(0x06090030)
+            a.history.clear()
+            return
+        p = self._by_object.get((index, subindex))
+        if p is None:
+            return
+        value = codec.decode(p.dtype, data)
+        if p.name in a.ram:
+            assert isinstance(value, (int, float))
+            self._check(p, float(value))
+            a.ram[p.name] = float(value)
+        if index == 0x6040:
+            assert isinstance(value, int)
+            drive.on_controlword(a, self.model, value)
+        if index == 0x6060:
+            assert isinstance(value, int)
+            if value not in self.model.mode_names:
+                raise _Abort(0x06090030)
+            a.ram["control_mode"] = float(value)
+        if index in drive.COMMAND_OBJECTS:
+            drive.on_command(a, now)
+
+    def _check(self, p: Param, value: float) -> None:
+        if value != value:  # NaN
+            raise _Abort(0x06090030)
+        if p.enum == "modes" and int(value) not in self.model.mode_names:
+            raise _Abort(0x06090030)
+        hi = p.maximum
+        if p.name == "tau_sat":
+            hi = rated_torque(self.model, self.state) or hi
+        if p.minimum is not None and value < p.minimum:
+            raise _Abort(0x06090032)
+        if hi is not None and value > hi:
+            raise _Abort(0x06090031)
+
+    # -- resets ----------------------------------------------------------------------------
+
+    def reset_node(self) -> None:
+        old = self.state.node_id
+        reset_node_state(self.state, self.model)
+        if self.state.node_id != old:
+            self.build_node()
+
+    def reset_communication(self) -> None:
+        old = self.state.node_id
+        reset_comm_state(self.state)
+        if self.state.node_id != old:
+            self.build_node()
+
+    def emcy(self, code: int) -> None:
+        a = self.state
+        self._send(0x80 + a.node_id, struct.pack("<HB5s", code, a.error_register, b"\0" * 5))
+
+
+def reset_node_state(a: ActuatorState, model: DeviceModel) -> None:
+    """NMT reset node / power-on: reload EEPROM; pending node ID and bitrate take effect."""
+    if a.restore_pending:
+        factory = factory_eeprom(model, rated_torque(model, a) or 80.0,
+                                 int(a.eeprom["node_id"]), int(a.eeprom["baud"]))
+        for key in RESTORE_KEYS:
+            a.eeprom[key] = factory[key]
+        a.restore_pending = False
+    a.ram = dict(a.eeprom)
+    a.controlword = 0
+    if a.drive_state == "fault" and not drive.cause_present(a, model, a.fault):
+        drive.clear_fault(a)
+    elif a.drive_state != "fault":
+        a.drive_state = "switch_on_disabled"
+    a.velocity = a.torque = 0.0
+    reset_comm_state(a)
+
+
+def reset_comm_state(a: ActuatorState) -> None:
+    """NMT reset communication: a written node ID and bitrate become active."""
+    a.nmt = "pre-operational"
+    a.node_id, a.baud = int(a.ram["node_id"]), int(a.ram["baud"])
+    if a.mute == "on-reset":
+        a.mute = True
+
+
+def power_cycle_state(a: ActuatorState, model: DeviceModel) -> None:
+    """Off and on: RAM from EEPROM; a latched fault is gone unless its cause remains."""
+    a.powered = True
+    if a.drive_state == "fault":
+        drive.clear_fault(a)
+    reset_node_state(a, model)
+
+
+class _Shim:
+    """What LocalNode's services need of a network: a way to send."""
+
+    def __init__(self, send: Callable[[int, bytes], None]) -> None:
+        self.send_message = send
+
+    def subscribe(self, *args: Any) -> None:
+        pass
+
+    def unsubscribe(self, *args: Any) -> None:
+        pass
+
+
+def _as_type(p: Param, value: float) -> int | float:
+    return float(value) if codec.is_float(p.dtype) else int(value)
+
+
+def _op_mode(a: ActuatorState) -> int:
+    mode = int(a.ram.get("control_mode", 8))
+    return mode if mode < 128 else 0

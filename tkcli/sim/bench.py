@@ -1,0 +1,242 @@
+"""The bench: every simulated actuator on one python-can bus per bitrate, in this process.
+
+One receive thread per bitrate channel and one ticker thread (latency-delayed answers,
+heartbeats, physics, faults). All actuator state is guarded by one lock.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from tkcli.device.model import DeviceModel, sim_channel
+from tkcli.sim import drive
+from tkcli.sim.actuator import SimActuator
+from tkcli.sim.state import ActuatorState, BenchState
+
+NMT_STATE_BYTE = {"pre-operational": 0x7F, "operational": 0x05, "stopped": 0x04}
+TICK = 0.01  # s between physics/heartbeat checks when nothing else is due
+
+
+def bench_clock(bench: BenchState) -> Callable[[], float]:
+    """Simulated time: the wall clock, or (session clock) time that runs while we run."""
+    if bench.clock == "wall":
+        return lambda: time.time() + bench.clock_offset
+    base, start = bench.sim_time, time.monotonic()
+    return lambda: base + (time.monotonic() - start)
+
+
+class Bench:
+    """Simulated actuators attached to in-process virtual buses (one per bitrate)."""
+
+    def __init__(self, state: BenchState, model: DeviceModel, *, name: str = "tkcli",
+                 clock: Callable[[], float] | None = None) -> None:
+        import canopen
+
+        self.state = state
+        self.model = model
+        self.name = name
+        self.clock = clock or bench_clock(state)
+        self.lock = threading.RLock()
+        self._od = canopen.import_od(model.eds_path)
+        self._buses: dict[int, Any] = {}
+        self._threads: list[threading.Thread] = []
+        self._running = False
+        self._delayed: list[tuple[float, int, Callable[[], None]]] = []
+        self._seq = itertools.count()
+        self._wake = threading.Condition(self.lock)
+        self._next_hb: dict[int, float] = {}
+        self._t: dict[int, float] = {}
+        self.actuators: list[SimActuator] = [
+            SimActuator(a, model, self._od, self._sender(a), self.clock)
+            for a in state.actuators]
+        self.catch_up()
+
+    # -- lifetime --------------------------------------------------------------------------
+
+    def start(self, bitrates: list[int] | None = None, interface: str = "virtual") -> None:
+        import can
+
+        rates = bitrates or sorted(set(self.model.baud_table.values()))
+        for rate in rates:
+            self._buses[rate] = can.Bus(interface=interface,
+                                        channel=sim_channel(self.name, rate))
+        self._running = True
+        for rate, bus in self._buses.items():
+            t = threading.Thread(target=self._rx_loop, args=(rate, bus), daemon=True,
+                                 name=f"tkcli-sim-rx-{rate}")
+            t.start()
+            self._threads.append(t)
+        t = threading.Thread(target=self._tick_loop, daemon=True, name="tkcli-sim-tick")
+        t.start()
+        self._threads.append(t)
+
+    def stop(self) -> None:
+        with self.lock:
+            self._running = False
+            self._wake.notify_all()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        self._threads.clear()
+        for bus in self._buses.values():
+            bus.shutdown()
+        self._buses.clear()
+        with self.lock:
+            self.catch_up()
+
+    def catch_up(self) -> None:
+        """Advance every joint to the clock's now (physics, cooling, faults)."""
+        with self.lock:
+            now = self.clock()
+            for act in self.actuators:
+                self._advance(act, now)
+            self.state.sim_time = now
+
+    def _advance(self, act: SimActuator, now: float) -> None:
+        t0 = self._t.get(act.state.uid, self.state.sim_time or now)
+        if now > t0:
+            for code in drive.advance(act.state, self.model, t0, now):
+                act.emcy(code)
+            self._t[act.state.uid] = now
+
+    # -- sending ---------------------------------------------------------------------------
+
+    def _sender(self, a: ActuatorState) -> Callable[[int, bytes], None]:
+        def send(cob_id: int, data: bytes) -> None:
+            if a.mute is True or not a.powered:
+                return
+            payload = bytearray(data)
+            if a.garble and 0x580 < cob_id < 0x600 and payload:
+                payload[0] = 0xE0  # not a valid SDO server command specifier
+            bus = self._buses.get(self.model.baud_table.get(a.baud, -1))
+            if bus is None:
+                return
+            import can
+
+            bus.send(can.Message(arbitration_id=cob_id, data=bytes(payload),
+                                 is_extended_id=False))
+        return send
+
+    def _hears(self, act: SimActuator, rate: int) -> bool:
+        a = act.state
+        return a.powered and self.model.baud_table.get(a.baud) == rate
+
+    # -- receiving -------------------------------------------------------------------------
+
+    def _rx_loop(self, rate: int, bus: Any) -> None:
+        while self._running:
+            try:
+                msg = bus.recv(timeout=0.05)
+            except Exception:
+                return
+            if msg is None or msg.is_error_frame or msg.is_remote_frame:
+                continue
+            try:
+                self._dispatch(rate, msg.arbitration_id, bytes(msg.data))
+            except Exception:  # a simulator bug must not kill the bus thread
+                import logging
+
+                logging.getLogger(__name__).exception("sim dispatch failed")
+
+    def _dispatch(self, rate: int, cob_id: int, data: bytes) -> None:
+        with self.lock:
+            if cob_id == 0x000 and len(data) >= 2:
+                for act in self.actuators:
+                    if self._hears(act, rate) and data[1] in (0, act.state.node_id):
+                        self._nmt(act, data[0])
+                return
+            if 0x601 <= cob_id <= 0x67F and len(data) == 8:
+                node_id = cob_id - 0x600
+                for act in self.actuators:
+                    a = act.state
+                    if a.node_id != node_id or not self._hears(act, rate):
+                        continue
+                    if a.mute is True or a.nmt == "stopped":
+                        continue
+                    if a.latency_ms > 0:
+                        due = time.monotonic() + a.latency_ms / 1000.0
+                        heapq.heappush(self._delayed, (due, next(self._seq),
+                                                       _bind(self._sdo, act, data)))
+                        self._wake.notify_all()
+                    else:
+                        self._sdo(act, data)
+
+    def _sdo(self, act: SimActuator, data: bytes) -> None:
+        now = self.clock()
+        a = act.state
+        # the joint runs up to now before it answers, so reads see current values
+        self._advance(act, now)
+        before = (a.drive_state, a.fault)
+        a.last_command = now  # any SDO traffic from a master feeds the fieldbus watchdog
+        act.on_sdo_request(data)
+        if before != (a.drive_state, a.fault) and before[0] == "fault" and a.fault == 0:
+            act.emcy(0x0000)  # error reset
+
+    def _nmt(self, act: SimActuator, cs: int) -> None:
+        a = act.state
+        if cs == 0x01:
+            a.nmt = "operational"
+            a.last_command = self.clock()
+        elif cs == 0x02:
+            a.nmt = "stopped"
+        elif cs == 0x80:
+            a.nmt = "pre-operational"
+        elif cs in (0x81, 0x82):
+            if cs == 0x81:
+                act.reset_node()
+            else:
+                act.reset_communication()
+            self.boot(act)
+
+    def boot(self, act: SimActuator) -> None:
+        """The boot-up frame, then PRE-OPERATIONAL (done by the reset) and heartbeats."""
+        act._send(0x700 + act.state.node_id, b"\x00")
+        period = act.state.ram.get("heartbeat", 0) / 1000.0
+        self._next_hb[act.state.uid] = time.monotonic() + period if period else 0.0
+
+    # -- ticker ----------------------------------------------------------------------------
+
+    def _tick_loop(self) -> None:
+        last_physics = 0.0
+        with self.lock:
+            while self._running:
+                now = time.monotonic()
+                while self._delayed and self._delayed[0][0] <= now:
+                    _, _, job = heapq.heappop(self._delayed)
+                    job()
+                if now - last_physics >= TICK:
+                    last_physics = now
+                    self._heartbeats(now)
+                    t = self.clock()
+                    for act in self.actuators:
+                        # idle joints only cool; checking them ten times a second is plenty
+                        if act.state.enabled or t - self._t.get(act.state.uid, 0.0) > 0.1:
+                            self._advance(act, t)
+                wait = TICK
+                if self._delayed:
+                    wait = min(wait, max(0.0, self._delayed[0][0] - time.monotonic()))
+                self._wake.wait(wait)
+
+    def _heartbeats(self, now: float) -> None:
+        for act in self.actuators:
+            a = act.state
+            period = a.ram.get("heartbeat", 0) / 1000.0
+            if not period or not a.powered:
+                continue
+            due = self._next_hb.get(a.uid)
+            if due is None:
+                # resumed from the state file: first heartbeat at a random-ish phase
+                self._next_hb[a.uid] = now + period * ((a.uid * 0.37) % 1.0)
+                continue
+            if now >= due:
+                act._send(0x700 + a.node_id, bytes([NMT_STATE_BYTE.get(a.nmt, 0x7F)]))
+                self._next_hb[a.uid] = max(due + period, now)
+
+
+def _bind(fn: Callable[[SimActuator, bytes], None], act: SimActuator, data: bytes) \
+        -> Callable[[], None]:
+    return lambda: fn(act, data)

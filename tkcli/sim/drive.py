@@ -1,0 +1,205 @@
+"""The drive side of the virtual actuator: CiA 402 state machine, faults, physics.
+
+Pure functions on :class:`ActuatorState`; the bench calls them and sends the frames.
+"""
+
+from __future__ import annotations
+
+import math
+
+from tkcli.device.cia402 import encode_state
+from tkcli.device.model import DeviceModel
+from tkcli.sim.state import ActuatorState, rated_torque
+
+# objects whose valid write counts as a command (feeds the watchdog, resets a timeout fault)
+COMMAND_OBJECTS = {0x6040, 0x6060, 0x2010, 0x2011, 0x2012, 0x2013, 0x2020}
+FIELDBUS_TIMEOUT = 0x5000
+STEP = 0.002  # physics step, s
+MAX_SIMULATED_GAP = 5.0  # beyond this, a disabled joint is at rest and only cools
+
+
+def statusword(a: ActuatorState) -> int:
+    sw = encode_state(a.drive_state) | 0x0200  # bit 9: remote
+    if a.drive_state in ("ready_to_switch_on", "switched_on", "operation_enabled",
+                         "quick_stop_active"):
+        sw |= 0x0010  # voltage enabled
+    return sw
+
+
+def on_controlword(a: ActuatorState, model: DeviceModel, cw: int) -> None:
+    """Apply a controlword write: the transitions of CiA 402 (fault reset on a rising edge)."""
+    prev, a.controlword = a.controlword, cw
+    s = a.drive_state
+    if s == "fault":
+        if cw & 0x80 and not prev & 0x80:
+            if cause_present(a, model, a.fault):
+                return  # re-latches at once: the cause is still there
+            clear_fault(a)
+        return
+    if cw & 0x80:
+        return  # fault reset outside FAULT does nothing
+    disable_voltage = not cw & 0x02
+    quick_stop = (cw & 0x06) == 0x02
+    shutdown = (cw & 0x87) == 0x06
+    switch_on = (cw & 0x8F) == 0x07
+    enable = (cw & 0x8F) == 0x0F
+    if disable_voltage:
+        a.drive_state = "switch_on_disabled"
+    elif s == "switch_on_disabled":
+        if shutdown:
+            a.drive_state = "ready_to_switch_on"
+    elif s == "ready_to_switch_on":
+        if quick_stop:
+            a.drive_state = "switch_on_disabled"
+        elif switch_on:
+            a.drive_state = "switched_on"
+        elif enable:
+            enable_drive(a)
+    elif s == "switched_on":
+        if quick_stop:
+            a.drive_state = "switch_on_disabled"
+        elif shutdown:
+            a.drive_state = "ready_to_switch_on"
+        elif enable:
+            enable_drive(a)
+    elif s == "operation_enabled":
+        if quick_stop:
+            a.drive_state = "quick_stop_active"
+        elif shutdown:
+            a.drive_state = "ready_to_switch_on"
+        elif switch_on:
+            a.drive_state = "switched_on"
+    elif s == "quick_stop_active" and enable:
+        enable_drive(a)
+
+
+def enable_drive(a: ActuatorState) -> None:
+    a.drive_state = "operation_enabled"
+    a.hold_position = a.position
+
+
+def disable_drive(a: ActuatorState) -> None:
+    if a.drive_state != "fault":
+        a.drive_state = "switch_on_disabled"
+
+
+def latch(a: ActuatorState, model: DeviceModel, code: int) -> bool:
+    """Latch ``code`` into FAULT; True if it is new (the bench then sends the EMCY)."""
+    if a.drive_state == "fault" and a.fault == code:
+        return False
+    a.drive_state = "fault"
+    a.fault = code
+    a.error_register = model.fault(code).error_register or 0x01
+    a.history.insert(0, code)
+    del a.history[8:]
+    a.torque = 0.0
+    return True
+
+
+def clear_fault(a: ActuatorState) -> None:
+    a.drive_state = "switch_on_disabled"
+    a.fault = 0
+    a.error_register = 0
+
+
+def cause_present(a: ActuatorState, model: DeviceModel, code: int) -> bool:
+    return code in active_causes(a, model)
+
+
+def active_causes(a: ActuatorState, model: DeviceModel) -> list[int]:
+    """The fault codes whose modelled cause is present now."""
+    lim = model.limits
+    causes: list[int] = []
+    if a.winding_temp > lim["over_temperature_c"]:
+        causes.append(0x1000)
+    if a.supply_voltage > lim["over_voltage_v"]:
+        causes.append(0x2000)
+    if a.supply_voltage < lim["under_voltage_v"]:
+        causes.append(0x2001)
+    if a.overcurrent:
+        causes.append(0x3000)
+    if not a.encoder_ok:
+        causes.append(0x4000)
+    if abs(a.position) > lim["position_limit_rad"]:
+        causes.append(0x6000)
+    return causes
+
+
+def on_command(a: ActuatorState, now: float) -> None:
+    """A valid command arrived: feed the watchdog; it also resets a fieldbus-timeout fault."""
+    a.last_command = now
+    if a.drive_state == "fault" and a.fault == FIELDBUS_TIMEOUT:
+        clear_fault(a)
+
+
+def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[int]:
+    """Run the joint from sim time t0 to t1; returns newly latched fault codes."""
+    new: list[int] = []
+    for due, code in list(a.pending_faults):
+        if due <= t1:
+            a.pending_faults.remove([due, code])
+            if latch(a, model, int(code)):
+                new.append(int(code))
+    gap = t1 - t0
+    if gap <= 0 or not a.powered or a.kind != "tk":
+        return new
+    m = model.model_for(a.product_code)
+    data = m.data if m else {}
+    tau_th = float(data.get("thermal_time_constant_s", 240.0))
+    if not a.enabled:
+        a.velocity = 0.0
+        a.torque = 0.0
+        _cool(a, gap, tau_th)
+    else:
+        inertia = float(data.get("inertia_kg_m2", 0.05))
+        damping = float(data.get("damping_nm_s_per_rad", 0.2))
+        r_th = float(data.get("thermal_resistance_c_per_w", 0.6))
+        loss = float(data.get("copper_loss_w_per_nm2", 0.02))
+        span = min(gap, MAX_SIMULATED_GAP)
+        steps = max(1, math.ceil(span / STEP))
+        dt = span / steps
+        for _ in range(steps):
+            tau = _control_torque(a)
+            acc = (tau - damping * a.velocity) / inertia
+            a.velocity += acc * dt
+            a.position += a.velocity * dt
+            a.torque = tau
+            target = a.ambient_temp + loss * tau * tau * r_th
+            a.winding_temp += (target - a.winding_temp) * dt / tau_th
+            if abs(a.position) > model.limits["position_limit_rad"]:
+                break
+        a.housing_temp += (a.winding_temp - a.housing_temp) * min(1.0, gap / (4 * tau_th))
+        watchdog = model.limits["fieldbus_timeout_s"]
+        if a.nmt == "operational" and t1 - a.last_command > watchdog:
+            if latch(a, model, FIELDBUS_TIMEOUT):
+                new.append(FIELDBUS_TIMEOUT)
+    for code in active_causes(a, model):
+        if a.drive_state != "fault" and latch(a, model, code):
+            new.append(code)
+    return new
+
+
+def _cool(a: ActuatorState, gap: float, tau_th: float) -> None:
+    k = math.exp(-gap / tau_th)
+    a.winding_temp = a.ambient_temp + (a.winding_temp - a.ambient_temp) * k
+    kh = math.exp(-gap / (2 * tau_th))
+    a.housing_temp = a.ambient_temp + (a.housing_temp - a.ambient_temp) * kh
+
+
+def _control_torque(a: ActuatorState) -> float:
+    mode = int(a.ram.get("control_mode", 8))
+    kp, kd = a.ram.get("kp", 20.0), a.ram.get("kd", 1.5)
+    if mode == 32:
+        tau = kp * (a.ram.get("theta_ref", 0.0) - a.position) - kd * a.velocity
+    elif mode == 8:
+        tau = kp * (a.hold_position - a.position) - kd * a.velocity
+    elif mode == 9:
+        tau = -kd * a.velocity
+    else:
+        tau = 0.0
+    sat = a.ram.get("tau_sat", 0.0)
+    return max(-sat, min(sat, tau))
+
+
+def max_tau_sat(a: ActuatorState, model: DeviceModel) -> float:
+    return rated_torque(model, a)

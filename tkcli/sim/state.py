@@ -1,0 +1,161 @@
+"""The whole state of a simulated bench (EEPROM and RAM of every actuator), as plain data."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from tkcli.device.model import DeviceModel
+
+FORMAT = "tkcli-sim-state"
+VERSION = 1
+
+# what `save` (0x1010) stores and a reset reloads
+EEPROM_KEYS = ("node_id", "baud", "kp", "kd", "theta_ref", "tau_sat", "control_mode", "heartbeat")
+# what `load` (0x1011) restores; node ID and bitrate stay so the node remains reachable
+RESTORE_KEYS = ("kp", "kd", "theta_ref", "tau_sat", "control_mode", "heartbeat")
+
+DEFAULT_BITRATE = 1_000_000
+FACTORY_NODE_ID = 1
+
+
+@dataclass
+class ActuatorState:
+    uid: int
+    serial: int
+    kind: str = "tk"  # "tk" or "generic" (a CiA 301 device that is not a TK actuator)
+    model: str = "TK-A80"
+    vendor_id: int = 0x0000054B
+    product_code: int = 0x0000A080
+    revision: int = 0x00010002
+    firmware: int = 0x00020401
+    device_name: str = "TK-A80 actuator"
+    hardware_version: str = "A2"
+    powered: bool = True
+    node_id: int = FACTORY_NODE_ID  # active node ID (a written one waits for a reset)
+    baud: int = 2  # active bitrate index
+    eeprom: dict[str, float] = field(default_factory=dict)
+    ram: dict[str, float] = field(default_factory=dict)
+    restore_pending: bool = False
+    nmt: str = "pre-operational"
+    # CiA 402 drive
+    drive_state: str = "switch_on_disabled"
+    controlword: int = 0
+    fault: int = 0
+    history: list[int] = field(default_factory=list)
+    error_register: int = 0
+    # physics and causes
+    position: float = 0.0
+    velocity: float = 0.0
+    torque: float = 0.0
+    hold_position: float = 0.0
+    winding_temp: float = 25.0
+    housing_temp: float = 25.0
+    ambient_temp: float = 25.0
+    supply_voltage: float = 48.0
+    encoder_ok: bool = True
+    overcurrent: bool = False
+    last_command: float = 0.0
+    pending_faults: list[list[float]] = field(default_factory=list)  # [due sim time, code]
+    # test and reliability knobs
+    latency_ms: float = 0.0
+    mute: bool | str = False  # True, False or "on-reset"
+    garble: bool = False
+    has_history_object: bool = True
+
+    @property
+    def enabled(self) -> bool:
+        return self.drive_state == "operation_enabled"
+
+
+@dataclass
+class BenchState:
+    bitrate: int = DEFAULT_BITRATE
+    # "session": simulated time runs only while a tool talks to the bench (and with
+    # `sim advance`), so scripts are deterministic; "wall": it follows the wall clock
+    clock: str = "session"
+    clock_offset: float = 0.0
+    sim_time: float = 0.0
+    actuators: list[ActuatorState] = field(default_factory=list)
+
+    def at(self, node_id: int) -> list[ActuatorState]:
+        return [a for a in self.actuators if a.node_id == node_id]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["format"], d["version"] = FORMAT, VERSION
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> BenchState:
+        if d.get("format") != FORMAT or d.get("version") != VERSION:
+            raise ValueError(f"not a {FORMAT} v{VERSION} file")
+        names = {f.name for f in dataclasses.fields(ActuatorState)}
+        acts = [ActuatorState(**{k: v for k, v in a.items() if k in names})
+                for a in d.get("actuators", [])]
+        return cls(bitrate=int(d.get("bitrate", DEFAULT_BITRATE)),
+                   clock=str(d.get("clock", "session")),
+                   clock_offset=float(d.get("clock_offset", 0.0)),
+                   sim_time=float(d.get("sim_time", 0.0)), actuators=acts)
+
+
+def factory_eeprom(model: DeviceModel, rated_torque: float, node_id: int, baud: int) \
+        -> dict[str, float]:
+    values: dict[str, float] = {}
+    for key in EEPROM_KEYS:
+        default = model.params[key].default
+        values[key] = float(default) if isinstance(default, (int, float)) else 0.0
+    values["tau_sat"] = rated_torque
+    values["node_id"] = node_id
+    values["baud"] = baud
+    return values
+
+
+_FLEET = [
+    # model, product code, rated torque, firmware, revision
+    ("TK-A80", 0x0000A080, 80.0, 0x00020401, 0x00010002),
+    ("TK-A80", 0x0000A080, 80.0, 0x00020401, 0x00010002),
+    ("TK-A80", 0x0000A080, 80.0, 0x00020400, 0x00010001),
+    ("TK-A40", 0x0000A040, 40.0, 0x00020401, 0x00010002),
+    ("TK-A40", 0x0000A040, 40.0, 0x00020401, 0x00010002),
+    ("TK-A40", 0x0000A040, 40.0, 0x00020302, 0x00010001),
+]
+
+
+def new_actuator(model: DeviceModel, uid: int, node_id: int, baud: int, *,
+                 kind: str = "tk") -> ActuatorState:
+    """A realistic actuator; serials and variants differ per unit."""
+    name, product, rated, firmware, revision = _FLEET[uid % len(_FLEET)]
+    serial = 24_110_000 + uid * 37 + 5
+    a = ActuatorState(uid=uid, serial=serial, model=name, product_code=product,
+                      firmware=firmware, revision=revision, device_name=f"{name} actuator",
+                      node_id=node_id, baud=baud, kind=kind)
+    if kind == "generic":
+        a.vendor_id, a.product_code, a.revision = 0x000000A5, 0x00000401, 0x00000001
+        a.model, a.device_name, a.firmware = "IO-16", "Generic DS401 I/O", 0
+    a.eeprom = factory_eeprom(model, rated, node_id, baud)
+    a.ram = dict(a.eeprom)
+    return a
+
+
+def new_bench(model: DeviceModel, node_ids: list[int], bitrate: int = DEFAULT_BITRATE,
+              generic: list[int] | None = None) -> BenchState:
+    baud = next((i for i, r in model.baud_table.items() if r == bitrate), 2)
+    bench = BenchState(bitrate=bitrate)
+    for uid, nid in enumerate(node_ids):
+        bench.actuators.append(new_actuator(model, uid, nid, baud))
+    for nid in generic or []:
+        bench.actuators.append(new_actuator(model, len(bench.actuators), nid, baud,
+                                            kind="generic"))
+    return bench
+
+
+def rated_torque(model: DeviceModel, a: ActuatorState) -> float:
+    m = model.model_for(a.product_code)
+    return m.rated_torque_nm if m else 0.0
+
+
+def is_finite(x: float) -> bool:
+    return math.isfinite(x)
