@@ -194,7 +194,7 @@ def sdo_write(node: str, obj: str, value: str, dry_run: bool, yes: bool) -> None
     if ref.index not in NOT_READ_BACK:
         steps.append(f"SDO read  node {nid} {ref.text} (verify)")
     if dry_run:
-        _print_plan(rt, steps)
+        rt.print_plan(steps)
         return
     with rt.link() as link:
         if ref.index == 0x1010:
@@ -211,20 +211,6 @@ def _download_frame(index: int, sub: int, data: bytes) -> str:
         frame = bytes([cmd, index & 0xFF, index >> 8, sub]) + data + b"\0" * (4 - len(data))
         return frame.hex().upper()
     return f"(segmented, {len(data)} bytes)"
-
-
-def _print_plan(rt: object, steps: list[str]) -> None:
-    from tkcli.cli.runtime import Runtime
-
-    assert isinstance(rt, Runtime)
-    if rt.json:
-        from tkcli.render.output import dump_json
-
-        dump_json({"dry_run": True, "steps": steps})
-        return
-    click.echo("dry run: nothing is sent. The sequence would be:")
-    for i, s in enumerate(steps, 1):
-        click.echo(f"  {i}. {s}")
 
 
 def _raw_doc(res: object) -> dict[str, object]:
@@ -273,7 +259,7 @@ def nmt(command: str, nodes: str, dry_run: bool, yes: bool) -> None:
     spec = parse_nodes(nodes)
     steps = nmt_ops.plan(command, spec)
     if dry_run:
-        _print_plan(rt, steps)
+        rt.print_plan(steps)
         return
     if spec is None or len(spec) > 1:
         rt.confirm(f"send NMT {command} to {'all nodes' if spec is None else nodes}?", yes)

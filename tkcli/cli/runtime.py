@@ -116,6 +116,17 @@ class Runtime:
         else:
             human()
 
+    def print_plan(self, steps: list[str]) -> None:
+        """--dry-run: the exact sequence that would be sent; nothing is sent."""
+        if self.json:
+            from tkcli.render.output import dump_json
+
+            dump_json({"dry_run": True, "steps": steps})
+            return
+        click.echo("dry run: nothing is sent. The sequence would be:")
+        for i, s in enumerate(steps, 1):
+            click.echo(f"  {i}. {s}")
+
     def confirm(self, question: str, yes: bool) -> None:
         """Ask on a TTY; off a TTY only ``--yes`` lets the change through."""
         if yes:

@@ -62,6 +62,7 @@ def decode(dtype: str, data: bytes) -> int | float | str | bytes:
     if dtype == "bytes":
         return bytes(data)
     fmt = _FMT[dtype]
+    assert fmt is not None
     size = struct.calcsize(fmt)
     if len(data) < size:
         data = data + b"\x00" * (size - len(data))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
 
 from tkcli.device import codec
@@ -150,8 +150,9 @@ class Link:
                            hint="check -i/-c; or use -i sim for the virtual actuators") from None
         if cfg.interface == "remote":
             # python-can-remote's server-side periodic tasks are broken (canopen-notes §5.2)
-            bus._send_periodic_internal = can.BusABC._send_periodic_internal.__get__(bus)
-        net = canopen.Network(bus)
+            bus._send_periodic_internal = (  # type: ignore[method-assign]
+                can.BusABC._send_periodic_internal.__get__(bus))
+        net: Any = canopen.Network(bus)
         net.listeners.append(self._tap)
         try:
             net.connect()
@@ -201,7 +202,8 @@ class Link:
         if node is None:
             import canopen
 
-            node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
+            od: Any = canopen.ObjectDictionary()  # type: ignore[no-untyped-call]
+            node = canopen.RemoteNode(node_id, od)
             node.associate_network(self._net())
             node.sdo.RESPONSE_TIMEOUT = self.config.timeout
             node.sdo.MAX_RETRIES = 1  # counts attempts (canopen-notes §4.3): one, no retry
@@ -300,7 +302,7 @@ class Link:
             raise UsageError(f"{_ref_name(ref)} is read-only")
         self.download(node_id, ref.index, ref.subindex, codec.encode(ref.dtype, value))
 
-    def read_many(self, nodes: list[int], refs: list[Param | ObjectRef]) \
+    def read_many(self, nodes: Sequence[int], refs: Sequence[Param | ObjectRef]) \
             -> dict[int, list[Value | TkError]]:
         """Read ``refs`` from every node in ``nodes``, all nodes at once (see batch.py)."""
         from tkcli.link.batch import upload_many
@@ -333,7 +335,8 @@ class Link:
         request = bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0])
 
         def sdo_reply(cob: int, data: bytes) -> bool:
-            return 0x581 <= cob <= 0x5FF and (cob - 0x580) in wanted and data[1:4] == b"\x00\x10\x00"
+            return 0x581 <= cob <= 0x5FF and (cob - 0x580) in wanted \
+                and data[1:4] == b"\x00\x10\x00"
 
         rate = self.config.bitrate or 125_000
         frame_time = FRAME_BITS / rate

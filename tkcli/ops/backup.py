@@ -8,6 +8,7 @@ from __future__ import annotations
 import datetime
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from tkcli.device.model import DeviceModel, format_bitrate
 from tkcli.errors import TkError
@@ -51,7 +52,7 @@ def read_configs(link: Link, nodes: list[int]) -> dict[int, NodeConfig | TkError
         if err is not None:
             out[n] = err
             continue
-        d = dict(zip(CONFIG_PARAMS, values))
+        d: dict[str, Any] = dict(zip(CONFIG_PARAMS, values))
         out[n] = NodeConfig(n, int(d["serial"]), int(d["baud"]), int(d["control_mode"]),
                             int(d["heartbeat"]), float(d["kp"]), float(d["kd"]),
                             float(d["theta_ref"]), float(d["tau_sat"]))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from tkcli.device.model import DeviceModel, Param, format_firmware
@@ -63,8 +64,8 @@ def identity_params(model: DeviceModel) -> list[Param]:
     return [model.param(n) for n in IDENTITY_PARAMS]
 
 
-def fill_identity(model: DeviceModel, ident: Identity, values: dict[str, object]) -> None:
-    for name in IDENTITY_PARAMS + ("firmware_version",):
+def fill_identity(model: DeviceModel, ident: Identity, values: Mapping[str, object]) -> None:
+    for name in (*IDENTITY_PARAMS, "firmware_version"):
         v = values.get(name)
         if isinstance(v, TkError) or v is None:
             continue

@@ -50,7 +50,7 @@ class SimActuator:
         import canopen
         from canopen.sdo.exceptions import SdoAbortedError
 
-        node = canopen.LocalNode(self.state.node_id, self.od)
+        node: Any = canopen.LocalNode(self.state.node_id, self.od)
         # LocalNode's heartbeat would use bus.send_periodic; the bench sends its own
         node._write_callbacks.clear()
 

@@ -111,8 +111,8 @@ def set_values(model: DeviceModel, targets: list[ActuatorState], assignments: li
                      "heartbeat"):
             parsed.append((key, float(model.parse_value(model.param(key), text))))  # type: ignore[arg-type]
         else:
-            known = sorted(list(KNOBS) + ["node_id", "baud", "kp", "kd", "theta_ref",
-                                          "tau_sat", "control_mode", "heartbeat"])
+            known = sorted([*KNOBS, "node_id", "baud", "kp", "kd", "theta_ref", "tau_sat",
+                            "control_mode", "heartbeat"])
             raise UsageError(f"unknown sim key {key!r}; known: {', '.join(known)}")
     for a in targets:
         for key, value in parsed:

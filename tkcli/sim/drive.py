@@ -170,9 +170,9 @@ def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[
                 break
         a.housing_temp += (a.winding_temp - a.housing_temp) * min(1.0, gap / (4 * tau_th))
         watchdog = model.limits["fieldbus_timeout_s"]
-        if a.nmt == "operational" and t1 - a.last_command > watchdog:
-            if latch(a, model, FIELDBUS_TIMEOUT):
-                new.append(FIELDBUS_TIMEOUT)
+        if a.nmt == "operational" and t1 - a.last_command > watchdog \
+                and latch(a, model, FIELDBUS_TIMEOUT):
+            new.append(FIELDBUS_TIMEOUT)
     for code in active_causes(a, model):
         if a.drive_state != "fault" and latch(a, model, code):
             new.append(code)
