@@ -44,34 +44,22 @@ def upload_many(link: object, jobs: dict[int, list[tuple[int, int]]], timeout: f
             for job in nodes.values():
                 _next(link, job, timeout)
             seen = 0
+            wait = 0.0
             while any(j.current is not None for j in nodes.values()):
-                frames = cap.snapshot()
-                for f in frames[seen:]:
-                    job = nodes[f.cob_id - 0x580]
-                    _handle(link, job, f.data, timeout)
-                seen = len(frames)
+                fresh = cap.since(seen, wait)
+                seen += len(fresh)
+                for f in fresh:
+                    _handle(link, nodes[f.cob_id - 0x580], f.data, timeout)
                 now = time.monotonic()
                 for job in nodes.values():
                     if job.current is not None and now > job.deadline:
                         _timeout(link, job, timeout)
                 pending = [j.deadline for j in nodes.values() if j.current is not None]
-                if pending:
-                    wait = max(0.0, min(pending) - time.monotonic())
-                    _wait_new(cap, seen, min(wait, 0.05))
+                wait = min(0.05, max(0.0, min(pending) - now)) if pending else 0.0
     finally:
         for lock in locks:
             lock.release()
     return {nid: job.results for nid, job in nodes.items()}
-
-
-def _wait_new(cap: object, seen: int, timeout: float) -> None:
-    from tkcli.link.link import Capture
-
-    assert isinstance(cap, Capture)
-    with cap._cond:
-        if len(cap.frames) > seen:
-            return
-        cap._cond.wait(timeout)
 
 
 def _send(link: object, job: _NodeJob, data: bytes) -> None:

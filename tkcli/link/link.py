@@ -66,6 +66,13 @@ class Capture:
         with self._cond:
             return list(self.frames)
 
+    def since(self, seen: int, timeout: float = 0.0) -> list[Frame]:
+        """Frames after the first ``seen``; waits up to ``timeout`` for one to arrive."""
+        with self._cond:
+            if len(self.frames) <= seen and timeout > 0:
+                self._cond.wait(timeout)
+            return self.frames[seen:]
+
 
 class _Tap:
     """A python-can listener feeding every received frame to the active captures."""
@@ -122,7 +129,7 @@ class Link:
         import canopen
 
         # canopen's default (1 s) makes every disconnect cost ~0.7 s (canopen-notes §4.1)
-        canopen.Network.NOTIFIER_CYCLE = 0.05
+        canopen.Network.NOTIFIER_CYCLE = 0.01
         cfg = self.config
         kwargs: dict[str, Any] = dict(cfg.extra)
         if cfg.simulated:

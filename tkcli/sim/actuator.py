@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from tkcli.device import codec
-from tkcli.device.model import DeviceModel, Param
+from tkcli.device.model import DeviceModel, Param, format_firmware
 from tkcli.sim import drive
 from tkcli.sim.state import EEPROM_KEYS, RESTORE_KEYS, ActuatorState, factory_eeprom, rated_torque
 
@@ -101,36 +101,12 @@ class SimActuator:
             return 1  # capability: saves/restores on command
         if p is None:
             return None  # LocalNode serves the EDS default
-        name = p.name
-        if name in a.ram:
-            return _as_type(p, a.ram[name])
-        values: dict[str, Any] = {
-            "firmware_version": a.firmware,
-            "vendor_id": a.vendor_id,
-            "product_code": a.product_code,
-            "revision": a.revision,
-            "serial": a.serial,
-            "device_name": a.device_name,
-            "hardware_version": a.hardware_version,
-            "software_version": f"{(a.firmware >> 16) & 0xFF}.{(a.firmware >> 8) & 0xFF}."
-                                f"{a.firmware & 0xFF}",
-            # the sensors resolve 0.1 °C
-            "winding_temp": round(a.winding_temp, 1),
-            "housing_temp": round(a.housing_temp, 1),
-            "last_fault": a.fault,
-            "error_code": a.fault,
-            "error_register": a.error_register,
-            "controlword": a.controlword,
-            "statusword": drive.statusword(a),
-            "op_mode": _op_mode(a),
-            "op_mode_display": _op_mode(a),
-        }
-        m = self.model.model_for(a.product_code)
-        if m is not None:
-            values["position"] = m.position_from_si(a.position)
-            values["velocity"] = m.velocity_from_si(a.velocity)
-            values["torque"] = max(-32768, min(32767, m.torque_from_si(a.torque)))
-        return values.get(name)
+        if p.name in a.ram:
+            return _as_type(p, a.ram[p.name])
+        getter = _GETTERS.get(p.name)
+        if getter is None:
+            return None
+        return getter(a, self.model.model_for(a.product_code))
 
     def write(self, index: int, subindex: int, data: bytes) -> None:
         a = self.state
@@ -251,6 +227,32 @@ class _Shim:
 
     def unsubscribe(self, *args: Any) -> None:
         pass
+
+
+_Getter = Callable[[ActuatorState, Any], Any]
+_GETTERS: dict[str, _Getter] = {
+    "firmware_version": lambda a, m: a.firmware,
+    "vendor_id": lambda a, m: a.vendor_id,
+    "product_code": lambda a, m: a.product_code,
+    "revision": lambda a, m: a.revision,
+    "serial": lambda a, m: a.serial,
+    "device_name": lambda a, m: a.device_name,
+    "hardware_version": lambda a, m: a.hardware_version,
+    "software_version": lambda a, m: format_firmware(a.firmware),
+    # the sensors resolve 0.1 °C
+    "winding_temp": lambda a, m: round(a.winding_temp, 1),
+    "housing_temp": lambda a, m: round(a.housing_temp, 1),
+    "last_fault": lambda a, m: a.fault,
+    "error_code": lambda a, m: a.fault,
+    "error_register": lambda a, m: a.error_register,
+    "controlword": lambda a, m: a.controlword,
+    "statusword": lambda a, m: drive.statusword(a),
+    "op_mode": lambda a, m: _op_mode(a),
+    "op_mode_display": lambda a, m: _op_mode(a),
+    "position": lambda a, m: m.position_from_si(a.position) if m else 0,
+    "velocity": lambda a, m: m.velocity_from_si(a.velocity) if m else 0,
+    "torque": lambda a, m: max(-32768, min(32767, m.torque_from_si(a.torque))) if m else 0,
+}
 
 
 def _as_type(p: Param, value: float) -> int | float:

@@ -76,17 +76,16 @@ class Bench:
         self._threads.append(t)
 
     def stop(self) -> None:
+        """Stop answering. The threads are daemons that notice on their next wake-up;
+        joining them would cost up to one receive timeout per bitrate."""
         with self.lock:
             self._running = False
             self._wake.notify_all()
-        for t in self._threads:
-            t.join(timeout=1.0)
-        self._threads.clear()
-        for bus in self._buses.values():
-            bus.shutdown()
-        self._buses.clear()
-        with self.lock:
             self.catch_up()
+            buses, self._buses = self._buses, {}
+        self._threads.clear()
+        for bus in buses.values():
+            bus.shutdown()
 
     def catch_up(self) -> None:
         """Advance every joint to the clock's now (physics, cooling, faults)."""
@@ -144,6 +143,8 @@ class Bench:
 
     def _dispatch(self, rate: int, cob_id: int, data: bytes) -> None:
         with self.lock:
+            if not self._running:
+                return
             if cob_id == 0x000 and len(data) >= 2:
                 for act in self.actuators:
                     if self._hears(act, rate) and data[1] in (0, act.state.node_id):
@@ -205,10 +206,10 @@ class Bench:
         with self.lock:
             while self._running:
                 now = time.monotonic()
-                while self._delayed and self._delayed[0][0] <= now:
+                while self._running and self._delayed and self._delayed[0][0] <= now:
                     _, _, job = heapq.heappop(self._delayed)
                     job()
-                if now - last_physics >= TICK:
+                if self._running and now - last_physics >= TICK:
                     last_physics = now
                     self._heartbeats(now)
                     t = self.clock()
