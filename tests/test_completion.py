@@ -1,0 +1,106 @@
+"""tkcli completion: the scripts, and completion answers through click's machinery."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import invoke
+
+
+def _complete(shell: str, words: str, cword: int | str) -> list[str]:
+    """Ask the real entry point (a subprocess, as the shell does) for completions.
+
+    bash and zsh pass the index of the word under the cursor; fish passes the word itself.
+    """
+    env = dict(os.environ, _TKCLI_COMPLETE=f"{shell}_complete", COMP_WORDS=words,
+               COMP_CWORD=str(cword))
+    proc = subprocess.run([sys.executable, "-m", "tkcli"], env=env, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.splitlines()
+
+
+@pytest.mark.parametrize("shell", ["bash", "zsh", "fish"])
+def test_script_for_each_shell(shell: str) -> None:
+    """Each shell gets a non-empty script that calls back into tkcli via _TKCLI_COMPLETE."""
+    r = invoke("completion", shell)
+    assert r.exit_code == 0, r.stderr
+    assert r.stdout.strip()
+    assert "_TKCLI_COMPLETE" in r.stdout
+    assert "tkcli" in r.stdout
+    assert r.stderr == ""
+
+
+def test_script_json() -> None:
+    """--json wraps the script in one document."""
+    r = invoke("completion", "fish", "--json")
+    assert r.exit_code == 0
+    doc = r.json
+    assert isinstance(doc, dict)
+    assert doc["shell"] == "fish"
+    assert doc["complete_var"] == "_TKCLI_COMPLETE"
+    assert "_TKCLI_COMPLETE" in doc["script"]
+
+
+def test_unknown_shell_is_usage_error() -> None:
+    """An unsupported shell is exit 2 with one error line naming the choices."""
+    r = invoke("completion", "tcsh")
+    assert r.exit_code == 2
+    assert r.stderr.startswith("error: ")
+    assert "bash" in r.stderr and "zsh" in r.stderr and "fish" in r.stderr
+    assert r.stdout == ""
+
+
+def test_bash_completes_lazy_command_names() -> None:
+    """`tkcli sca<TAB>` offers scan, although the group imports command modules lazily."""
+    assert _complete("bash", "tkcli sca", 1) == ["plain,scan"]
+
+
+def test_bash_completes_after_global_options() -> None:
+    """Global options before the command do not confuse completion."""
+    words = _complete("bash", "tkcli -i sim s", 3)
+    assert "plain,scan" in words
+    assert "plain,sim" in words
+
+
+def test_completes_subcommands_of_a_lazy_group() -> None:
+    """The sim group (loaded on demand) completes its subcommands."""
+    words = _complete("bash", "tkcli sim in", 2)
+    assert "plain,init" in words
+    assert "plain,inject" in words
+
+
+def test_zsh_completes_choices_with_descriptions() -> None:
+    """zsh gets (type, value, description) triples; here the shells of `completion`."""
+    lines = _complete("zsh", "tkcli completion ", 2)
+    values = lines[1::3]
+    assert values == ["bash", "zsh", "fish"]
+
+
+def test_fish_completes_command_names() -> None:
+    """fish gets `type,value` lines with the command's short help."""
+    lines = _complete("fish", "tkcli sca", "sca")
+    assert len(lines) == 1
+    assert lines[0].startswith("plain,scan\t")
+    assert "Find every node" in lines[0]
+
+
+def test_bash_script_in_a_real_bash() -> None:
+    """Sourcing the bash script and pressing TAB after `tkcli sca` yields `scan`."""
+    bash = shutil.which("bash")
+    exe = Path(sys.executable).with_name("tkcli")
+    if bash is None or not exe.exists():
+        pytest.skip("needs bash and the installed tkcli entry point")
+    script = invoke("completion", "bash").stdout
+    prog = (script + "\nCOMP_WORDS=(tkcli sca); COMP_CWORD=1\n"
+            "_tkcli_completion tkcli\nprintf '%s\\n' \"${COMPREPLY[@]}\"\n")
+    env = dict(os.environ, PATH=f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    proc = subprocess.run([bash, "--norc", "--noprofile", "-c", prog], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["scan"]
