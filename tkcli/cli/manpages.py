@@ -1,0 +1,311 @@
+"""Man pages generated from the click tree: tkcli(1) and one page per command.
+
+Run ``python -m tkcli.cli.manpages`` (default output: the repository's ``man/``) after
+changing any help text; tests/test_manpages.py fails while the committed pages are stale.
+The output depends only on the click tree and the package version (no dates), so a
+regeneration without changes is byte-identical.
+"""
+
+from __future__ import annotations
+
+import inspect
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+
+from tkcli import __version__
+from tkcli.errors import EXIT_CODES
+
+MANUAL = "tkcli manual"
+REGENERATE = "python -m tkcli.cli.manpages"
+GLOBAL_NOTE = ("The global options \\fB\\-i\\fR, \\fB\\-c\\fR, \\fB\\-b\\fR, "
+               "\\fB\\-\\-timeout\\fR, "
+               "\\fB\\-\\-sim\\-state\\fR and \\fB\\-\\-debug\\fR go before the command name; "
+               "see \\fBtkcli\\fR(1). \\fB\\-\\-json\\fR works before or after it.")
+
+ENVIRONMENT: list[tuple[str, str]] = [
+    ("TKCLI_INTERFACE", "Default for -i/--interface: a python-can interface name "
+                        "(socketcan, pcan, kvaser, slcan, gs_usb, remote, ...) or sim."),
+    ("TKCLI_CHANNEL", "Default for -c/--channel (can0, PCAN_USBBUS1, /dev/ttyACM0, "
+                      "ws://127.0.0.1:N/, ...)."),
+    ("TKCLI_BITRATE", "Default for -b/--bitrate: 250000, 250k, 500k or 1M."),
+    ("TKCLI_TIMEOUT", "Default for --timeout, the SDO response timeout in seconds (0.3)."),
+    ("TKCLI_SIM_STATE", "Default for --sim-state, the state file of the virtual actuators."),
+    ("NO_COLOR", "When set (to anything), no colour, boxes or live displays, even on a "
+                 "terminal."),
+    ("XDG_STATE_HOME", "Base of the state directory (default ~/.local/state): the sim state "
+                       "file and the configuration backups live in $XDG_STATE_HOME/tkcli."),
+    ("XDG_CONFIG_HOME", "Base of the configuration directory (default ~/.config): extra "
+                        "actuator model files go in $XDG_CONFIG_HOME/tkcli/models/*.json."),
+    ("CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE, CAN_CONFIG",
+     "python-can's own configuration, used when neither an option nor a TKCLI_ variable "
+     "gives the value; python-can also reads ~/can.conf, /etc/can.conf, ~/.can, ~/.canrc "
+     "and ./can.ini (section [default]). Without any of them tkcli exits 3 and suggests "
+     "-i sim."),
+]
+
+# tkcli(1) says more than `tkcli --help` has room for
+INTRO = """\
+Every command has -h/--help with examples. NODE is a node ID 1-127; NODES is 3, 1-6,
+1,3,5-7 or all (every node a scan finds).
+
+The bus is chosen with -i/-c/-b in python-can's vocabulary; any python-can interface
+works. -i sim runs the bundled virtual actuators in the same process, with their whole
+state kept in a state file between invocations (see tkcli-sim(1)); their output always
+says SIMULATED. tkcli sim serve shares them with other processes on 127.0.0.1.
+
+Results go to stdout; progress, warnings and errors to stderr. Colour and tables only on
+a terminal. With --json the output is exactly one JSON document (streams: one object per
+line), and a failure is {"error": {"type", "message", "hint", "node", ...}} with a
+non-zero exit status.
+
+Values are validated before the first frame is sent; every write is read back; a node's
+configuration is backed up before every persistent change; saves (0x1010), restores
+(0x1011) and controlword writes (0x6040) are never retried automatically. tkcli never
+enables a drive. Commands that change node IDs or bitrates, restore defaults or write to
+several nodes ask for confirmation on a terminal and need --yes elsewhere.
+"""
+
+FILES: list[tuple[str, str]] = [
+    ("$XDG_STATE_HOME/tkcli/sim-state.json",
+     "The virtual actuators (EEPROM and RAM), shared by every tkcli process; guarded by "
+     "sim-state.json.lock and replaced atomically."),
+    ("$XDG_STATE_HOME/tkcli/backups/",
+     "A node's configuration, written before every persistent change, named by serial "
+     "number and UTC time; tkcli apply FILE restores it."),
+    ("$XDG_CONFIG_HOME/tkcli/models/*.json",
+     "Additional actuator models (rated torque, SI scaling) for your hardware."),
+]
+
+
+@dataclass(frozen=True)
+class Page:
+    path: tuple[str, ...]  # ("tkcli",), ("tkcli", "sim", "init")
+    command: click.Command
+    ctx: click.Context
+    short: str
+
+    @property
+    def name(self) -> str:
+        return "-".join(self.path)
+
+    @property
+    def filename(self) -> str:
+        return f"{self.name}.1"
+
+
+# -- roff ------------------------------------------------------------------------------------
+
+def esc(text: str) -> str:
+    """Text for roff: backslashes and hyphen-minus escaped (options copy-paste as typed)."""
+    return text.replace("\\", "\\e").replace("-", "\\-")
+
+
+def line(text: str) -> str:
+    """One input line; a leading . or ' would be taken as a request."""
+    out = esc(text)
+    return "\\&" + out if out.startswith((".", "'")) else out
+
+
+def _paragraphs(text: str) -> Iterator[tuple[bool, list[str]]]:
+    """click's help paragraphs: (verbatim, lines); a ``\\b`` line marks a verbatim one."""
+    text = inspect.cleandoc(text).split("\f", 1)[0]
+    for block in text.split("\n\n"):
+        lines = block.split("\n")
+        verbatim = lines[0].strip() == "\b"
+        if verbatim:
+            lines = lines[1:]
+        lines = [ln.rstrip() for ln in lines]
+        if any(ln.strip() for ln in lines):
+            yield verbatim, lines
+
+
+def _text(text: str, skip: tuple[str, ...] = ()) -> list[str]:
+    out: list[str] = []
+    for verbatim, lines in _paragraphs(text):
+        if lines[0].strip().startswith(skip):
+            continue
+        out.append(".PP")
+        if verbatim:
+            out += [".nf", *(line(ln) for ln in lines), ".fi"]
+        else:
+            out.append(line(" ".join(ln.strip() for ln in lines)))
+    return out
+
+
+def _examples(epilog: str) -> tuple[list[str], list[str]]:
+    """The epilog's example block (heading line dropped) and any other paragraphs."""
+    examples: list[str] = []
+    rest: list[str] = []
+    for verbatim, lines in _paragraphs(epilog):
+        head = lines[0].strip().lower()
+        if head in ("examples:", "example:"):
+            body = [ln[2:] if ln.startswith("  ") else ln for ln in lines[1:]]
+            examples += [".PP", ".nf", ".RS 4", *(line(ln) for ln in body), ".RE", ".fi"]
+        elif not head.startswith("exit codes:"):  # tkcli(1) has the full EXIT STATUS table
+            rest += _text("\b\n" + "\n".join(lines) if verbatim else "\n".join(lines))
+    return examples, rest
+
+
+def _option_lines(page: Page) -> list[str]:
+    out: list[str] = []
+    for param in page.command.get_params(page.ctx):
+        if not isinstance(param, click.Option):
+            continue  # arguments are in the synopsis and explained in the description
+        record = param.get_help_record(page.ctx)
+        if record is None:
+            continue
+        opts, help_text = record
+        out += [".TP", f"\\fB{esc(opts)}\\fR"]
+        if help_text:
+            out.append(line(" ".join(help_text.split())))
+    return out
+
+
+def _synopsis(page: Page) -> list[str]:
+    pieces = page.command.collect_usage_pieces(page.ctx)
+    if len(page.path) == 1:
+        words = [f"\\fB{esc(page.path[0])}\\fR", *map(esc, pieces)]
+    else:
+        words = [f"\\fB{esc(page.path[0])}\\fR", "[\\fIGLOBAL OPTIONS\\fR]",
+                 *(f"\\fB{esc(p)}\\fR" for p in page.path[1:]), *map(esc, pieces)]
+    return [" ".join(words)]
+
+
+def _subcommands(page: Page, children: list[Page]) -> list[str]:
+    if not children:
+        return []
+    out = [".SH COMMANDS"]
+    for child in children:
+        out += [".TP", f"\\fB{esc(child.path[-1])}\\fR",
+                f"{line(child.short)} See \\fB{esc(child.name)}\\fR(1)."]
+    return out
+
+
+def render(page: Page, children: list[Page], all_pages: list[Page]) -> str:
+    cmd = page.command
+    root = len(page.path) == 1
+    title = page.name.upper()
+    out = [f'.\\" Generated by {REGENERATE} from the click tree; do not edit.',
+           f'.TH "{esc(title)}" "1" "" "tkcli {esc(__version__)}" "{MANUAL}"',
+           ".ad l", ".nh",
+           ".SH NAME", f"{esc(page.name)} \\- {line(page.short)}",
+           ".SH SYNOPSIS", *_synopsis(page),
+           ".SH DESCRIPTION", *_text(cmd.help or "")]
+    if root:
+        out += _text(INTRO)
+    else:
+        out += [".PP", GLOBAL_NOTE]
+    out += _subcommands(page, children)
+    opts = _option_lines(page)
+    if opts:
+        out += [".SH OPTIONS" if not root else ".SH GLOBAL OPTIONS", *opts]
+    examples, rest = _examples(cmd.epilog or "")
+    if examples:
+        out += [".SH EXAMPLES", *examples]
+    out += rest
+    if root:
+        out += [".SH EXIT STATUS"]
+        for code, meaning in EXIT_CODES:
+            out += [".TP", f"\\fB{code}\\fR", line(meaning[:1].upper() + meaning[1:] + ".")]
+        out += [".SH ENVIRONMENT"]
+        for name, meaning in ENVIRONMENT:
+            out += [".TP", f"\\fB{esc(name)}\\fR", line(meaning)]
+        out += [".PP", "Precedence: option, TKCLI_ variable, python\\-can's configuration."]
+        out += [".SH FILES"]
+        for name, meaning in FILES:
+            out += [".TP", f"\\fI{esc(name)}\\fR", line(meaning)]
+    see = [p for p in all_pages if p is not page and (
+        (root and len(p.path) == 2) or (not root and p.path == page.path[:-1]))]
+    if not root:
+        see = [all_pages[0], *[p for p in see if p is not all_pages[0]]]
+    refs = [f"\\fB{esc(p.name)}\\fR(1)" for p in see]
+    if refs:
+        out += [".SH SEE ALSO", ",\n".join(refs)]
+    return "\n".join(out) + "\n"
+
+
+# -- the click tree --------------------------------------------------------------------------
+
+def _short(cmd: click.Command, name: str, parent: click.Command | None) -> str:
+    from tkcli.cli.main import COMMANDS, cli
+
+    if parent is cli and name in COMMANDS:
+        return COMMANDS[name][1]  # what `tkcli --help` shows
+    return cmd.get_short_help_str(limit=200)
+
+
+def walk() -> list[Page]:
+    """Every command of the tree, depth first; LazyGroup imports each module on the way."""
+    from tkcli.cli.main import cli
+
+    pages: list[Page] = []
+
+    def visit(cmd: click.Command, path: tuple[str, ...], parent_ctx: click.Context | None,
+              parent: click.Command | None) -> None:
+        ctx = click.Context(cmd, info_name=path[-1], parent=parent_ctx, **cmd.context_settings)
+        short = _short(cmd, path[-1], parent) if parent is not None else \
+            (cmd.help or "").split("\n", 1)[0].strip()
+        pages.append(Page(path, cmd, ctx, short))
+        if isinstance(cmd, click.Group):
+            for name in cmd.list_commands(ctx):
+                sub = cmd.get_command(ctx, name)
+                if sub is not None and not sub.hidden:
+                    visit(sub, (*path, name), ctx, cmd)
+
+    visit(cli, ("tkcli",), None, None)
+    return pages
+
+
+def generate() -> dict[str, str]:
+    """File name -> roff text of every page."""
+    pages = walk()
+    out = {}
+    for page in pages:
+        children = [p for p in pages if p.path[:-1] == page.path]
+        out[page.filename] = render(page, children, pages)
+    return out
+
+
+def write(outdir: Path) -> list[Path]:
+    """Write every page into ``outdir`` and delete pages of commands that are gone."""
+    from tkcli.files import write_atomic
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    pages = generate()
+    for old in outdir.glob("tkcli*.1"):
+        if old.name not in pages:
+            old.unlink()
+    written = []
+    for name, text in pages.items():
+        path = outdir / name
+        if not path.exists() or path.read_text(encoding="utf-8") != text:
+            write_atomic(path, text)
+        written.append(path)
+    return written
+
+
+def default_dir() -> Path:
+    """The repository's man/ (beside the package in a source checkout)."""
+    return Path(__file__).resolve().parents[2] / "man"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args and args[0] in ("-h", "--help"):
+        print(f"usage: {REGENERATE} [OUTDIR]   (default: {default_dir()})")
+        return 0
+    if not args and not (default_dir().parent / "pyproject.toml").exists():
+        print(f"usage: {REGENERATE} OUTDIR   (not in a source checkout)", file=sys.stderr)
+        return 2
+    outdir = Path(args[0]) if args else default_dir()
+    paths = write(outdir)
+    print(f"{len(paths)} man pages in {outdir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
