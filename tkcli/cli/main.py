@@ -204,7 +204,7 @@ def _report(rt: Runtime, kind: str, message: str, hint: str | None, code: int,
             doc: dict[str, Any] | None = None) -> int:
     line = f"error: {message}" + (f" ({hint})" if hint else "")
     click.echo(line, err=True)
-    if rt.json:
+    if rt.json and not rt.emitted:
         from tkcli.render.output import dump_json
 
         err = doc or {"type": kind, "message": message, "hint": hint, "node": None,

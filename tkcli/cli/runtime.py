@@ -40,6 +40,7 @@ class Runtime:
     json: bool = False
     debug: bool = False
     sim_state: Path | None = None
+    emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     _model: Any = field(default=None, repr=False)
     bench: Any = field(default=None, repr=False)
 
@@ -113,6 +114,7 @@ class Runtime:
             from tkcli.render.output import dump_json
 
             dump_json(doc)
+            self.emitted = True
         else:
             human()
 
@@ -141,12 +143,15 @@ class Runtime:
 
 def python_can_interface() -> str | None:
     """python-can's own configuration (CAN_INTERFACE, ~/.canrc, can.ini), if any."""
-    try:
-        from can.util import load_config
+    from can.util import load_config
 
+    try:
         cfg = load_config()
-    except Exception:
-        return None
+    except Exception as exc:  # an unknown interface named in CAN_INTERFACE or ~/.canrc
+        from tkcli.errors import BusError
+
+        raise BusError(f"python-can configuration names an unusable interface: {exc}",
+                       hint="fix CAN_INTERFACE / ~/.canrc, give -i, or use -i sim") from None
     value = cfg.get("interface")
     return str(value) if value else None
 

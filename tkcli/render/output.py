@@ -45,8 +45,10 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], *, title: str |
     if title:
         out.write(title + "\n")
     out.write(plain_table(headers, rows) + "\n")
+    out.flush()
 
 
 def lines(text: str, stream: TextIO | None = None) -> None:
     out = stream or sys.stdout
     out.write(text if text.endswith("\n") else text + "\n")
+    out.flush()

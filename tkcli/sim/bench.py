@@ -51,6 +51,7 @@ class Bench:
         self._wake = threading.Condition(self.lock)
         self._next_hb: dict[int, float] = {}
         self._t: dict[int, float] = {}
+        self._hb_period: dict[int, float] = {}
         self.actuators: list[SimActuator] = [
             SimActuator(a, model, self._od, self._sender(a), self.clock)
             for a in state.actuators]
@@ -215,7 +216,9 @@ class Bench:
                     t = self.clock()
                     for act in self.actuators:
                         # idle joints only cool; checking them ten times a second is plenty
-                        if act.state.enabled or t - self._t.get(act.state.uid, 0.0) > 0.1:
+                        # (a pending injected fault is due soon: its EMCY must be on time)
+                        if act.state.enabled or act.state.pending_faults \
+                                or t - self._t.get(act.state.uid, 0.0) > 0.1:
                             self._advance(act, t)
                 wait = TICK
                 if self._delayed:
@@ -229,6 +232,10 @@ class Bench:
             if not period or not a.powered:
                 continue
             due = self._next_hb.get(a.uid)
+            if self._hb_period.get(a.uid, period) != period:
+                due = now + period  # a new 0x1017 applies at once
+                self._next_hb[a.uid] = due
+            self._hb_period[a.uid] = period
             if due is None:
                 # resumed from the state file: first heartbeat at a random-ish phase
                 self._next_hb[a.uid] = now + period * ((a.uid * 0.37) % 1.0)
