@@ -242,6 +242,7 @@ _GETTERS: dict[str, _Getter] = {
     # the sensors resolve 0.1 °C
     "winding_temp": lambda a, m: round(a.winding_temp, 1),
     "housing_temp": lambda a, m: round(a.housing_temp, 1),
+    "supply_voltage": lambda a, m: round(a.supply_voltage, 1),
     "last_fault": lambda a, m: a.fault,
     "error_code": lambda a, m: a.fault,
     "error_register": lambda a, m: a.error_register,

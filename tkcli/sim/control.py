@@ -78,6 +78,8 @@ KNOBS: dict[str, Knob] = {
     "ambient_temp": Knob("float", -40, 80, "ambient temperature the joint cools to, °C"),
     "supply_voltage": Knob("float", 0, 100, "supply voltage, V"),
     "position": Knob("float", -10, 10, "joint position, rad"),
+    "load_torque": Knob("float", -200, 200, "external torque on the output, Nm "
+                        "(an enabled joint holds it and its winding heats)"),
     "latency_ms": Knob("float", 0, 1000, "delay before each SDO answer, ms"),
     "mute": Knob("mute", help="true: sends nothing; on-reset: goes silent at the next reset"),
     "garble": Knob("bool", help="answers with an invalid SDO command byte"),

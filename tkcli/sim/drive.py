@@ -158,9 +158,10 @@ def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[
         span = min(gap, MAX_SIMULATED_GAP)
         steps = max(1, math.ceil(span / STEP))
         dt = span / steps
+        target = a.winding_temp
         for _ in range(steps):
             tau = _control_torque(a)
-            acc = (tau - damping * a.velocity) / inertia
+            acc = (tau + a.load_torque - damping * a.velocity) / inertia
             a.velocity += acc * dt
             a.position += a.velocity * dt
             a.torque = tau
@@ -168,6 +169,13 @@ def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[
             a.winding_temp += (target - a.winding_temp) * dt / tau_th
             if abs(a.position) > model.limits["position_limit_rad"]:
                 break
+        else:
+            if gap > span:
+                # beyond the simulated span the joint is settled: the winding heats (or
+                # cools) toward the steady state of the holding torque, so a long
+                # `sim advance` of a loaded joint ends in over-temperature
+                k = math.exp(-(gap - span) / tau_th)
+                a.winding_temp = target + (a.winding_temp - target) * k
         a.housing_temp += (a.winding_temp - a.housing_temp) * min(1.0, gap / (4 * tau_th))
         watchdog = model.limits["fieldbus_timeout_s"]
         if a.nmt == "operational" and t1 - a.last_command > watchdog \

@@ -57,6 +57,7 @@ class ActuatorState:
     supply_voltage: float = 48.0
     encoder_ok: bool = True
     overcurrent: bool = False
+    load_torque: float = 0.0  # external torque on the output (gravity, a held load), Nm
     last_command: float = 0.0
     pending_faults: list[list[float]] = field(default_factory=list)  # [due sim time, code]
     # test and reliability knobs
