@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
@@ -477,10 +478,16 @@ def _mode(doc: _Doc, vn: yaml.Node, key: str, value: Any, model: DeviceModel) ->
 
 
 def real32(value: float) -> float:
-    """A REAL32 read-back as a human writes it (7 significant digits: 0.3, not 0.30000001)."""
+    """A REAL32 read-back as a human writes it: the shortest decimal that is the same
+    float32 (0.3, not 0.30000001192092896), so writing it back gives the same bits."""
     if not math.isfinite(value):
         return value
-    return float(f"{value:.7g}")
+    bits = struct.pack("<f", value)
+    for digits in range(6, 10):
+        short = float(f"{value:.{digits}g}")
+        if struct.pack("<f", short) == bits:
+            return short
+    return value
 
 
 def node_entry(spec: NodeSpec, model: DeviceModel) -> dict[str, object]:
