@@ -48,14 +48,13 @@ def scan(id_range: str, expect: str | None) -> None:
     def human() -> None:
         from tkcli.render.output import table
 
-        model = rt.model
         rows = []
         for n in result.nodes:
             ident = n.identity
             serial = ",".join(str(s) for s in n.serials) if n.serials else (
                 str(ident.serial) if ident and ident.serial is not None else "")
             if n.kind == "tk":
-                kind = ident.model or "TK (unknown model)" if ident else "TK"
+                kind = (ident.model if ident else None) or "TK (unknown model)"
             elif n.kind == "canopen":
                 kind = "CiA 301 device (not TK)"
             else:
@@ -80,7 +79,6 @@ def scan(id_range: str, expect: str | None) -> None:
         tk = sum(1 for n in result.nodes if n.kind == "tk")
         click.echo(f"{len(result.nodes)} node(s) found ({tk} TK actuator(s)) in "
                    f"{format_nodes(result.probed)}, {result.duration_s * 1000:.0f} ms")
-        del model
 
     rt.emit(doc, human)
     if missing or unexpected:

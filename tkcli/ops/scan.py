@@ -9,7 +9,7 @@ from tkcli.device.cia402 import decode_state
 from tkcli.errors import TkError
 from tkcli.link import Link
 from tkcli.link.link import NMT_STATES
-from tkcli.ops.identity import DEVICE_TYPE_402, Identity, fill_identity, identity_params
+from tkcli.ops.identity import Identity, fill_identity, identity_params
 
 
 @dataclass
@@ -104,8 +104,5 @@ def scan(link: Link, ids: list[int]) -> ScanResult:
         errs = [v for k, v in named.items() if isinstance(v, TkError)
                 and (r.kind == "tk" or k in ("vendor_id", "serial"))]
         r.errors = [str(e) for e in errs[:1]]
-        if r.kind == "canopen" and ident.device_type is not None \
-                and ident.device_type & 0xFFFF == DEVICE_TYPE_402:
-            r.kind = "canopen"
     nodes = [reports[n] for n in sorted(reports)]
     return ScanResult(link.describe(), link.simulated, ids, nodes, time.monotonic() - start)
