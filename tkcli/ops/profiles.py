@@ -364,8 +364,15 @@ def load_file(path: str | Path, model: DeviceModel) -> BusFile | GainProfile:
     """A bus file or a gain profile (or a built-in profile name), told apart by ``format``."""
     text = str(path)
     p = Path(path)
-    if not p.exists() and "/" not in text and p.suffix not in (".yaml", ".yml"):
-        return load_gain_profile(text, model)
+    if not p.exists() and "/" not in text:
+        # a shipped example bus file by name (arm-6dof), else a built-in gain profile
+        stem = text[:-5] if text.endswith(".yaml") else text
+        res = resources.files(BUILTIN_PACKAGE).joinpath(f"{stem}.yaml")
+        if stem not in builtin_profiles() and res.is_file():
+            return parse_bus_file(res.read_text(encoding="utf-8"),
+                                  f"built-in bus file {stem}", model)
+        if p.suffix not in (".yaml", ".yml"):
+            return load_gain_profile(text, model)
     content = _read(p)
     doc = _Doc(content, str(p))
     fmt = None
