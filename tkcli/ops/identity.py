@@ -9,7 +9,6 @@ from tkcli.device.model import DeviceModel, Param, format_firmware
 from tkcli.errors import TkError
 from tkcli.link import Link
 
-DEVICE_TYPE_402 = 0x0192
 
 
 @dataclass

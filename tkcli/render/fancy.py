@@ -11,9 +11,12 @@ def rich_table(headers: Sequence[str], rows: Sequence[Sequence[Any]], *,
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=title, title_justify="left", header_style="bold")
+    t = Table(header_style="bold")
     for h in headers:
         t.add_column(str(h))
     for r in rows:
         t.add_row(*["" if c is None else str(c) for c in r])
-    Console(file=stream).print(t)
+    console = Console(file=stream)
+    if title:
+        console.print(title, style="bold", highlight=False, soft_wrap=True)
+    console.print(t)
