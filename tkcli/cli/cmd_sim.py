@@ -277,3 +277,76 @@ def sim_advance(seconds: float) -> None:
     with _bench() as bench:
         advance(rt.model, bench, seconds)
     rt.emit({"advanced_s": seconds}, lambda: click.echo(f"sim: clock advanced {seconds:g} s"))
+
+
+@sim.command("serve", epilog="""\b
+Examples:
+  tkcli sim serve --port 0 &          # prints: serving 6 simulated actuators on ws://...
+  tkcli -i remote -c ws://127.0.0.1:54701/ scan
+  python -m can.logger -i remote -c ws://127.0.0.1:54701/
+  tkcli sim inject 3 over-current     # seen by the remote clients at once""")
+@click.option("--port", type=click.IntRange(0, 65535), default=54701, show_default=True,
+              metavar="N", help="TCP port; 0 picks a free one (printed on start).")
+@click.option("--host", default="127.0.0.1", show_default=True, metavar="ADDR",
+              help="Address to listen on. Anything but 127.0.0.1 needs --allow-remote-host.")
+@click.option("--allow-remote-host", is_flag=True,
+              help="Allow --host other than 127.0.0.1: anyone who reaches the port can "
+                   "drive the virtual actuators (no authentication).")
+@click.option("--bitrate", metavar="RATE",
+              help="Serve the nodes at this bitrate (default: the bench's, see sim init).")
+@json_option
+def sim_serve(port: int, host: str, allow_remote_host: bool, bitrate: str | None) -> None:
+    """Share the virtual actuators with other processes over python-can-remote.
+
+    Runs the bench of the state file on a python-can-remote server (pip install
+    "tkcli[sim]") until Ctrl-C or SIGTERM, then saves it and exits 0. Other processes
+    reach the actuators with -i remote -c ws://127.0.0.1:N/, python-can's own tools
+    included. The state file stays shared: tkcli sim set/inject/advance from other
+    processes take effect in the running server within about 50 ms, and the server
+    writes its state back as it changes. While it runs, simulated time runs.
+
+    Do not use -i sim on the same state file meanwhile: that runs a second copy of
+    the actuators.
+    """
+    import signal
+    import threading
+
+    from tkcli.device.model import format_bitrate, parse_bitrate
+    from tkcli.sim.serve import SimServer, check_host
+
+    rt = runtime()
+    bind = check_host(host, allow_remote_host)
+    rate = None
+    if bitrate is not None:
+        rate = parse_bitrate(bitrate)
+        if rate not in rt.model.baud_table.values():
+            from tkcli.errors import UsageError
+
+            raise UsageError(f"--bitrate {bitrate}: the TK actuator supports 250k, 500k, 1M")
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    server = SimServer(rt.sim_state_path, rt.model, host=bind, port=port, bitrate=rate)
+    try:
+        url = server.start()
+        try:
+            doc = {"url": url, "host": bind, "port": server.port, "bitrate": server.bitrate,
+                   "channel": server.channel, "actuators": server.actuator_count,
+                   "state_file": str(rt.sim_state_path)}
+            rt.emit(doc, lambda: click.echo(
+                f"serving {server.actuator_count} simulated actuators on {url}"))
+            if not rt.json:
+                click.echo(f"sim serve: bench at {format_bitrate(server.bitrate)}bit/s, state "
+                           f"file {rt.sim_state_path}; try: tkcli -i remote -c {url} scan; "
+                           "Ctrl-C stops", err=True)
+            if bind != "127.0.0.1":
+                click.echo(f"warning: listening on {bind}: other machines can reach the "
+                           "virtual actuators", err=True)
+            server.run(stop)
+        finally:
+            server.stop()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if not rt.json:
+        click.echo(f"sim serve: stopped; state saved to {rt.sim_state_path}", err=True)

@@ -1,0 +1,232 @@
+"""tkcli sim serve: the virtual actuators shared with other processes over python-can-remote."""
+
+from __future__ import annotations
+
+import json
+import re
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import invoke
+
+from tkcli.cli.main import available_commands
+
+pytest.importorskip("can_remote")
+
+
+def _tkcli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    """tkcli in a process of its own (the environment is the test's isolated one)."""
+    return subprocess.run([sys.executable, "-m", "tkcli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _json(proc: subprocess.CompletedProcess[str]) -> Any:
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+@dataclass
+class Server:
+    proc: subprocess.Popen[str]
+    url: str
+    state: Path
+
+    def stop(self, sig: int = signal.SIGTERM) -> tuple[int, str]:
+        self.proc.send_signal(sig)
+        _, err = self.proc.communicate(timeout=20)
+        return self.proc.returncode, err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def server(isolated: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Server]:
+    """`python -m tkcli sim serve --port 0` in a subprocess, on this test's own state file."""
+    state = isolated / "state" / "tkcli" / "sim-state.json"
+    proc = subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(state),
+                             "sim", "serve", "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], 30)
+        assert ready, "the server printed no URL within 30 s"
+        first = proc.stdout.readline()
+        m = re.fullmatch(r"serving 6 simulated actuators on (ws://127\.0\.0\.1:\d+/)\n", first)
+        assert m, f"unexpected first line {first!r}"
+        monkeypatch.setenv("TKCLI_SIM_STATE", str(state))  # the third process: same file
+        yield Server(proc, m.group(1), state)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate(timeout=20)
+
+
+def _eventually(check: Any, timeout: float = 5.0) -> Any:
+    """Poll another process's view until it agrees (the server syncs every 50 ms)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = check()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(0.05)
+
+
+def test_remote_scan_inject_and_fault_across_processes(server: Server) -> None:
+    """Scan over the server from one process, inject from another, see the fault remotely."""
+    doc = _json(_tkcli("-i", "remote", "-c", server.url, "scan", "--json"))
+    assert [n["node_id"] for n in doc["nodes"]] == [1, 2, 3, 4, 5, 6]
+    assert all(n["last_fault"] == 0 for n in doc["nodes"])
+
+    inj = _tkcli("sim", "inject", "3", "over-current")
+    assert inj.returncode == 0, inj.stderr
+
+    def last_fault() -> bool:
+        d = _json(_tkcli("-i", "remote", "-c", server.url, "get", "3", "last_fault",
+                         "--json"))
+        return bool(d["params"]["last_fault"]["value"] == 0x3000)
+
+    assert _eventually(last_fault)
+    other = _json(_tkcli("-i", "remote", "-c", server.url, "get", "2", "last_fault", "--json"))
+    assert other["params"]["last_fault"]["value"] == 0
+
+    if "faults" in available_commands():
+        faults = _tkcli("-i", "remote", "-c", server.url, "faults", "3", "--json")
+        assert faults.returncode == 8, faults.stderr  # fault active
+        assert "0x3000" in faults.stdout
+        assert json.loads(faults.stdout)
+
+    code, err = server.stop(signal.SIGTERM)
+    assert code == 0, err
+    assert "stopped; state saved" in err
+    saved = json.loads(server.state.read_text())
+    node3 = next(a for a in saved["actuators"] if a["node_id"] == 3)
+    assert node3["fault"] == 0x3000
+
+
+@pytest.mark.skipif("faults" not in available_commands(), reason="faults command missing")
+def test_faults_json_sees_injected_fault(server: Server) -> None:
+    """`tkcli -i remote ... faults 3 --json` decodes a fault injected by `tkcli sim`."""
+    assert _tkcli("sim", "inject", "3", "over-current").returncode == 0
+
+    def seen() -> str:
+        p = _tkcli("-i", "remote", "-c", server.url, "faults", "3", "--json")
+        return p.stdout if "0x3000" in p.stdout else ""
+
+    assert _eventually(seen)
+
+
+def test_remote_write_reaches_the_state_file(server: Server) -> None:
+    """A remote client's write shows in `tkcli sim status` of a third process; SIGINT exits 0."""
+    w = _tkcli("-i", "remote", "-c", server.url, "sdo", "write", "3", "kp", "33.5", "--yes")
+    assert w.returncode == 0, w.stderr
+
+    def kp() -> bool:
+        d = _json(_tkcli("sim", "status", "--json"))
+        a3 = next(a for a in d["actuators"] if a["node_id"] == 3)
+        return bool(a3["ram"]["kp"] == 33.5)
+
+    assert _eventually(kp)
+    code, _ = server.stop(signal.SIGINT)
+    assert code == 0
+
+
+def test_python_can_logger_sees_the_traffic(server: Server) -> None:
+    """python-can's own logger on the server URL sees the simulated nodes' frames."""
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "remote", "-c",
+                               server.url], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    try:
+        assert logger.stdout is not None
+        ready, _, _ = select.select([logger.stdout], [], [], 30)
+        assert ready
+        assert "Connected to RemoteBus" in logger.stdout.readline()
+        g = _tkcli("-i", "remote", "-c", server.url, "get", "3", "kp")
+        assert g.returncode == 0, g.stderr
+        assert g.stdout.strip() == "20.0"
+    finally:
+        logger.send_signal(signal.SIGINT)
+        out, _ = logger.communicate(timeout=20)
+    assert re.search(r"ID:\s+603\s", out)  # our SDO request
+    assert re.search(r"ID:\s+583\s", out)  # the actuator's answer
+
+
+def test_refuses_a_host_other_than_localhost() -> None:
+    """--host 0.0.0.0 without --allow-remote-host is exit 2, one error line, no listener."""
+    r = invoke("sim", "serve", "--host", "0.0.0.0", "--port", "0")
+    assert r.exit_code == 2
+    assert r.stdout == ""
+    assert r.stderr.count("\n") == 1
+    assert "127.0.0.1" in r.stderr and "--allow-remote-host" in r.stderr
+
+
+def test_refuses_other_host_json() -> None:
+    """The refusal is a JSON error document with --json."""
+    r = invoke("sim", "serve", "--host", "192.168.1.10", "--json")
+    assert r.exit_code == 2
+    doc = r.json
+    assert isinstance(doc, dict)
+    assert doc["error"]["type"] == "usage"
+
+
+def test_port_in_use_is_a_bus_error() -> None:
+    """A port that is taken is exit 3 with a hint at --port 0."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        r = invoke("sim", "serve", "--port", str(s.getsockname()[1]))
+    assert r.exit_code == 3
+    assert "--port 0" in r.stderr
+
+
+def test_remote_without_server_exits_3() -> None:
+    """A remote URL where no server listens is exit 3 (bus unavailable), not a traceback."""
+    r = invoke("-i", "remote", "-c", f"ws://127.0.0.1:{_free_port()}/", "scan", "--json")
+    assert r.exit_code == 3
+    doc = r.json
+    assert isinstance(doc, dict)
+    assert doc["error"]["type"] == "bus"
+    assert "Traceback" not in r.stderr
+
+
+def test_merge_keeps_both_sides() -> None:
+    """Their changes since our last write win, ours stay, simulated time adds up."""
+    from tkcli.sim.serve import merge
+
+    base = {"bitrate": 1000000, "sim_time": 10.0, "actuators": [
+        {"uid": 0, "serial": 1, "fault": 0, "ram": {"kp": 20.0, "kd": 1.5}},
+        {"uid": 1, "serial": 2, "fault": 0, "ram": {"kp": 20.0, "kd": 1.5}}]}
+    ours = {"bitrate": 1000000, "sim_time": 10.5, "actuators": [
+        {"uid": 0, "serial": 1, "fault": 0, "ram": {"kp": 30.0, "kd": 1.5}},
+        {"uid": 1, "serial": 2, "fault": 0, "ram": {"kp": 20.0, "kd": 1.5}}]}
+    theirs = {"bitrate": 1000000, "sim_time": 310.0, "actuators": [
+        {"uid": 0, "serial": 1, "fault": 0x3000, "ram": {"kp": 20.0, "kd": 2.0}},
+        {"uid": 1, "serial": 2, "fault": 0, "ram": {"kp": 20.0, "kd": 1.5}}]}
+    out = merge(base, ours, theirs)
+    assert out["actuators"][0] == {"uid": 0, "serial": 1, "fault": 0x3000,
+                                   "ram": {"kp": 30.0, "kd": 2.0}}
+    assert out["actuators"][1] == base["actuators"][1]
+    assert out["sim_time"] == pytest.approx(310.5)
+
+
+def test_merge_takes_a_replaced_bench_whole() -> None:
+    """`sim init` elsewhere (other actuators) replaces the served bench entirely."""
+    from tkcli.sim.serve import merge
+
+    base = {"sim_time": 1.0, "actuators": [{"uid": 0, "serial": 1, "kp": 1}]}
+    ours = {"sim_time": 1.2, "actuators": [{"uid": 0, "serial": 1, "kp": 2}]}
+    theirs = {"sim_time": 0.0, "actuators": [{"uid": 0, "serial": 9, "kp": 1},
+                                             {"uid": 1, "serial": 10, "kp": 1}]}
+    assert merge(base, ours, theirs) == theirs

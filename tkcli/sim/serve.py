@@ -1,0 +1,315 @@
+"""``tkcli sim serve``: the virtual actuators on a python-can-remote server (127.0.0.1).
+
+One process runs a :class:`~tkcli.sim.bench.Bench` and an in-process
+``can_remote.RemoteServer`` whose clients all get a virtual bus on the bench's channel, so
+``tkcli -i remote -c ws://127.0.0.1:N/ ...`` and python-can's own tools in other processes
+talk to the simulated actuators.
+
+The state file stays shared with ``tkcli sim ...`` in other processes: the server never
+holds the file lock while serving. Every ``poll`` seconds :meth:`SimServer.sync` takes the
+lock briefly; if someone else replaced the file since our last write, their changes are
+merged into the live bench (a three-way merge against what we last wrote, so a client's
+SDO write from the last few milliseconds survives a concurrent ``sim inject``); then the
+bench is written back if it changed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tkcli.device.model import DeviceModel, sim_channel
+from tkcli.errors import BusError, UsageError
+from tkcli.files import write_atomic
+from tkcli.sim import store
+from tkcli.sim.actuator import SimActuator
+from tkcli.sim.bench import Bench, bench_clock
+from tkcli.sim.state import BenchState, new_bench
+
+LOCAL_HOST = "127.0.0.1"
+DEFAULT_PORT = 54701  # python-can-remote's default
+POLL = 0.05  # s between state-file checks
+IDLE_SAVE = 1.0  # s: with only the clock moving, write the file at most this often
+
+# keys of an actuator that the physics changes all the time (not a reason to write the file)
+_DRIFT = {"position", "velocity", "torque", "winding_temp", "housing_temp"}
+
+
+def check_host(host: str, allow_remote: bool) -> str:
+    """The address to bind: 127.0.0.1 unless the user explicitly allows another one."""
+    if host == LOCAL_HOST or allow_remote:
+        return host
+    raise UsageError(f"--host {host}: the sim server binds to {LOCAL_HOST} only",
+                     hint="add --allow-remote-host to expose the virtual actuators to "
+                          "other machines; there is no authentication")
+
+
+class _Clock:
+    """The bench's clock, re-based when the state file's time moves (``sim advance``)."""
+
+    def __init__(self, state: BenchState) -> None:
+        self._fn = bench_clock(state)
+
+    def rebase(self, state: BenchState) -> None:
+        self._fn = bench_clock(state)
+
+    def __call__(self) -> float:
+        return self._fn()
+
+
+@dataclass(frozen=True)
+class _Stamp:
+    ino: int
+    size: int
+    mtime_ns: int
+
+
+def _stamp(path: Path) -> _Stamp | None:
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return _Stamp(st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def _merge_value(base: Any, ours: Any, theirs: Any) -> Any:
+    if theirs == base:
+        return ours
+    if isinstance(base, dict) and isinstance(ours, dict) and isinstance(theirs, dict):
+        keys = list(dict.fromkeys([*theirs, *ours]))
+        out = {}
+        for k in keys:
+            if k not in theirs and k in base:
+                continue  # they removed it
+            if k not in theirs:
+                out[k] = ours[k]
+            elif k not in ours:
+                out[k] = theirs[k]
+            else:
+                out[k] = _merge_value(base.get(k), ours[k], theirs[k])
+        return out
+    return theirs
+
+
+def merge(base: dict[str, Any], ours: dict[str, Any], theirs: dict[str, Any]) \
+        -> dict[str, Any]:
+    """Three-way merge of bench documents: their changes since ``base`` win, ours stay.
+
+    A different set of actuators (``sim init``, ``sim reset``) replaces the bench.
+    Simulated time keeps both: ours plus however far they moved it (``sim advance``).
+    """
+    def ids(d: dict[str, Any]) -> list[tuple[Any, Any]]:
+        return [(a.get("uid"), a.get("serial")) for a in d.get("actuators", [])]
+
+    if ids(theirs) != ids(base) or ids(ours) != ids(base):
+        return theirs
+    out: dict[str, Any] = {}
+    for key in dict.fromkeys([*theirs, *ours]):
+        if key == "actuators":
+            out[key] = [_merge_value(b, o, t) for b, o, t in
+                        zip(base["actuators"], ours["actuators"], theirs["actuators"])]
+        elif key in ("sim_time", "clock_offset"):
+            out[key] = float(ours.get(key, 0.0)) + (float(theirs.get(key, 0.0)) -
+                                                    float(base.get(key, 0.0)))
+        else:
+            out[key] = _merge_value(base.get(key), ours.get(key), theirs.get(key))
+    return out
+
+
+def _settled(doc: dict[str, Any]) -> dict[str, Any]:
+    """The document without what changes on every tick (time and physics drift)."""
+    out = {k: v for k, v in doc.items() if k not in ("sim_time", "actuators")}
+    out["actuators"] = [{k: v for k, v in a.items() if k not in _DRIFT}
+                        for a in doc.get("actuators", [])]
+    return out
+
+
+class SimServer:
+    """A bench from ``path`` served to other processes over python-can-remote."""
+
+    def __init__(self, path: Path, model: DeviceModel, *, host: str = LOCAL_HOST,
+                 port: int = DEFAULT_PORT, bitrate: int | None = None,
+                 name: str | None = None, poll: float = POLL) -> None:
+        self.path = path
+        self.model = model
+        self.host = host
+        self.port = port
+        self.poll = poll
+        self.name = name or f"tkcli-serve-{os.getpid()}"
+        self._requested_bitrate = bitrate
+        self.bitrate = 0
+        self.bench: Bench | None = None
+        self._clock: _Clock | None = None
+        self._server: Any = None
+        self._thread: threading.Thread | None = None
+        self._base: dict[str, Any] = {}
+        self._text = ""
+        self._stamp: _Stamp | None = None
+        self._last_write = 0.0
+        self.reloads = 0
+        self.writes = 0
+
+    # -- lifetime --------------------------------------------------------------------------
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}/"
+
+    @property
+    def channel(self) -> str:
+        return sim_channel(self.name, self.bitrate)
+
+    def start(self) -> str:
+        """Load the bench, start it, and listen; returns the URL clients connect to."""
+        try:
+            from can_remote import RemoteServer
+        except ImportError:
+            raise BusError("python-can-remote is not installed",
+                           hint='pip install "tkcli[sim]" (or python-can-remote)') from None
+        with store.locked(self.path):
+            state = self._read_state()
+            self._clock = _Clock(state)
+            self.bench = Bench(state, self.model, name=self.name, clock=self._clock)
+            self.bitrate = self._requested_bitrate or state.bitrate
+            self._write_locked(force=True)
+        self.bench.start()
+        try:
+            # interface= rather than bustype= (python-can's deprecation); clients cannot
+            # override what is given here (can_remote merges their config under it)
+            self._server = RemoteServer(self.host, self.port, interface="virtual",
+                                        channel=self.channel)
+        except OSError as exc:
+            self.bench.stop()
+            self.bench = None
+            raise BusError(f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}",
+                           hint="choose another --port, or --port 0 for a free one") from None
+        self.port = int(self._server.server_address[1])
+        self._thread = threading.Thread(target=self._server.serve_forever,
+                                        kwargs={"poll_interval": 0.1}, daemon=True,
+                                        name="tkcli-sim-serve")
+        self._thread.start()
+        return self.url
+
+    def run(self, stop: threading.Event) -> None:
+        """Serve and keep the state file in step until ``stop`` is set."""
+        while not stop.wait(self.poll):
+            self.sync()
+
+    def stop(self) -> None:
+        """Stop listening, stop the bench, and write its final state."""
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self.bench is not None:
+            self.bench.stop()
+            self.sync(force=True)
+            self.bench = None
+
+    @property
+    def actuator_count(self) -> int:
+        return len(self.bench.actuators) if self.bench is not None else 0
+
+    # -- the shared state file -------------------------------------------------------------
+
+    def sync(self, force: bool = False) -> None:
+        """Take in other processes' changes to the file, then write ours if there are any."""
+        if self.bench is None:
+            return
+        with store.locked(self.path):
+            stamp = _stamp(self.path)
+            if stamp != self._stamp:
+                text = self._read_text()
+                if text is not None and text != self._text:
+                    self._take_in(text)
+                    force = True
+            self._write_locked(force=force)
+
+    def _read_text(self) -> str | None:
+        try:
+            return self.path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            return None
+
+    def _read_state(self) -> BenchState:
+        text = self._read_text()
+        if text is None:
+            return new_bench(self.model, list(range(1, 7)))
+        state = store.load(self.path, self.model)
+        self._base = state.to_dict()
+        return state
+
+    def _take_in(self, text: str) -> None:
+        """Merge the file someone else wrote into the live bench."""
+        bench = self.bench
+        assert bench is not None and self._clock is not None
+        try:
+            theirs = json.loads(text)
+            BenchState.from_dict(theirs)
+        except (ValueError, TypeError, KeyError):
+            return  # not ours to judge; the next write replaces it with the live bench
+        with bench.lock:
+            bench.catch_up()
+            ours = bench.state.to_dict()
+            state = BenchState.from_dict(merge(self._base, ours, theirs))
+            self._replace(bench, state)
+        self.reloads += 1
+
+    def _replace(self, bench: Bench, state: BenchState) -> None:
+        """Swap the bench's actuators for ``state``'s (caller holds ``bench.lock``).
+
+        Bench has no public way to swap its state, so this rebuilds what it derives from
+        it: the SimActuators (LocalNodes at the active IDs) and the per-joint time marks.
+        """
+        assert self._clock is not None
+        old_faults = {a.state.uid: a.state.fault for a in bench.actuators}
+        self._clock.rebase(state)
+        bench.state = state
+        bench._t.clear()
+        bench.actuators = [SimActuator(a, bench.model, bench._od, bench._sender(a),
+                                       self._clock) for a in state.actuators]
+        for act in bench.actuators:
+            code = act.state.fault
+            if code and old_faults.get(act.state.uid) != code:
+                act.emcy(code)  # as the real drive does when a fault latches
+
+    def _write_locked(self, force: bool = False) -> None:
+        bench = self.bench
+        assert bench is not None
+        with bench.lock:
+            bench.catch_up()
+            doc = bench.state.to_dict()
+        now = time.monotonic()
+        changed = _settled(doc) != _settled(self._base) if self._base else True
+        if not (force or changed or (doc != self._base and now - self._last_write > IDLE_SAVE)):
+            return
+        text = json.dumps(doc, indent=1, sort_keys=True)
+        if text == self._text and self.path.exists():
+            return
+        write_atomic(self.path, text)  # the same bytes store.save writes
+        self._base, self._text = doc, text
+        self._stamp = _stamp(self.path)
+        self._last_write = now
+        self.writes += 1
+
+
+def serve(path: Path, model: DeviceModel, *, host: str, port: int, bitrate: int | None,
+          stop: threading.Event, on_ready: Callable[[SimServer], None]) -> SimServer:
+    """Run a server until ``stop`` is set; ``on_ready`` is called once it listens."""
+    server = SimServer(path, model, host=host, port=port, bitrate=bitrate)
+    server.start()
+    try:
+        on_ready(server)
+        server.run(stop)
+    finally:
+        server.stop()
+    return server
