@@ -114,13 +114,18 @@ def _changes_human(rt: Runtime, bus: str, simulated: bool,
                              after, unit, "verified" if c.written else "not written"])
         table(["node", "param", "before", "", "after", "unit", "status"], rows,
               rich=rt.fancy)
-        for r in results:
-            if r.save:
-                click.echo(f"node {r.node_id}: " + ("saved to EEPROM (0x1010)" if r.saved
-                                                    else "NOT saved to EEPROM"))
-            elif r.ok and r.changes:
-                click.echo(f"node {r.node_id}: not saved (RAM only; lost at the next reset or "
-                           "power-cycle; add --save to keep it)")
+        from tkcli.device.nodes import format_nodes
+
+        saved = [r.node_id for r in results if r.saved]
+        unsaved = [r.node_id for r in results if r.save and not r.saved]
+        ram = [r.node_id for r in results if not r.save and any(c.written for c in r.changes)]
+        if saved:
+            click.echo(f"saved to EEPROM (0x1010): node(s) {format_nodes(saved)}")
+        if unsaved:
+            click.echo(f"NOT saved to EEPROM: node(s) {format_nodes(unsaved)}")
+        if ram:
+            click.echo(f"not saved: node(s) {format_nodes(ram)} hold the new values in RAM "
+                       "only, until the next reset or power-cycle (--save keeps them)")
 
     return human
 
@@ -323,7 +328,7 @@ def mode(nodes: str, mode_name: str | None, save: bool, dry_run: bool, yes: bool
     spec = parse_nodes(nodes)
     model = rt.model
     p = model.param("control_mode")
-    value = None if mode_name is None else model.parse_value(p, mode_name)
+    value = None if mode_name is None else _parse_mode(rt, mode_name)
     if dry_run:
         steps: list[str] = []
         if spec is None:
@@ -379,6 +384,19 @@ def mode(nodes: str, mode_name: str | None, save: bool, dry_run: bool, yes: bool
             r.backup = backups.get(r.node_id)
     _finish(rt, _results_doc(rt, bus, simulated, results),
             _changes_human(rt, bus, simulated, results), configure.failure(results, "mode"))
+
+
+def _parse_mode(rt: Runtime, text: str) -> int:
+    from tkcli.errors import UsageError
+
+    model = rt.model
+    t = text.strip().lower()
+    if t in model.modes:
+        return model.modes[t]
+    if t.isdigit() and int(t) in model.mode_names:
+        return int(t)
+    allowed = ", ".join(f"{k} ({v})" for k, v in model.modes.items())
+    raise UsageError(f"unknown control mode {text!r}; allowed: {allowed}")
 
 
 def _mode_report(rt: Runtime, bus: str, simulated: bool, ids: list[int],
