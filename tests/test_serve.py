@@ -230,3 +230,25 @@ def test_merge_takes_a_replaced_bench_whole() -> None:
     theirs = {"sim_time": 0.0, "actuators": [{"uid": 0, "serial": 9, "kp": 1},
                                              {"uid": 1, "serial": 10, "kp": 1}]}
     assert merge(base, ours, theirs) == theirs
+
+
+@pytest.mark.skipif("monitor" not in available_commands(), reason="monitor command missing")
+def test_server_gone_mid_stream_exits_3(server: Server) -> None:
+    """A client streaming when the server dies ends with exit 3 and one error line."""
+    client = subprocess.Popen([sys.executable, "-m", "tkcli", "-i", "remote", "-c",
+                               server.url, "monitor", "3", "--json", "--duration", "30"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert client.stdout is not None
+        ready, _, _ = select.select([client.stdout], [], [], 30)
+        assert ready and json.loads(client.stdout.readline())["nodes"][0]["node_id"] == 3
+        server.proc.kill()
+        server.proc.wait(timeout=20)
+        _, err = client.communicate(timeout=20)
+    finally:
+        if client.poll() is None:
+            client.kill()
+            client.communicate()
+    assert client.returncode == 3, err
+    assert "Traceback" not in err
+    assert err.startswith("error: ")

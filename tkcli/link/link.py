@@ -175,6 +175,11 @@ class Link:
             return
         with contextlib.suppress(Exception):
             net.disconnect()
+        bus = getattr(net, "bus", None)
+        if bus is not None and getattr(bus, "_is_shutdown", True) is False:
+            # python-can-remote's shutdown raises on a dead socket before it marks the bus
+            # closed; python-can would then retry at exit and print a traceback
+            bus._is_shutdown = True
 
     def reopen(self, bitrate: int) -> None:
         """Close and open again at another bitrate (most adapters cannot change it live)."""
