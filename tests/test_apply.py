@@ -321,3 +321,16 @@ def test_help_has_examples() -> None:
     for cmd in ("dump", "diff", "apply"):
         r = invoke(cmd, "-h")
         assert r.exit_code == 0 and "Examples:" in r.stdout and "tkcli -i sim" in r.stdout
+
+
+def test_plan_warns_when_a_drive_is_enabled(sim: Sim) -> None:
+    """An enabled joint is flagged in the plan: its new gains act at once."""
+    sim("scan")
+    assert sim.sim("set", "2", "enabled=true").exit_code == 0
+    r = sim("apply", "stiff", "--nodes", "1,2", "--dry-run")
+    assert r.exit_code == 0, r.stderr
+    line2 = next(ln for ln in r.stdout.splitlines() if ln.strip().startswith("node 2"))
+    line1 = next(ln for ln in r.stdout.splitlines() if ln.strip().startswith("node 1"))
+    assert "drive ENABLED" in line2 and "drive ENABLED" not in line1
+    doc = sim("apply", "stiff", "--nodes", "2", "--dry-run", "--json").json
+    assert doc["nodes"][0]["drive_state"] == "operation_enabled"  # type: ignore[index]

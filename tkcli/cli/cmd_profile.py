@@ -314,6 +314,8 @@ def _print_plan(model: Any, plan: Any) -> None:
         if not p.changes:
             click.echo(f"{head}: no changes" + ("; will save" if plan.save else ""))
             continue
+        if p.enabled:
+            head += " [drive ENABLED: the changes act on the joint at once]"
         parts = []
         for c in p.changes:
             note = "  REFUSED: use `tkcli set-baud`" if c.param == "baud" else ""
@@ -349,7 +351,7 @@ def _apply_doc(model: Any, bus: str, simulated: bool, plan: Any, results: Any, *
         r = by_id.get(p.node_id)
         changes = r.changes if r is not None and r.changes else p.changes
         entry: dict[str, Any] = {
-            "node_id": p.node_id, "serial": p.serial,
+            "node_id": p.node_id, "serial": p.serial, "drive_state": p.drive_state,
             "changes": [{"param": file_key(c.param),
                          "current": _value_doc(model, c.param, c.current),
                          "target": _value_doc(model, c.param, c.target),

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tkcli.device import codec
+from tkcli.device.cia402 import decode_state
 from tkcli.device.model import DeviceModel, Param, Value, format_bitrate
 from tkcli.errors import NoResponse, TkError, UsageError, VerifyError
 from tkcli.link import Link
@@ -117,6 +118,12 @@ class NodePlan:
     equal: list[str] = field(default_factory=list)
     skip: str | None = None
     error: TkError | None = None
+    drive_state: str | None = None  # CiA 402 state; None where the statusword is unreadable
+
+    @property
+    def enabled(self) -> bool:
+        """Operation Enabled: new gains and a new mode act on the joint at once."""
+        return self.drive_state == "operation_enabled"
 
     @property
     def serial(self) -> int | None:
@@ -149,13 +156,16 @@ def read_nodes(link: Link, specs: dict[int, NodeSpec], source: str) -> list[Node
     naming the file's line, raised before anything is written)."""
     model = link.model
     names = (*CONFIG_PARAMS, "product_code")
-    params = [model.param(n) for n in names]
+    params = [model.param(n) for n in (*names, "statusword")]
     raw = link.read_many(list(specs), params)
     plans: list[NodePlan] = []
     for nid, spec in specs.items():
         plan = NodePlan(nid, spec)
         plans.append(plan)
-        values = raw[nid]
+        values = raw[nid][:len(names)]
+        status = raw[nid][len(names)]
+        if isinstance(status, int):
+            plan.drive_state = decode_state(status)
         err = next((v for v in values if isinstance(v, TkError)), None)
         if err is not None:
             plan.error = err
