@@ -682,7 +682,8 @@ def set_baud(nodes: str, rate: str, boot_timeout: float, dry_run: bool, yes: boo
                                        f"every node is already at {text}bit/s; nothing to do"))
             return
         _backups(rt, [configs[n] for n in ids], f"set-baud {text}")
-        result = baud.change(link, [configs[n] for n in ids], index, boot_timeout)
+        result = baud.change(link, [configs[n] for n in ids], index, boot_timeout,
+                             rt.progress)
         bus, simulated = link.describe(), link.simulated
     doc = {"bus": bus, "simulated": simulated, **result.as_dict(model)}
     done = result.error is None or (result.reopened and any(n.verified for n in result.nodes))
@@ -702,6 +703,9 @@ def set_baud(nodes: str, rate: str, boot_timeout: float, dry_run: bool, yes: boo
             for c in result.os_commands:
                 click.echo(f"  sudo {c}")
             click.echo(f"then check: tkcli -i {rt.interface} -c {rt.channel or 'can0'} scan")
+        if spec is None:
+            click.echo(f"'all' was the {len(result.nodes)} node(s) that answered; a node that "
+                       "was silent keeps its bitrate", err=True)
         if rate_hint:
             click.echo(rate_hint, err=True)
 

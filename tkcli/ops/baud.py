@@ -9,6 +9,7 @@ no node is left to switch to a rate the others do not use.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tkcli.device.model import DeviceModel, format_bitrate
@@ -121,8 +122,10 @@ def plan(model: DeviceModel, nodes: list[int] | None, index: int, interface: str
 
 
 def change(link: Link, configs: list[NodeConfig], index: int,
-           boot_timeout: float = configure.BOOT_TIMEOUT) -> BaudResult:
+           boot_timeout: float = configure.BOOT_TIMEOUT,
+           progress: Callable[[str], None] | None = None) -> BaudResult:
     """The coordinated change; ``result.error`` says what went wrong, nodes say where."""
+    say = progress or (lambda text: None)
     model = link.model
     rate = model.baud_table[index]
     old_rate = link.bitrate
@@ -139,8 +142,10 @@ def change(link: Link, configs: list[NodeConfig], index: int,
             n.error = exc
         return n
 
+    say(f"writing 0x2002 = {index} on {len(nodes)} node(s) and reading it back")
     configure.parallel(nodes, write)
     if all(n.written for n in nodes):
+        say(f"saving on {len(nodes)} node(s)")
         def save(n: BaudNode) -> BaudNode:
             try:
                 configure.save(link, n.node_id)
@@ -151,10 +156,12 @@ def change(link: Link, configs: list[NodeConfig], index: int,
 
         configure.parallel(nodes, save)
     if any(n.error is not None for n in nodes):
+        say("a node failed before the reset: rolling every node back")
         _rollback(link, nodes)
         res.error = _before_reset_error(model, nodes, rate)
         return res
     # the point of no return: every node has the new index saved
+    say(f"resetting {len(nodes)} node(s)")
     for n in nodes:
         link.nmt(n.node_id, "reset")
         n.reset_sent = True
@@ -162,6 +169,7 @@ def change(link: Link, configs: list[NodeConfig], index: int,
     if link.config.interface in OS_CONFIGURED and not link.simulated:
         res.os_commands = os_commands(link.config.channel, rate)
         return res
+    say(f"reopening the bus at {format_bitrate(rate)}bit/s and verifying")
     link.reopen(rate)
     res.reopened = True
     _verify(link, nodes, index, boot_timeout)

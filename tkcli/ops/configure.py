@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import TypeVar
 
 from tkcli.device import codec
-from tkcli.device.model import DeviceModel, Param, Value, format_object
+from tkcli.device.model import DeviceModel, Param, Value
 from tkcli.errors import NoResponse, PartialFailure, TkError, UsageError, VerifyError
 from tkcli.link import Link
 
@@ -259,11 +259,6 @@ def parallel(items: Sequence[T], fn: Callable[[T], T], workers: int = WORKERS) -
         return list(pool.map(fn, items))
 
 
-def read_before(link: Link, nodes: list[int], params: list[Param]) \
-        -> dict[int, list[Value | TkError]]:
-    return link.read_many(nodes, params)
-
-
 def failure(results: Sequence[NodeResult], what: str) -> TkError | None:
     """The error that ends a job: the node's own for one node, else a partial failure."""
     failed = [r for r in results if r.error is not None]
@@ -351,6 +346,3 @@ def restore_defaults(link: Link, nodes: list[int],
                         isinstance(v, TkError)}
     return [results[n] for n in nodes]
 
-
-def describe_object(index: int, subindex: int) -> str:
-    return format_object(index, subindex)
