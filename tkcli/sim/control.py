@@ -155,7 +155,8 @@ def now(bench: BenchState) -> float:
 def catch_up(model: DeviceModel, bench: BenchState, until: float | None = None) -> None:
     """Let simulated time pass up to ``until`` (default: now): cooling, timeouts, faults."""
     t1 = now(bench) if until is None else until
-    t0 = bench.sim_time or t1
+    # a session clock starts at 0.0, which is a real time (not "unset" as on a wall clock)
+    t0 = bench.sim_time if bench.sim_time or bench.clock == "session" else t1
     for a in bench.actuators:
         drive.advance(a, model, t0, t1)
     bench.sim_time = t1
