@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import select
 import signal
@@ -252,3 +253,83 @@ def test_server_gone_mid_stream_exits_3(server: Server) -> None:
     assert client.returncode == 3, err
     assert "Traceback" not in err
     assert err.startswith("error: ")
+
+
+@pytest.fixture
+def live(isolated: Path) -> Iterator[Any]:
+    """A SimServer in this process (port 0), for the state-file sync without subprocesses."""
+    from tkcli.cli.runtime import Runtime
+    from tkcli.sim.serve import SimServer
+
+    path = isolated / "state" / "tkcli" / "sim-state.json"
+    srv = SimServer(path, Runtime().model, port=0, name=f"serve-test-{os.getpid()}")
+    srv.start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+def _act(srv: Any, node: int) -> Any:
+    return next(a.state for a in srv.bench.actuators if a.state.node_id == node)
+
+
+def test_sync_takes_in_other_processes_changes(live: Any) -> None:
+    """`tkcli sim set` elsewhere reaches the live bench at the next sync, and is kept."""
+    assert invoke("sim", "set", "3", "kp=40", "winding_temp=70").exit_code == 0
+    live.sync()
+    a3 = _act(live, 3)
+    assert a3.ram["kp"] == 40.0
+    assert a3.winding_temp == pytest.approx(70.0, abs=0.5)
+    assert _act(live, 2).ram["kp"] == 20.0
+    doc = json.loads(live.path.read_text())
+    assert next(a for a in doc["actuators"] if a["node_id"] == 3)["ram"]["kp"] == 40.0
+
+
+def test_sync_writes_live_changes_and_keeps_them_on_merge(live: Any) -> None:
+    """A change in the live bench is written out, and survives a concurrent outside edit."""
+    with live.bench.lock:
+        _act(live, 4).ram["kd"] = 3.25  # as a remote client's SDO write would
+    assert invoke("sim", "set", "5", "supply_voltage=30").exit_code == 0  # before our sync
+    live.sync()
+    assert _act(live, 4).ram["kd"] == 3.25
+    assert _act(live, 5).supply_voltage == 30.0
+    doc = json.loads(live.path.read_text())
+    by_id = {a["node_id"]: a for a in doc["actuators"]}
+    assert by_id[4]["ram"]["kd"] == 3.25
+    assert by_id[5]["supply_voltage"] == 30.0
+
+
+def test_sim_advance_elsewhere_moves_the_live_clock(live: Any) -> None:
+    """`tkcli sim advance 300` from another process moves the served bench's time on."""
+    before = live.bench.clock()
+    assert invoke("sim", "advance", "300").exit_code == 0
+    live.sync()
+    assert live.bench.clock() >= before + 300
+
+
+def test_injected_fault_sends_emcy_on_the_served_bus(live: Any) -> None:
+    """A fault injected through the state file latches with an EMCY, as on a real drive."""
+    from conftest import Recorder
+
+    rec = Recorder(live.name)
+    try:
+        assert invoke("sim", "inject", "3", "over-current").exit_code == 0
+        live.sync()
+        deadline = time.monotonic() + 5
+        while not any(f[1] == 0x83 for f in rec.frames) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        emcy = [f for f in rec.frames if f[1] == 0x83]
+    finally:
+        rec.close()
+    assert emcy and emcy[0][2][:2] == bytes([0x00, 0x30])
+    assert _act(live, 3).fault == 0x3000
+
+
+def test_idle_server_does_not_rewrite_the_file(live: Any) -> None:
+    """With nothing happening, the server does not rewrite the state file on every poll."""
+    live.sync()
+    writes = live.writes
+    for _ in range(5):
+        live.sync()
+    assert live.writes == writes
