@@ -136,12 +136,17 @@ def _line(node: yaml.Node) -> int:
     return int(node.start_mark.line) + 1
 
 
+# libyaml's safe loader where PyYAML was built with it (same safety, ~10x faster);
+# both keep the node marks that give the line numbers
+_SAFE_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 class _Doc:
     """A composed YAML document: scalars are built with the safe constructor on demand."""
 
     def __init__(self, text: str, source: str) -> None:
         self.source = source
-        self._loader = yaml.SafeLoader(text)
+        self._loader = _SAFE_LOADER(text)
         try:
             root = self._loader.get_single_node()
         except yaml.MarkedYAMLError as exc:
@@ -316,8 +321,8 @@ def load_gain_profile(name_or_path: str, model: DeviceModel) -> GainProfile:
     return parse_gain_profile(_read(path), str(path), model)
 
 
-def parse_gain_profile(text: str, source: str, model: DeviceModel) -> GainProfile:
-    doc = _Doc(text, source)
+def parse_gain_profile(text: str | _Doc, source: str, model: DeviceModel) -> GainProfile:
+    doc = text if isinstance(text, _Doc) else _Doc(text, source)
     top = _header(doc, GAIN_FORMAT)
     allowed = ("format", "version", "name", "description", "impedance")
     name = ""
@@ -382,12 +387,12 @@ def load_file(path: str | Path, model: DeviceModel) -> BusFile | GainProfile:
                     and isinstance(vnode, yaml.ScalarNode):
                 fmt = vnode.value
     if fmt == GAIN_FORMAT:
-        return parse_gain_profile(content, str(p), model)
-    return parse_bus_file(content, str(p), model)
+        return parse_gain_profile(doc, str(p), model)
+    return parse_bus_file(doc, str(p), model)
 
 
-def parse_bus_file(text: str, source: str, model: DeviceModel) -> BusFile:
-    doc = _Doc(text, source)
+def parse_bus_file(text: str | _Doc, source: str, model: DeviceModel) -> BusFile:
+    doc = text if isinstance(text, _Doc) else _Doc(text, source)
     top = _header(doc, BUS_FORMAT)
     allowed = ("format", "version", "comment", "nodes")
     comment: str | None = None
