@@ -281,7 +281,8 @@ def sim_advance(seconds: float) -> None:
 
 @sim.command("serve", epilog="""\b
 Examples:
-  tkcli sim serve --port 0 &          # prints: serving 6 simulated actuators on ws://...
+  tkcli sim serve &                   # serving 6 simulated actuators on ws://127.0.0.1:54701/
+  tkcli sim serve --port 0            # any free port (printed)
   tkcli -i remote -c ws://127.0.0.1:54701/ scan
   python -m can.logger -i remote -c ws://127.0.0.1:54701/
   tkcli sim inject 3 over-current     # seen by the remote clients at once""")
@@ -293,7 +294,8 @@ Examples:
               help="Allow --host other than 127.0.0.1: anyone who reaches the port can "
                    "drive the virtual actuators (no authentication).")
 @click.option("--bitrate", metavar="RATE",
-              help="Serve the nodes at this bitrate (default: the bench's, see sim init).")
+              help="Serve the nodes at this bitrate (default: the bench's, from sim init "
+                   "--bitrate); nodes at another bitrate stay silent, as on a real bus.")
 @json_option
 def sim_serve(port: int, host: str, allow_remote_host: bool, bitrate: str | None) -> None:
     """Share the virtual actuators with other processes over python-can-remote.
