@@ -333,3 +333,10 @@ def test_idle_server_does_not_rewrite_the_file(live: Any) -> None:
     for _ in range(5):
         live.sync()
     assert live.writes == writes
+
+
+def test_unsupported_bitrate_is_usage_error() -> None:
+    """--bitrate outside the TK table (250k, 500k, 1M) is exit 2 before anything listens."""
+    r = invoke("sim", "serve", "--port", "0", "--bitrate", "125k")
+    assert r.exit_code == 2
+    assert "250k" in r.stderr
