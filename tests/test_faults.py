@@ -286,7 +286,7 @@ def test_watch_reports_cleared_fault_and_active_at_start(sim: Sim) -> None:
     assert first["event"] == "active" and first["code_hex"] == "0x4000"
 
 
-def test_watch_healthy_exit_0_human(sim: Sim) -> None:
+def test_watch_healthy_exit_0(sim: Sim) -> None:
     """A quiet watch ends with exit 0 and a summary."""
     r = sim("faults", "1-2", "--watch", "--duration", "0.2", "--poll", "0")
     assert r.exit_code == 0, r.stderr
@@ -305,3 +305,35 @@ def test_watch_ctrl_c_is_a_clean_end(sim: Sim, monkeypatch: pytest.MonkeyPatch) 
     r = sim("faults", "3", "--watch")
     assert r.exit_code == 0
     assert "watch interrupted after" in r.stderr
+
+
+def test_absent_node_partial_or_no_response(sim: Sim) -> None:
+    """An absent node next to a healthy one: exit 7 listing it; alone: exit 4; next to a
+    faulted one: exit 8 (the fault is the finding) naming the unread node too."""
+    r = sim("--timeout", "0.05", "faults", "3,9")
+    assert r.exit_code == 7 and "9" in r.stderr
+    assert "node 9: NOT READ" in r.stdout and "node 3: ok" in r.stdout
+    assert sim("--timeout", "0.05", "faults", "9").exit_code == 4
+    sim.sim("inject", "3", "encoder")
+    r = sim("--timeout", "0.05", "faults", "3,9")
+    assert r.exit_code == 8 and "not read: 9" in r.stderr
+
+
+def test_clear_mixed_nodes(sim: Sim) -> None:
+    """--clear on two nodes: one cleared, one with its cause present -> exit 8, each
+    reported."""
+    sim.sim("inject", "2", "over-current")
+    sim.sim("set", "3", "encoder_ok=false")
+    r = sim("faults", "2,3", "--clear", "--reset-timeout", "0.05")
+    assert r.exit_code == 8
+    assert "node 2: cleared 0x3000 Over-current" in r.stdout
+    assert "node 3: NOT CLEARED: 0x4000 Encoder fault still present: encoder communication " \
+           "lost: check encoder connector; power-cycle" in r.stdout
+
+
+def test_muted_node_clear_fails_without_writes(sim: Sim, recorder: Recorder) -> None:
+    """A node that does not answer: --clear reports no response and writes nothing."""
+    sim.sim("set", "3", "mute=true")
+    r = sim("--timeout", "0.05", "faults", "3", "--clear")
+    assert r.exit_code == 4
+    assert _sdo_writes(recorder.tool_frames(), 3, 0x6040) == []

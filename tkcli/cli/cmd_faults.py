@@ -45,6 +45,7 @@ def _node_fault_doc(model: DeviceModel, nf: NodeFaults) -> dict[str, Any]:
     d["ok"] = not nf.faulted
     d["active"] = fault_doc(model.fault(nf.active_code)) if nf.faulted else None
     d["last_fault"] = nf.last_fault
+    d["stale_code"] = nf.stale_code or None
     d["statusword"] = nf.statusword
     d["statusword_hex"] = None if nf.statusword is None else f"0x{nf.statusword:04X}"
     d["fault_bit"] = nf.fault_bit
@@ -105,6 +106,9 @@ def _print_node_faults(model: DeviceModel, nf: NodeFaults) -> None:
             click.echo(f"  now:      {extra}")
     else:
         click.echo(f"node {nf.node_id}: ok, no active fault ({state}, statusword {sw})")
+        if nf.stale_code:
+            click.echo(f"  0x2040 still reads {_fault_text(model, nf.stale_code)} (not active: "
+                       "the statusword shows no fault)")
     if nf.history is None:
         click.echo(f"  history:  {nf.history_note or 'not available'}; 0x2040 alone shown")
     elif not nf.history:
@@ -293,7 +297,7 @@ def _event_doc(model: DeviceModel, ev: WatchEvent) -> dict[str, Any]:
     d["code_hex"] = f"0x{ev.code:04X}"
     if ev.kind == "emcy" and ev.code == 0:
         d.update(fault=None, reset=True, name="error reset / no error")
-    elif ev.code or ev.kind != "change":
+    elif ev.faulted:
         d["fault"] = fault_doc(model.fault(ev.code))
         d["name"] = d["fault"]["name"]
     else:
@@ -306,6 +310,7 @@ def _event_doc(model: DeviceModel, ev: WatchEvent) -> dict[str, Any]:
     if ev.drive_state is not None:
         d["drive_state"] = ev.drive_state
         d["drive_state_name"] = cia402.NAMES.get(ev.drive_state, ev.drive_state)
+    d["faulted"] = ev.faulted
     if ev.kind == "change":
         d["previous"] = ev.previous
     if ev.manufacturer and any(ev.manufacturer):
@@ -334,7 +339,7 @@ def _event_line(model: DeviceModel, ev: WatchEvent) -> str:
     if ev.kind == "active":
         return f"{head} active at start: {_fault_text(model, ev.code)} ({state}); " \
                f"recovery: {f.recovery}"
-    if ev.code == 0:
+    if not ev.faulted:
         return f"{head} fault cleared ({state})"
     return f"{head} fault now {_fault_text(model, ev.code)} ({state}); cause: {f.cause}; " \
            f"recovery: {f.recovery}"
@@ -363,7 +368,7 @@ def _watch(rt: Runtime, spec: list[int] | None, duration: float | None, poll: fl
             for ev in ops.watch(link, ids, duration, poll, start=started):
                 if ev.kind in counts:
                     counts[ev.kind] += 1
-                if ev.code and ev.kind != "error":
+                if ev.faulted:
                     faulted.add(ev.node_id)
                 if as_json:
                     dump_json(_event_doc(model, ev), compact=True)

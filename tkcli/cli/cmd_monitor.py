@@ -28,14 +28,15 @@ def _fmt(v: float | None, spec: str) -> str:
     return "?" if v is None else format(v, spec)
 
 
-def _live_table(model: DeviceModel, sample: Sample, bus: str) -> Any:
+def _live_table(model: DeviceModel, sample: Sample) -> Any:
     from rich.table import Table
 
-    t = Table(title=f"{bus}   t = {sample.t:.2f} s   sample {sample.seq}",
-              title_justify="left", header_style="bold")
+    t = Table(title=f"t = {sample.t:.2f} s, sample {sample.seq}", title_justify="left",
+              header_style="bold")
     for h in ("node", "position rad", "velocity rad/s", "torque Nm", "winding °C",
               "housing °C", "mode", "fault"):
-        t.add_column(h, justify="right" if h != "mode" else "left")
+        left = h in ("mode", "fault")
+        t.add_column(h, justify="left" if left else "right", no_wrap=left)
     for js in sample.joints:
         if js.error is not None and js.position is None and js.mode is None:
             t.add_row(str(js.node_id), "no answer", "", "", "", "", "", "")
@@ -103,6 +104,7 @@ def monitor(nodes: str, rate: float, duration: float | None, as_csv: bool) -> No
             from rich.console import Console
             from rich.live import Live
 
+            click.echo(bus)
             live = Live(console=Console(), refresh_per_second=min(rate, 10.0),
                         auto_refresh=True, transient=False)
             live.start()
@@ -117,7 +119,7 @@ def monitor(nodes: str, rate: float, duration: float | None, as_csv: bool) -> No
                         writer.writerow(js.csv_row(s.t, s.seq))
                     sys.stdout.flush()
                 elif live is not None:
-                    live.update(_live_table(model, s, bus))
+                    live.update(_live_table(model, s))
                 else:
                     dump_json({"t": round(s.t, 4), "seq": s.seq,
                                "nodes": [js.as_dict(model) for js in s.joints]},

@@ -80,17 +80,31 @@ class NodeFaults:
 
     @property
     def active_code(self) -> int:
-        """The active fault code; 0 = healthy. The statusword's fault bit with a zero 0x2040
-        still counts (0x603F then names it, or the code is unknown 0x0000)."""
-        if self.last_fault:
-            return self.last_fault
-        if self.fault_bit:
-            return self.error_code or 0
-        return 0
+        """The active fault code; 0 = healthy. With the fault bit set and 0x2040 zero,
+        0x603F names it (or the code is unknown 0x0000)."""
+        if not self.faulted:
+            return 0
+        return self.last_fault or self.error_code or 0
 
     @property
     def faulted(self) -> bool:
-        return self.error is None and (bool(self.last_fault) or self.fault_bit)
+        return self.error is None and is_faulted(self.statusword, self.last_fault)
+
+    @property
+    def stale_code(self) -> int:
+        """A code 0x2040 still shows although the statusword says no fault (firmware that
+        keeps the last code after a reset); 0 if none."""
+        if self.faulted or not self.last_fault:
+            return 0
+        return self.last_fault
+
+
+def is_faulted(statusword: int | None, last_fault: int | None) -> bool:
+    """The CiA 402 statusword decides (its fault bit, FAULT and FAULT REACTION ACTIVE);
+    without a readable statusword a non-zero 0x2040 does."""
+    if statusword is not None:
+        return bool(statusword & cia402.FAULT_BIT)
+    return bool(last_fault)
 
 
 def _values(model: DeviceModel, names: Sequence[str]) -> list[Param]:
@@ -360,9 +374,7 @@ class WatchEvent:
     previous: int | None = None  # for "change": the code before
     message: str = ""
     manufacturer: bytes = b""
-
-    def is_fault(self) -> bool:
-        return self.code != 0 and self.kind != "error"
+    faulted: bool = False  # the node is (or, for an EMCY, went) into a fault
 
 
 def decode_emcy(data: bytes) -> tuple[int, int, bytes] | None:
@@ -400,7 +412,8 @@ def watch(link: Link, nodes: Sequence[int], duration: float | None, poll: float,
                 code, reg, extra = decoded
                 nid = f.cob_id - 0x80
                 known[nid] = (code != 0, code)
-                yield WatchEvent(clock() - start, nid, "emcy", code, reg, manufacturer=extra)
+                yield WatchEvent(clock() - start, nid, "emcy", code, reg, manufacturer=extra,
+                                 faulted=code != 0)
             seen = len(frames)
 
         for nf in read_faults(link, nodes):
@@ -412,7 +425,7 @@ def watch(link: Link, nodes: Sequence[int], duration: float | None, poll: float,
             known[nf.node_id] = (nf.faulted, nf.active_code if nf.faulted else 0)
             if nf.faulted:
                 yield WatchEvent(t, nf.node_id, "active", nf.active_code, nf.error_register,
-                                 nf.drive_state)
+                                 nf.drive_state, faulted=True)
         yield from drain()
         next_poll = start + poll if poll > 0 else None
         state_refs = [link.model.param(x) for x in ("statusword", "last_fault")]
@@ -445,11 +458,11 @@ def _poll_event(known: dict[int, tuple[bool, int] | None], n: int,
             yield WatchEvent(t, n, "error", message=err.message)
         return
     assert isinstance(sw, int) and isinstance(lf, int)
-    faulted = bool(lf) or bool(sw & cia402.FAULT_BIT)
+    faulted = is_faulted(sw, lf)
     now = (faulted, lf if faulted else 0)
     prev = known.get(n)
     if prev != now:
         known[n] = now
         yield WatchEvent(t, n, "change", now[1], drive_state=cia402.decode_state(sw),
-                         previous=None if prev is None else prev[1])
+                         previous=None if prev is None else prev[1], faulted=faulted)
 

@@ -40,8 +40,9 @@ class NodeStatus:
 
     @property
     def faulted(self) -> bool:
-        return bool(self.fault) or (self.statusword is not None
-                                    and bool(self.statusword & cia402.FAULT_BIT))
+        from tkcli.ops.faults import is_faulted
+
+        return is_faulted(self.statusword, self.fault)
 
     def as_dict(self, model: DeviceModel) -> dict[str, Any]:
         fault = None
@@ -88,7 +89,8 @@ class NodeStatus:
             fault = "fault bit set, code 0x0000" if self.faulted else "none"
         else:
             f = model.fault(self.fault)
-            fault = f"{f.hex} {f.name if f.known else 'unknown'}"
+            fault = f"{f.hex} {f.name if f.known else 'unknown'}" + (
+                "" if self.faulted else " (last; not active)")
         return [str(self.node_id), self.nmt_state or "?", drive, mode,
                 temp(self.winding_temp), temp(self.housing_temp), fault]
 
