@@ -143,3 +143,22 @@ def test_set_node_id_backup_has_the_old_configuration(sim: Sim, isolated: Path) 
     assert [str(f) for f in files] == [doc["backup"]]
     b = yaml.safe_load(files[0].read_text())
     assert b["format"] == "tkcli-bus" and b["nodes"][4]["serial"] == serial
+
+
+def test_failed_save_puts_the_old_id_back(sim: Sim, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A save the device refuses: exit 5 with the abort, 0x2001 written back, no reset."""
+    from tkcli.errors import DeviceRefused
+    from tkcli.ops import configure
+
+    def refuse(link: object, node_id: int) -> None:
+        raise DeviceRefused(f"node {node_id} refused write of 0x1010:1: SDO abort 0x06060000 "
+                            "(Access failed due to a hardware error)", node=node_id,
+                            abort_code=0x06060000)
+
+    monkeypatch.setattr(configure, "save", refuse)
+    r = sim("set-node-id", "3", "13", "--yes")
+    assert r.exit_code == 5
+    assert "SDO abort 0x06060000" in r.stderr
+    assert "0x2001 = 3 was written back: node 3 keeps its ID" in r.stderr
+    a = sim_node(sim, 3)
+    assert a["pending_node_id"] == 3 and a["saved_node_id"] == 3

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tkcli.device.model import DeviceModel, format_bitrate
-from tkcli.errors import PartialFailure, TkError, VerifyError
+from tkcli.errors import Interrupted, PartialFailure, TkError, VerifyError
 from tkcli.link import Link
 from tkcli.ops import configure
 from tkcli.ops.backup import NodeConfig
@@ -142,19 +142,28 @@ def change(link: Link, configs: list[NodeConfig], index: int,
             n.error = exc
         return n
 
-    say(f"writing 0x2002 = {index} on {len(nodes)} node(s) and reading it back")
-    configure.parallel(nodes, write)
-    if all(n.written for n in nodes):
-        say(f"saving on {len(nodes)} node(s)")
-        def save(n: BaudNode) -> BaudNode:
-            try:
-                configure.save(link, n.node_id)
-                n.saved = True
-            except TkError as exc:
-                n.error = exc
-            return n
+    def save(n: BaudNode) -> BaudNode:
+        try:
+            configure.save(link, n.node_id)
+            n.saved = True
+        except TkError as exc:
+            n.error = exc
+        return n
 
-        configure.parallel(nodes, save)
+    try:
+        say(f"writing 0x2002 = {index} on {len(nodes)} node(s) and reading it back")
+        configure.parallel(nodes, write)
+        if all(n.written for n in nodes):
+            say(f"saving on {len(nodes)} node(s)")
+            configure.parallel(nodes, save)
+    except KeyboardInterrupt:
+        # Ctrl-C before the reset: the safe point is "nothing changed"
+        _rollback(link, nodes)
+        stuck = [n.node_id for n in nodes if n.rolled_back is False]
+        raise Interrupted("set-baud interrupted before the reset; "
+                          + (f"the rollback failed on node(s) {stuck}" if stuck else
+                             "every node that was written has its old index back"),
+                          rollback_failed=stuck) from None
     if any(n.error is not None for n in nodes):
         say("a node failed before the reset: rolling every node back")
         _rollback(link, nodes)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from tkcli.errors import NoResponse, TkError, UsageError, VerifyError
+from tkcli.errors import Interrupted, NoResponse, TkError, UsageError, VerifyError
 from tkcli.link import Link
 from tkcli.ops import configure
 from tkcli.ops.identity import Identity, read_identity
@@ -98,10 +98,21 @@ def change(link: Link, ident: Identity, new: int,
     old = ident.node_id
     res = NodeIdResult(old, new, ident.serial, ident.model)
     p = model.param("node_id")
-    configure.write_verified(link, old, p, new)
-    res.steps.append(f"wrote 0x2001 = {new} on node {old} and read it back")
-    configure.save(link, old)
-    res.steps.append(f"saved to EEPROM (0x1010:1) on node {old}")
+    saved = False
+    try:
+        configure.write_verified(link, old, p, new)
+        res.steps.append(f"wrote 0x2001 = {new} on node {old} and read it back")
+        configure.save(link, old)
+        saved = True
+        res.steps.append(f"saved to EEPROM (0x1010:1) on node {old}")
+    except (TkError, KeyboardInterrupt) as exc:
+        # before the reset nothing is final: put the old ID back (firmware that saves 0x2001
+        # on write would otherwise move at its next power-up)
+        undo = _undo(link, old, saved)
+        if isinstance(exc, KeyboardInterrupt):
+            raise Interrupted(f"interrupted before the reset of node {old}; {undo}",
+                              node=old) from None
+        raise configure.annotate(exc, undo) from None
 
     def boot(cob: int, data: bytes) -> bool:
         return 0x701 <= cob <= 0x77F and data[:1] == b"\x00"
@@ -139,6 +150,19 @@ def change(link: Link, ident: Identity, new: int,
         steps=res.steps,
         hint="the new ID was written and saved before the reset; power-cycle the actuator, "
              "then `tkcli scan`")
+
+
+def _undo(link: Link, old: int, saved: bool) -> str:
+    """Write the old ID back (and save it again if the new one was saved); says how it went."""
+    try:
+        configure.write_verified(link, old, link.model.param("node_id"), old)
+        if saved:
+            configure.save(link, old)
+    except TkError as exc:
+        return (f"putting 0x2001 = {old} back failed too ({exc.message}); the node may move "
+                "at its next reset: check with `tkcli info`")
+    return f"0x2001 = {old} was written back" + (" and saved" if saved else "") + \
+        f": node {old} keeps its ID"
 
 
 def _where(res: NodeIdResult, booted_elsewhere: list[int]) -> str:
