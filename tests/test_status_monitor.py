@@ -147,3 +147,13 @@ def test_monitor_shows_fault_code(sim: Sim) -> None:
     r = sim("monitor", "1", "--duration", "0.1", "--rate", "20", "--json")
     s = _lines(r.stdout)[0]["nodes"][0]  # type: ignore[index]
     assert s["fault_code"] == 0x4000 and s["fault_hex"] == "0x4000"
+
+
+def test_status_stopped_node_from_heartbeat(sim: Sim) -> None:
+    """A STOPPED node answers no SDO, but its heartbeat says 'stopped': shown, exit 0."""
+    sim.sim("set", "3", "heartbeat=50")
+    assert sim("nmt", "stop", "3").exit_code == 0
+    r = sim("--timeout", "0.05", "status", "3")
+    assert r.exit_code == 0, r.stderr
+    row = r.stdout.splitlines()[2]
+    assert row.split()[1] == "stopped" and "no answer (no SDO in STOPPED)" in row
