@@ -334,3 +334,46 @@ def test_plan_warns_when_a_drive_is_enabled(sim: Sim) -> None:
     assert "drive ENABLED" in line2 and "drive ENABLED" not in line1
     doc = sim("apply", "stiff", "--nodes", "2", "--dry-run", "--json").json
     assert doc["nodes"][0]["drive_state"] == "operation_enabled"  # type: ignore[index]
+
+
+def test_ctrl_c_stops_at_a_safe_point_and_reports(sim: Sim, isolated: Path) -> None:
+    """Ctrl-C during apply: the node at work finishes its write + read-back, the rest stop."""
+    import _thread
+    import threading
+
+    from tkcli.device.model import load_model
+    from tkcli.link import BusConfig, Link
+    from tkcli.ops import apply as A
+    from tkcli.ops.profiles import load_file
+    from tkcli.sim.session import sim_session
+
+    sim("scan")
+    model = load_model()
+    with sim_session(sim.state, model, name=sim.channel + "-lib") as bench:
+        link = Link(BusConfig("sim", bench.name, bench.state.bitrate, 0.3, simulated=True),
+                    model)
+        link.open()
+        try:
+            plan = A.make_plan(link, load_file("stiff", model), [1, 2, 3], save=True)
+            real_write = link.write
+            fired = []
+
+            def write(node: int, param: object, value: object) -> None:
+                real_write(node, param, value)  # type: ignore[arg-type]
+                if not fired:
+                    fired.append(node)
+                    _thread.interrupt_main()  # what Ctrl-C does to the main thread
+                    assert stop.wait(5)  # the main thread has seen it
+
+            link.write = write  # type: ignore[method-assign]
+            stop = threading.Event()
+            results, interrupted = A.execute(link, plan, backup_dir=isolated / "b", workers=1,
+                                             stop=stop)
+        finally:
+            link.close()
+    assert interrupted
+    first, *rest = results
+    assert first.status == "interrupted" and first.written == ["kp"] and not first.saved
+    assert first.changes[0].verified  # its read-back ran: the stop came after it
+    assert all(r.status == "interrupted" and r.written == [] for r in rest)
+    assert rest[0].left_in() == "unchanged (nothing written)"

@@ -6,9 +6,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 from conftest import Recorder, Sim
-from test_write import SAVE_BYTES, backups, sim_node, writes
+from test_write import SAVE_BYTES, backups, load_backup, sim_node, writes
 
 FAST = ("--timeout", "0.05")
 ALL = [1, 2, 3, 4, 5, 6]
@@ -186,7 +185,7 @@ def test_backups_before_the_change(sim: Sim, isolated: Path) -> None:
     assert sim("set-baud", "1-2", "250k", "--yes").exit_code == 0
     files = backups(isolated)
     assert len(files) == 2
-    docs = [yaml.safe_load(f.read_text()) for f in files]
+    docs = [load_backup(f) for f in files]
     assert sorted(n for d in docs for n in d["nodes"]) == [1, 2]
     assert all(e["baud"] == "1M" for d in docs for e in d["nodes"].values())
     assert all(d["format"] == "tkcli-bus" for d in docs)

@@ -6,9 +6,8 @@ import json
 from pathlib import Path
 
 import pytest
-import yaml
 from conftest import Recorder, Sim
-from test_write import backups, sim_node, writes
+from test_write import backups, load_backup, sim_node, writes
 
 
 def gains(sim: Sim, node: int) -> dict[str, float]:
@@ -116,7 +115,7 @@ def test_save_writes_a_backup_with_the_old_gains(sim: Sim, isolated: Path) -> No
     assert sim("set-impedance", "5", "--kp", "12", "--save").exit_code == 0
     files = backups(isolated)
     assert len(files) == 1
-    doc = yaml.safe_load(files[0].read_text())
+    doc = load_backup(files[0])
     assert doc["format"] == "tkcli-bus"
     assert doc["nodes"][5]["impedance"] == {"kp": 20.0, "kd": 1.5, "theta_ref": 0.0,
                                             "tau_sat": 40.0}

@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import yaml
 from conftest import Recorder, Sim
-from test_write import backups, sim_node, writes
+from test_write import backups, load_backup, sim_node, writes
 
 FAST = ("--timeout", "0.05")
 
@@ -141,7 +140,7 @@ def test_set_node_id_backup_has_the_old_configuration(sim: Sim, isolated: Path) 
     assert doc["old_node_id"] == 4 and doc["new_node_id"] == 20
     files = backups(isolated)
     assert [str(f) for f in files] == [doc["backup"]]
-    b = yaml.safe_load(files[0].read_text())
+    b = load_backup(files[0])
     assert b["format"] == "tkcli-bus" and b["nodes"][4]["serial"] == serial
 
 

@@ -32,6 +32,11 @@ def backups(home: Path) -> list[Path]:
 
 
 def load_backup(path: Path) -> dict[str, Any]:
+    """A backup as YAML, after checking that tkcli's own bus-file loader accepts it."""
+    from tkcli.device.model import load_model
+    from tkcli.ops.profiles import load_bus_file
+
+    assert load_bus_file(path, load_model()).nodes
     doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     assert isinstance(doc, dict)
     return doc
@@ -189,6 +194,25 @@ def test_set_json_is_one_document(sim: Sim) -> None:
     c = doc["nodes"][0]["changes"][0]
     assert c["param"] == "kp" and c["before"] == 20.0 and c["read_back"] == 35.1
     assert c["verified"] is True and doc["simulated"] is True
+
+
+def test_backup_restores_with_apply(sim: Sim, isolated: Path) -> None:
+    """`apply BACKUP --save` brings the node back to what it was before the change."""
+    assert sim("set", "3", "kp=35", "control_mode=torque", "--save").exit_code == 0
+    backup = backups(isolated)[0]
+    r = sim("apply", str(backup), "--save", "--yes")
+    assert r.exit_code == 0, r.stderr
+    sim.sim("power-cycle", "3")
+    assert sim("get", "3", "kp").stdout.strip() == "20.0"
+    assert sim("mode", "3").stdout.strip() == "position"
+
+
+def test_mode_save_backs_up_and_persists(sim: Sim, isolated: Path) -> None:
+    """`mode 3 torque --save`: a backup with the old mode, and the mode survives a reset."""
+    assert sim("mode", "3", "torque", "--save").exit_code == 0
+    assert load_backup(backups(isolated)[0])["nodes"][3]["mode"] == "position"
+    sim.sim("power-cycle", "3")
+    assert sim("mode", "3").stdout.strip() == "torque"
 
 
 # -- dry runs --------------------------------------------------------------------------------
