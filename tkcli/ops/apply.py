@@ -273,6 +273,9 @@ def apply_node(link: Link, plan: NodePlan, save: bool, backup_dir: Path | None,
         return NodeResult(plan.node_id, "skipped", skip=plan.skip)
     res = NodeResult(plan.node_id, "applied", [Change(c.param, c.current, c.target)
                                                for c in plan.changes])
+    if stop is not None and stop.is_set():
+        res.status = "interrupted"
+        return res
     if not res.changes and not save:
         res.status = "unchanged"
         return res
@@ -316,38 +319,36 @@ def apply_node(link: Link, plan: NodePlan, save: bool, backup_dir: Path | None,
 
 def execute(link: Link, plan: Plan, *, backup_dir: Path | None, reason: str = "apply",
             workers: int = WORKERS,
-            on_done: Callable[[NodeResult], None] | None = None) -> tuple[list[NodeResult], bool]:
+            on_done: Callable[[NodeResult], None] | None = None,
+            stop: threading.Event | None = None) -> tuple[list[NodeResult], bool]:
     """Apply every node of ``plan``, ``workers`` nodes at a time; (results, interrupted).
 
     Ctrl-C stops every node at its next safe point (between two transactions, never between
-    a write and its read-back) and the results say how far each got."""
+    a write and its read-back) and the results say how far each got; setting ``stop`` from
+    another thread does the same."""
     if plan.blocked:
         raise baud_refusal(link.model, plan)
-    stop = threading.Event()
-    results: dict[int, NodeResult] = {}
+    stop = stop or threading.Event()
     interrupted = False
     width = max(1, min(workers, len(plan.nodes)))
     pool = ThreadPoolExecutor(max_workers=width, thread_name_prefix="tkcli-apply")
+    futures: list[Future[NodeResult]] = []
     try:
-        futures: dict[Future[NodeResult], int] = {
-            pool.submit(apply_node, link, p, plan.save, backup_dir, reason, stop): p.node_id
-            for p in plan.nodes}
+        futures = [pool.submit(apply_node, link, p, plan.save, backup_dir, reason, stop)
+                   for p in plan.nodes]
         pending = set(futures)
         while pending:
             try:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                if on_done is not None and not interrupted:
+                    for f in done:
+                        on_done(f.result())
             except KeyboardInterrupt:
                 interrupted = True
                 stop.set()
-                continue
-            for f in done:
-                r = f.result()
-                results[r.node_id] = r
-                if on_done is not None:
-                    on_done(r)
     finally:
         pool.shutdown(wait=True)
-    return [results[p.node_id] for p in plan.nodes], interrupted
+    return [f.result() for f in futures], interrupted
 
 
 def baud_refusal(model: DeviceModel, plan: Plan) -> UsageError:
