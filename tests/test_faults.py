@@ -261,7 +261,8 @@ def test_bad_input_exit_2_zero_frames(sim: Sim, recorder: Recorder,
 
 
 def test_watch_reports_emcy_within_100_ms(sim: Sim) -> None:
-    """An EMCY raised 0.3 s into `faults all --watch` is reported, decoded, by 0.4 s."""
+    """An EMCY raised 0.3 s into `faults all --watch` is reported, decoded, within 100 ms:
+    at t <= 0.4 s, and under 100 ms after the frame's bus timestamp."""
     sim.sim("inject", "3", "over-current", "--after", "0.3")
     r = sim("faults", "all", "--watch", "--duration", "1", "--json")
     assert r.exit_code == 8  # a fault was seen
@@ -272,7 +273,9 @@ def test_watch_reports_emcy_within_100_ms(sim: Sim) -> None:
     assert e["node_id"] == 3 and e["code_hex"] == "0x3000" and e["name"] == "Over-current"
     assert e["fault"]["recovery"] == "Reduce peak torque command; check wiring"
     assert e["error_register_bits"] == ["generic", "current"]
-    assert 0.3 <= e["t"] <= 0.4, e["t"]
+    # t counts from the bus opening (the bench starts a little earlier): due at ~0.3 s
+    assert 0.2 <= e["t"] <= 0.4, e["t"]
+    assert e["latency_ms"] < 100  # from the frame on the bus to its decoded report
     assert "watch done after" in r.stderr
 
 

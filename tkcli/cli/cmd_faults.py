@@ -313,6 +313,8 @@ def _event_doc(model: DeviceModel, ev: WatchEvent) -> dict[str, Any]:
     d["faulted"] = ev.faulted
     if ev.kind == "change":
         d["previous"] = ev.previous
+    if ev.latency_ms is not None:
+        d["latency_ms"] = round(ev.latency_ms, 2)
     if ev.manufacturer and any(ev.manufacturer):
         d["manufacturer_hex"] = ev.manufacturer.hex()
     return d
@@ -356,6 +358,9 @@ def _watch(rt: Runtime, spec: list[int] | None, duration: float | None, poll: fl
     interrupted = False
     started = time.monotonic()
     with rt.link() as link:
+        # event times count from the moment the bus is open (with -i sim: the bench runs),
+        # so they compare with the moment a fault was due (`sim inject --after`)
+        started = time.monotonic()
         ids = _resolve(rt, link, spec)
         bus, simulated = link.describe(), link.simulated
         if not as_json:
@@ -363,8 +368,6 @@ def _watch(rt: Runtime, spec: list[int] | None, duration: float | None, poll: fl
             click.echo(f"watching node(s) {', '.join(map(str, ids))} for EMCY and fault "
                        "changes" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
         try:
-            # times count from the start of the command, so they compare with the
-            # moment a fault was due (`sim inject --after`)
             for ev in ops.watch(link, ids, duration, poll, start=started):
                 if ev.kind in counts:
                     counts[ev.kind] += 1

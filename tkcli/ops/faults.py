@@ -375,6 +375,7 @@ class WatchEvent:
     message: str = ""
     manufacturer: bytes = b""
     faulted: bool = False  # the node is (or, for an EMCY, went) into a fault
+    latency_ms: float | None = None  # EMCY: from the frame's bus timestamp to its report
 
 
 def decode_emcy(data: bytes) -> tuple[int, int, bytes] | None:
@@ -412,8 +413,11 @@ def watch(link: Link, nodes: Sequence[int], duration: float | None, poll: float,
                 code, reg, extra = decoded
                 nid = f.cob_id - 0x80
                 known[nid] = (code != 0, code)
+                latency = (time.time() - f.timestamp) * 1000.0
+                # adapters with hardware clocks stamp in their own time base: drop those
                 yield WatchEvent(clock() - start, nid, "emcy", code, reg, manufacturer=extra,
-                                 faulted=code != 0)
+                                 faulted=code != 0,
+                                 latency_ms=latency if 0 <= latency < 60_000 else None)
             seen = len(frames)
 
         for nf in read_faults(link, nodes):
