@@ -340,3 +340,15 @@ def test_unsupported_bitrate_is_usage_error() -> None:
     r = invoke("sim", "serve", "--port", "0", "--bitrate", "125k")
     assert r.exit_code == 2
     assert "250k" in r.stderr
+
+
+def test_remote_client_hears_only_nodes_at_its_bitrate(live: Any) -> None:
+    """-b picks the served bitrate: at 1M the nodes answer, at 500k they are silent (exit 4)."""
+    ok = invoke("-i", "remote", "-c", live.url, "-b", "1M", "get", "3", "kp")
+    assert ok.exit_code == 0, ok.stderr
+    assert ok.stdout.strip() == "20.0"
+    silent = invoke("-i", "remote", "-c", live.url, "-b", "500k", "--timeout", "0.05",
+                    "get", "3", "kp")
+    assert silent.exit_code == 4
+    default = invoke("-i", "remote", "-c", live.url, "get", "3", "kp")
+    assert default.exit_code == 0

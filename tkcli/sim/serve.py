@@ -1,9 +1,11 @@
 """``tkcli sim serve``: the virtual actuators on a python-can-remote server (127.0.0.1).
 
 One process runs a :class:`~tkcli.sim.bench.Bench` and an in-process
-``can_remote.RemoteServer`` whose clients all get a virtual bus on the bench's channel, so
-``tkcli -i remote -c ws://127.0.0.1:N/ ...`` and python-can's own tools in other processes
-talk to the simulated actuators.
+``can_remote.RemoteServer`` whose clients each get a virtual bus on the bench's channel of
+the bitrate they ask for (``-b``; default the bench's), so ``tkcli -i remote -c
+ws://127.0.0.1:N/ ...`` and python-can's own tools in other processes talk to the
+simulated actuators. Nothing periodic crosses the server (canopen-notes §5.2): the bench
+sends its own heartbeats, and tkcli's Link keeps its cyclic tasks on the client side.
 
 The state file stays shared with ``tkcli sim ...`` in other processes: the server never
 holds the file lock while serving. Every ``poll`` seconds :meth:`SimServer.sync` takes the
@@ -130,6 +132,68 @@ def _settled(doc: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _remote_server(host: str, port: int, channel_for: Callable[[int | None], str]) -> Any:
+    """A ``can_remote.RemoteServer`` that puts each client on the channel of its bitrate.
+
+    python-can's virtual bus ignores bitrates, so (like the in-process ``-i sim``) each
+    bitrate is its own channel: a client that asks for ``-b 500k`` hears only the nodes
+    at 500 kbit/s, and a tool that reopens at a new bitrate after ``set-baud`` finds the
+    nodes there. can_remote has no hook for this, so the handler's websocket start is
+    re-implemented (can_remote 0.3.0, server.py ``start_websocket``) with a protocol that
+    rewrites the client's bus request.
+    """
+    from can_remote.server import ClientRequestHandler, RemoteServer, RemoteServerProtocol
+    from can_remote.websocket import WebSocket, get_accept_key
+
+    class Protocol(RemoteServerProtocol):  # type: ignore[misc]
+        def __init__(self, config: dict[str, Any], websocket: Any) -> None:
+            self._first = True
+            super().__init__(config, websocket)
+
+        def recv(self, timeout: float | None = None) -> Any:
+            event = super().recv(timeout)
+            if self._first:  # RemoteServerProtocol.__init__ reads the bus request first
+                self._first = False
+                if isinstance(event, dict) and event.get("type") == "bus_request":
+                    cfg = event.setdefault("payload", {}).setdefault("config", {})
+                    rate = cfg.pop("bitrate", None)
+                    cfg["channel"] = channel_for(int(rate) if rate else None)
+            return event
+
+    class Handler(ClientRequestHandler):  # type: ignore[misc]
+        def start_websocket(self) -> None:
+            self.send_response(101)
+            self.send_header("Upgrade", "WebSocket")
+            self.send_header("Connection", "Upgrade")
+            self.send_header("Sec-WebSocket-Accept",
+                             get_accept_key(self.headers["Sec-WebSocket-Key"]))
+            offered = self.headers.get("Sec-WebSocket-Protocol", "can.json.v1")
+            names = [p.strip() for p in offered.split(",")]
+            chosen = "can.binary+json.v1" if "can.binary+json.v1" in names else "can.json.v1"
+            self.send_header("Sec-WebSocket-Protocol", chosen)
+            self.end_headers()
+            protocol = Protocol(self.server.config, WebSocket(None, chosen, sock=self.request))
+            self.server.clients.append(protocol)
+            try:
+                protocol.run()
+            finally:
+                self.server.clients.remove(protocol)
+
+    class Server(RemoteServer):  # type: ignore[misc]
+        def handle_error(self, request: Any, client_address: Any) -> None:
+            # a client that drops mid-handshake is its own problem: no traceback here
+            import logging
+
+            logging.getLogger(__name__).debug("client %s failed", client_address,
+                                              exc_info=True)
+
+    # interface= rather than bustype= (python-can's deprecation); the channel is chosen per
+    # client, and can_remote merges the client's config under this forced one
+    server = Server(host, port, interface="virtual")
+    server.RequestHandlerClass = Handler
+    return server
+
+
 class SimServer:
     """A bench from ``path`` served to other processes over python-can-remote."""
 
@@ -163,12 +227,16 @@ class SimServer:
 
     @property
     def channel(self) -> str:
+        """The channel of clients that ask for no bitrate."""
         return sim_channel(self.name, self.bitrate)
+
+    def channel_for(self, bitrate: int | None) -> str:
+        return sim_channel(self.name, bitrate or self.bitrate)
 
     def start(self) -> str:
         """Load the bench, start it, and listen; returns the URL clients connect to."""
         try:
-            from can_remote import RemoteServer
+            import can_remote  # noqa: F401
         except ImportError:
             raise BusError("python-can-remote is not installed",
                            hint='pip install "tkcli[sim]" (or python-can-remote)') from None
@@ -180,10 +248,7 @@ class SimServer:
             self._write_locked(force=True)
         self.bench.start()
         try:
-            # interface= rather than bustype= (python-can's deprecation); clients cannot
-            # override what is given here (can_remote merges their config under it)
-            self._server = RemoteServer(self.host, self.port, interface="virtual",
-                                        channel=self.channel)
+            self._server = _remote_server(self.host, self.port, self.channel_for)
         except OSError as exc:
             self.bench.stop()
             self.bench = None
