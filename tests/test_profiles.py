@@ -232,3 +232,14 @@ def test_real32_tidy_is_the_same_float32(value: float) -> None:
     tidy = P.real32(value)
     assert struct.pack("<f", tidy) == struct.pack("<f", value)
     assert len(repr(tidy)) <= max(len(repr(value)), 16)
+
+
+def test_gain_profile_tau_sat_checked_per_node_model(sim: Sim, recorder: Recorder) -> None:
+    """A gain profile with tau_sat 60 fits node 1 (80 Nm) but not node 5 (40 Nm): exit 2."""
+    write(Path.cwd(), "g.yaml", "format: tkcli-gains\nversion: 1\nname: strong\n"
+                                "impedance:\n  tau_sat: 60\n")
+    r = sim("apply", "g.yaml", "--nodes", "1,5", "--yes")
+    assert r.exit_code == 2
+    assert "g.yaml, line 5: key 'impedance.tau_sat'" in r.stderr and "node 5" in r.stderr
+    assert [f for f in recorder.tool_frames() if f[2][0] & 0xE0 == 0x20] == []
+    assert sim("apply", "g.yaml", "--nodes", "1").exit_code == 0

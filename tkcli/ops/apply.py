@@ -82,7 +82,7 @@ def targets(source: BusFile | GainProfile, nodes: list[int] | None) -> dict[int,
                              "with --nodes (e.g. --nodes 1-6)")
         specs = {}
         for n in nodes:
-            spec = NodeSpec(n, impedance=dict(source.values))
+            spec = NodeSpec(n, impedance=dict(source.values), key_prefix="")
             spec.lines.update(source.lines)
             specs[n] = spec
         return specs

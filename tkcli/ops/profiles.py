@@ -81,6 +81,8 @@ class NodeSpec:
     impedance: dict[str, float] = field(default_factory=dict)
     line: int | None = field(default=None, compare=False)
     lines: dict[str, int] = field(default_factory=dict, compare=False, repr=False)
+    # where the values sit in their file: "nodes.3" in a bus file, "" in a gain profile
+    key_prefix: str | None = field(default=None, compare=False, repr=False)
 
     def targets(self) -> dict[str, int | float]:
         """Parameter name (model names: control_mode, kp, ...) -> value to hold."""
@@ -95,8 +97,9 @@ class NodeSpec:
         return out
 
     def check_rated_torque(self, rated_torque_nm: float | None, source: str) -> None:
+        prefix = f"nodes.{self.node_id}" if self.key_prefix is None else self.key_prefix
         check_tau_sat(self.impedance, rated_torque_nm, source, self.lines.get("tau_sat"),
-                      f"nodes.{self.node_id}.impedance.tau_sat", self.node_id)
+                      _join(prefix, "impedance.tau_sat"), self.node_id)
 
 
 @dataclass
