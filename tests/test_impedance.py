@@ -163,3 +163,13 @@ def test_profile_file_and_bad_profiles(sim: Sim, recorder: Recorder, tmp_path: P
     r = sim("set-impedance", "4", "--profile", str(big))
     assert r.exit_code == 2 and "40 Nm" in r.stderr
     assert writes(recorder) == []
+
+
+def test_enabled_drive_is_warned_about(sim: Sim) -> None:
+    """Gains written to an enabled drive act at once: tkcli says so on stderr."""
+    assert sim.sim("set", "2", "enabled=true").exit_code == 0
+    r = sim("set-impedance", "2", "--kp", "25")
+    assert r.exit_code == 0, r.stderr
+    assert "warning: the drive of node(s) 2 is enabled" in r.stderr
+    r = sim("set-impedance", "3", "--kp", "25")
+    assert "warning" not in r.stderr

@@ -290,6 +290,10 @@ def set_impedance(nodes: str, kp: str | None, kd: str | None, theta_ref: str | N
                                  failed=sorted(bad))
         targets = [t for t in found.values() if isinstance(t, impedance.Target)]
         impedance.check_targets(targets, values)
+        live = [t.node_id for t in targets if t.enabled]
+        if live and not rt.json:
+            click.echo(f"warning: the drive of node(s) {', '.join(map(str, live))} is enabled: "
+                       "the new gains act at once", err=True)
         backups: dict[int, str] = {}
         if save:
             backups = _backups(rt, list(_configs(rt, link, ids).values()),

@@ -6,6 +6,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from tkcli.device.cia402 import decode_state
 from tkcli.device.model import DeviceModel, Value
 from tkcli.errors import TkError, UsageError
 from tkcli.link import Link
@@ -42,16 +43,17 @@ class Target:
     model_name: str | None
     rated_torque_nm: float | None
     before: dict[str, Value] = field(default_factory=dict)
+    enabled: bool = False  # drive in Operation Enabled: new gains act at once
 
 
 def read_targets(link: Link, nodes: list[int]) -> dict[int, Target | TkError]:
     """Identity (for the rated torque) and the present gains of every node, all at once."""
     model = link.model
     refs = [model.param(n) for n in ("vendor_id", "product_code", *GAINS)]
-    raw = link.read_many(nodes, refs)
+    raw = link.read_many(nodes, [*refs, model.param("statusword")])
     out: dict[int, Target | TkError] = {}
     for n in nodes:
-        values = raw[n]
+        values, sw = raw[n][:-1], raw[n][-1]
         err = next((v for v in values if isinstance(v, TkError)), None)
         if err is not None:
             out[n] = err
@@ -60,7 +62,8 @@ def read_targets(link: Link, nodes: list[int]) -> dict[int, Target | TkError]:
         am = model.model_for(product if isinstance(product, int) else None) \
             if vendor == model.vendor_id else None
         out[n] = Target(n, am.name if am else None, am.rated_torque_nm if am else None,
-                        {k: v for k, v in zip(GAINS, values[2:]) if not isinstance(v, TkError)})
+                        {k: v for k, v in zip(GAINS, values[2:]) if not isinstance(v, TkError)},
+                        isinstance(sw, int) and decode_state(sw) == "operation_enabled")
     return out
 
 
