@@ -352,3 +352,15 @@ def test_remote_client_hears_only_nodes_at_its_bitrate(live: Any) -> None:
     assert silent.exit_code == 4
     default = invoke("-i", "remote", "-c", live.url, "get", "3", "kp")
     assert default.exit_code == 0
+
+
+@pytest.mark.skipif("set-baud" not in available_commands(), reason="set-baud missing")
+def test_set_baud_all_through_the_server(live: Any) -> None:
+    """`set-baud all 500k` over -i remote reopens at 500k and verifies, as with an adapter."""
+    r = invoke("-i", "remote", "-c", live.url, "set-baud", "all", "500k", "--yes")
+    assert r.exit_code == 0, r.stderr
+    moved = invoke("-i", "remote", "-c", live.url, "-b", "500k", "get", "3", "baud")
+    assert moved.exit_code == 0, moved.stderr
+    old = invoke("-i", "remote", "-c", live.url, "-b", "1M", "--timeout", "0.05",
+                 "get", "3", "kp")
+    assert old.exit_code == 4
