@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from tkcli.cli.runtime import Runtime, dry_run_option, json_option, runtime, yes_option
+from tkcli.cli.runtime import Runtime, json_option, runtime, yes_option
 from tkcli.errors import (
     Interrupted,
     Mismatch,
@@ -232,7 +232,8 @@ left in).""")
 @click.option("--nodes", "nodes_opt", metavar="NODES",
               help="Apply only to these nodes of the file; for a gain profile, the nodes "
                    "to apply it to (required).")
-@dry_run_option
+@click.option("-n", "--dry-run", is_flag=True,
+              help="Read the nodes, print the plan and the exact SDO sequence; write nothing.")
 @click.option("--save", is_flag=True, help="Back up, then store each node to EEPROM once.")
 @yes_option
 @json_option
