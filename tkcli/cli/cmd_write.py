@@ -250,24 +250,23 @@ def set_impedance(nodes: str, kp: str | None, kd: str | None, theta_ref: str | N
     values = impedance.parse_gains(model, {"kp": kp, "kd": kd, "theta_ref": theta_ref,
                                            "tau_sat": tau_sat}, prof_values)
     if dry_run:
-        who: list[int] = spec if spec is not None else []
-        steps = ([] if spec is not None else
-                 ["SDO probe nodes 1-127 (0x1000) to find every node ('all')"])
-        for n in who or ["N"]:  # type: ignore[list-item]
-            steps.append(f"SDO read  node {n} vendor_id, product_code, kp, kd, theta_ref, "
-                         "tau_sat (before; tau_sat is checked against the rated torque)")
+        steps: list[str] = []
+        if spec is None:
+            steps.append("SDO probe nodes 1-127 (0x1000) to find every node ('all')")
+            steps.append("on each node N found: read vendor_id, product_code, statusword and "
+                         "the gains (before), " + ("back up, " if save else "")
+                         + ", ".join(f"write {k}={v:g} and read it back"
+                                     for k, v in values.items())
+                         + (", then 0x1010:1 'save'" if save else ""))
+        for n in spec or []:
+            steps.append(f"SDO read  node {n} vendor_id, product_code, statusword, kp, kd, "
+                         "theta_ref, tau_sat (before; tau_sat against the rated torque)")
             if save:
-                steps.append(configure.plan_backup(n) if isinstance(n, int) else
-                             "SDO read  node N configuration (backup file)")
-        for n in who:
+                steps.append(configure.plan_backup(n))
             for k, v in values.items():
                 steps.extend(configure.plan_write(model, n, model.param(k), v))
             if save:
                 steps.append(configure.plan_save(n))
-        if spec is None:
-            steps.append("on each node N: " + ", ".join(f"write {k}={v:g} and read back"
-                                                        for k, v in values.items())
-                         + (", then 0x1010:1 'save'" if save else ""))
         rt.print_plan(steps)
         return
     if _multi(spec):
