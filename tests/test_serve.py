@@ -364,3 +364,22 @@ def test_set_baud_all_through_the_server(live: Any) -> None:
     old = invoke("-i", "remote", "-c", live.url, "-b", "1M", "--timeout", "0.05",
                  "get", "3", "kp")
     assert old.exit_code == 4
+
+
+def test_busy_lock_skips_a_round_instead_of_blocking(live: Any) -> None:
+    """While another process holds the state lock, the serving loop skips, never blocks."""
+    from tkcli.sim import store
+
+    with store.locked(live.path):
+        t0 = time.monotonic()
+        assert live.sync(wait=False) is False
+        assert time.monotonic() - t0 < 0.5
+    assert live.sync(wait=False) is True
+
+
+def test_deleted_state_file_is_written_back(live: Any) -> None:
+    """Removing the state file under a running server: the live bench is written back."""
+    live.path.unlink()
+    live.sync()
+    doc = json.loads(live.path.read_text())
+    assert len(doc["actuators"]) == 6

@@ -17,11 +17,13 @@ bench is written back if it changed.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,6 +65,26 @@ class _Clock:
 
     def __call__(self) -> float:
         return self._fn()
+
+
+@contextlib.contextmanager
+def _file_lock(path: Path, wait: bool) -> Iterator[bool]:
+    """store.locked, optionally without blocking (same lock file, so the same lock)."""
+    if wait:
+        with store.locked(path):
+            yield True
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a+") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 @dataclass(frozen=True)
@@ -264,7 +286,7 @@ class SimServer:
     def run(self, stop: threading.Event) -> None:
         """Serve and keep the state file in step until ``stop`` is set."""
         while not stop.wait(self.poll):
-            self.sync()
+            self.sync(wait=False)
 
     def stop(self) -> None:
         """Stop listening, stop the bench, and write its final state."""
@@ -286,18 +308,27 @@ class SimServer:
 
     # -- the shared state file -------------------------------------------------------------
 
-    def sync(self, force: bool = False) -> None:
-        """Take in other processes' changes to the file, then write ours if there are any."""
+    def sync(self, force: bool = False, wait: bool = True) -> bool:
+        """Take in other processes' changes to the file, then write ours if there are any.
+
+        With ``wait=False`` a lock held elsewhere (a long ``-i sim`` session) skips this
+        round instead of blocking the server; returns whether the round ran.
+        """
         if self.bench is None:
-            return
-        with store.locked(self.path):
+            return False
+        with _file_lock(self.path, wait) as got:
+            if not got:
+                return False
             stamp = _stamp(self.path)
             if stamp != self._stamp:
                 text = self._read_text()
-                if text is not None and text != self._text:
+                if text is None:
+                    force = True  # deleted: put the live bench back
+                elif text != self._text:
                     self._take_in(text)
                     force = True
             self._write_locked(force=force)
+        return True
 
     def _read_text(self) -> str | None:
         try:
