@@ -190,3 +190,13 @@ def test_backups_before_the_change(sim: Sim, isolated: Path) -> None:
     assert all(e["baud"] == "1M" for d in docs for e in d["nodes"].values())
     assert all(d["format"] == "tkcli-bus" for d in docs)
     assert sim_node(sim, 1)["baud"] == 0
+
+
+def test_a_non_tk_device_on_the_bus_stops_set_baud_all(sim: Sim, recorder: Recorder) -> None:
+    """A generic CANopen device at 20 cannot follow: exit 2 naming it, nothing written."""
+    assert sim.sim("init", "--generic", "20").exit_code == 0
+    r = sim("set-baud", "all", "500k", "--yes")
+    assert r.exit_code == 2
+    assert "node(s) 20 (vendor 0x000000A5) are not TK actuators" in r.stderr
+    assert writes(recorder) == []
+    assert sorted(serials_at(sim, "1M")) == [*ALL, 20]

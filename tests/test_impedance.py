@@ -173,3 +173,11 @@ def test_enabled_drive_is_warned_about(sim: Sim) -> None:
     assert "warning: the drive of node(s) 2 is enabled" in r.stderr
     r = sim("set-impedance", "3", "--kp", "25")
     assert "warning" not in r.stderr
+
+
+def test_all_means_every_tk_actuator(sim: Sim) -> None:
+    """With a generic CANopen device on the bus, `all` writes the six TK actuators only."""
+    assert sim.sim("init", "--generic", "20").exit_code == 0
+    r = sim("set-impedance", "all", "--kd", "2.5", "--yes", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert [n["node_id"] for n in r.json["nodes"]] == [1, 2, 3, 4, 5, 6]  # type: ignore[index]

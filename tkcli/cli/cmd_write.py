@@ -272,7 +272,7 @@ def set_impedance(nodes: str, kp: str | None, kd: str | None, theta_ref: str | N
     if _multi(spec):
         rt.confirm(f"set {', '.join(values)} on {_targets(spec, nodes)}?", yes)
     with rt.link() as link:
-        ids = node_ops.resolve(link, spec)
+        ids = node_ops.resolve(link, spec, tk_only=True)
         found = impedance.read_targets(link, ids)
         bad = {n: t for n, t in found.items() if isinstance(t, TkError)}
         if bad:
@@ -355,7 +355,7 @@ def mode(nodes: str, mode_name: str | None, save: bool, dry_run: bool, yes: bool
         rt.confirm(f"set the control mode of {_targets(spec, nodes)} to "
                    f"{model.display(p, value)}?", yes)
     with rt.link() as link:
-        ids = node_ops.resolve(link, spec)
+        ids = node_ops.resolve(link, spec, tk_only=True)
         before = link.read_many(ids, [p])
         bus, simulated = link.describe(), link.simulated
         if value is None:
@@ -475,7 +475,7 @@ def save(nodes: str, dry_run: bool, yes: bool) -> None:
     if _multi(spec):
         rt.confirm(f"save the configuration of {_targets(spec, nodes)} to EEPROM?", yes)
     with rt.link() as link:
-        ids = node_ops.resolve(link, spec)
+        ids = node_ops.resolve(link, spec, tk_only=True)
         configs = _configs(rt, link, ids)
         backups = _backups(rt, [configs[n] for n in ids], "save")
         jobs = [configure.NodeResult(n, save=True, backup=backups[n]) for n in ids]
@@ -538,7 +538,7 @@ def restore_defaults(nodes: str, boot_timeout: float, dry_run: bool, yes: bool) 
     rt.confirm(f"restore the factory defaults of {_targets(spec, nodes)} (gains, mode, "
                "heartbeat; the node is reset)?", yes)
     with rt.link() as link:
-        ids = node_ops.resolve(link, spec)
+        ids = node_ops.resolve(link, spec, tk_only=True)
         configs = _configs(rt, link, ids)
         backups = _backups(rt, [configs[n] for n in ids], "restore-defaults")
         results = configure.restore_defaults(link, ids, boot_timeout)
@@ -676,6 +676,7 @@ def set_baud(nodes: str, rate: str, boot_timeout: float, dry_run: bool, yes: boo
     rt.confirm(f"change the bitrate of {_targets(spec, nodes)} to {text}bit/s?", yes)
     with rt.link() as link:
         ids = node_ops.resolve(link, spec)
+        baud.check_all_tk(link, ids)
         configs = _configs(rt, link, ids)
         if all(configs[n].baud == index for n in ids) and link.bitrate == new_rate:
             bus, simulated = link.describe(), link.simulated

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tkcli.device.model import DeviceModel, format_bitrate
-from tkcli.errors import Interrupted, PartialFailure, TkError, VerifyError
+from tkcli.errors import Interrupted, PartialFailure, TkError, UsageError, VerifyError
 from tkcli.link import Link
 from tkcli.ops import configure
 from tkcli.ops.backup import NodeConfig
@@ -119,6 +119,24 @@ def plan(model: DeviceModel, nodes: list[int] | None, index: int, interface: str
         steps.append("SDO read  every node serial (0x1018:4) and baud (0x2002) at the new rate "
                      "(verify)")
     return steps
+
+
+def check_all_tk(link: Link, nodes: list[int]) -> None:
+    """Only TK actuators can be moved by tkcli; a bus with another device cannot follow."""
+    model = link.model
+    vendor = model.param("vendor_id")
+    values = link.read_many(nodes, [vendor])
+    foreign = {n: v[0] for n, v in values.items()
+               if not isinstance(v[0], TkError) and v[0] != model.vendor_id}
+    if foreign:
+        listed = ", ".join(f"{n} (vendor 0x{int(v) if isinstance(v, int) else 0:08X})"
+                           for n, v in sorted(foreign.items()))
+        raise UsageError(
+            f"node(s) {listed} are not TK actuators: tkcli cannot change their bitrate, and "
+            "they would stop hearing the others; nothing was written",
+            node=min(foreign), foreign=sorted(foreign),
+            hint="change those devices with their own tool in the same maintenance window, "
+                 "and name the TK nodes explicitly (e.g. set-baud 1-6 500k)")
 
 
 def change(link: Link, configs: list[NodeConfig], index: int,
