@@ -203,10 +203,7 @@ def render(page: Page, children: list[Page], all_pages: list[Page]) -> str:
     opts = _option_lines(page)
     if opts:
         out += [".SH OPTIONS" if not root else ".SH GLOBAL OPTIONS", *opts]
-    examples, rest = _examples(cmd.epilog or "")
-    if examples:
-        out += [".SH EXAMPLES", *examples]
-    out += rest
+    examples, notes = _examples(cmd.epilog or "")
     if root:
         out += [".SH EXIT STATUS"]
         for code, meaning in EXIT_CODES:
@@ -218,6 +215,10 @@ def render(page: Page, children: list[Page], all_pages: list[Page]) -> str:
         out += [".SH FILES"]
         for name, meaning in FILES:
             out += [".TP", f"\\fI{esc(name)}\\fR", line(meaning)]
+    if notes:
+        out += [".SH NOTES", *notes]
+    if examples:
+        out += [".SH EXAMPLES", *examples]
     see = [p for p in all_pages if p is not page and (
         (root and len(p.path) == 2) or (not root and p.path == page.path[:-1]))]
     if not root:
