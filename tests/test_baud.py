@@ -140,6 +140,7 @@ def test_one_node(sim: Sim) -> None:
     """`set-baud 3 500k`: node 3 moves, the others stay at 1M."""
     r = sim("set-baud", "3", "500k", "--yes")
     assert r.exit_code == 0, r.stderr
+    assert "node(s) 3 now talk at 500kbit/s: reach them with -b 500k" in r.stderr
     assert serials_at(sim, "500k").keys() == {3}
     assert sorted(serials_at(sim, "1M")) == [1, 2, 4, 5, 6]
 

@@ -691,8 +691,15 @@ def set_baud(nodes: str, rate: str, boot_timeout: float, dry_run: bool, yes: boo
         bus, simulated = link.describe(), link.simulated
     doc = {"bus": bus, "simulated": simulated, **result.as_dict(model)}
     done = result.error is None or (result.reopened and any(n.verified for n in result.nodes))
-    rate_hint = (f"from now on use -b {text} (or TKCLI_BITRATE={text})" if done or
-                 result.os_commands else None)
+    rate_hint = None
+    if done or result.os_commands:
+        rate_hint = f"from now on use -b {text} (or TKCLI_BITRATE={text})"
+        if spec is not None:
+            from tkcli.device.nodes import format_nodes
+
+            rate_hint = (f"node(s) {format_nodes(ids)} now talk at {text}bit/s: reach them "
+                         f"with -b {text} (or TKCLI_BITRATE={text}); nodes not named keep "
+                         "their bitrate")
     doc["use_bitrate"] = text if rate_hint else None
 
     def human() -> None:
