@@ -201,3 +201,24 @@ def test_a_non_tk_device_on_the_bus_stops_set_baud_all(sim: Sim, recorder: Recor
     assert "node(s) 20 (vendor 0x000000A5) are not TK actuators" in r.stderr
     assert writes(recorder) == []
     assert sorted(serials_at(sim, "1M")) == [*ALL, 20]
+
+
+def test_ctrl_c_before_the_reset_rolls_back(sim: Sim, recorder: Recorder,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C while saving: exit 130 at a safe point, every node has its old index back."""
+    from tkcli.ops import configure
+
+    real = configure.save
+
+    def save(link: Any, node_id: int) -> None:
+        if node_id == 2:
+            raise KeyboardInterrupt
+        real(link, node_id)
+
+    monkeypatch.setattr(configure, "save", save)
+    r = sim("set-baud", "all", "250k", "--yes")
+    assert r.exit_code == 130
+    assert "every node that was written has its old index back" in r.stderr
+    assert not [f for f in recorder.tool_frames() if f[1] == 0]
+    monkeypatch.undo()
+    assert all(v == (2, 2, 2) for v in baud_everywhere(sim).values())
