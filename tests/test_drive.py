@@ -130,9 +130,10 @@ def test_fieldbus_timeout_needs_enabled_and_operational(sim: Sim) -> None:
     sim.sim("advance", "1")
     assert sim("faults", "3").exit_code == 0
     sim.sim("set", "3", "enabled=true")
-    sim.sim("advance", "0.4")
-    assert sim("faults", "3").exit_code == 0  # within 500 ms (and the read feeds it)
-    sim.sim("advance", "0.6")
+    # well within 500 ms (the session clock also runs while the next command starts up)
+    sim.sim("advance", "0.1")
+    assert sim("faults", "3").exit_code == 0
+    sim.sim("advance", "1")
     r = sim("faults", "3")
     assert r.exit_code == 8 and "0x5000 Fieldbus timeout" in r.stdout
     # the fault reset's first write is a valid command: it clears the timeout too
