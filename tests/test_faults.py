@@ -340,3 +340,26 @@ def test_muted_node_clear_fails_without_writes(sim: Sim, recorder: Recorder) -> 
     r = sim("--timeout", "0.05", "faults", "3", "--clear")
     assert r.exit_code == 4
     assert _sdo_writes(recorder.tool_frames(), 3, 0x6040) == []
+
+
+def test_clear_ctrl_c_finishes_the_sequence(sim: Sim, recorder: Recorder,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C during --clear: the running reset still ends with 0x6040=0x0000 (the safe
+    point), then exit 130 reporting what was done."""
+    import os
+    import signal
+
+    from tkcli.ops import faults as ops
+
+    real = ops.clear_one
+
+    def ctrl_c_meanwhile(*args: object, **kwargs: object) -> object:
+        os.kill(os.getpid(), signal.SIGINT)  # lands in the main thread, as a Ctrl-C does
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ops, "clear_one", ctrl_c_meanwhile)
+    sim.sim("set", "3", "winding_temp=91")
+    r = sim("faults", "3", "--clear", "--reset-timeout", "0.2")
+    assert r.exit_code == 130
+    assert "interrupted; node 3 still present" in r.stderr
+    assert _sdo_writes(recorder.tool_frames(), 3, 0x6040) == [0x0000, 0x009B, 0x0000]

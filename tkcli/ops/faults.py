@@ -8,6 +8,7 @@ model; a code the table does not know is kept and shown as unknown with its hex 
 from __future__ import annotations
 
 import struct
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -16,7 +17,7 @@ from typing import Any
 
 from tkcli.device import cia402
 from tkcli.device.model import DeviceModel, Fault, ObjectRef, Param, Value
-from tkcli.errors import DeviceRefused, TkError
+from tkcli.errors import DeviceRefused, Interrupted, TkError
 from tkcli.link import Link
 from tkcli.ops.values import to_si
 
@@ -276,11 +277,43 @@ def clear_faults(link: Link, nodes: Sequence[int], timeout: float = RESET_TIMEOU
     """The fault-reset sequence of DESIGN §7 on every node, nodes in parallel."""
     snapshot = list(before) if before is not None else read_faults(link, nodes)
     by_node = {nf.node_id: nf for nf in snapshot}
-    if len(nodes) == 1:
-        return [clear_one(link, by_node[nodes[0]], timeout)]
-    with ThreadPoolExecutor(max_workers=min(16, len(nodes))) as pool:
-        futures = [pool.submit(clear_one, link, by_node[n], timeout) for n in nodes]
-        return [f.result() for f in futures]
+    # worker threads even for one node: Ctrl-C lands in this thread, and a sequence that
+    # has begun always runs to its final 0x0000 (the safe point) before we report
+    cond = threading.Condition()
+    started: set[int] = set()
+    finished: dict[int, ClearResult] = {}
+    stop = False
+
+    def job(n: int) -> ClearResult | None:
+        with cond:
+            if stop:
+                return None
+            started.add(n)
+        r = clear_one(link, by_node[n], timeout)
+        with cond:
+            finished[n] = r
+            cond.notify_all()
+        return r
+
+    pool = ThreadPoolExecutor(max_workers=max(1, min(16, len(nodes))))
+    try:
+        futures = [pool.submit(job, n) for n in nodes]
+        results = [f.result() for f in futures]
+    except KeyboardInterrupt:
+        with cond:
+            stop = True
+            while started - set(finished):
+                cond.wait(0.1)
+        pool.shutdown(wait=False, cancel_futures=True)
+        parts = [f"node {n} {finished[n].outcome.replace('_', ' ')}" for n in nodes
+                 if n in finished]
+        skipped = [n for n in nodes if n not in finished]
+        if skipped:
+            parts.append(f"not started: {', '.join(map(str, skipped))}")
+        raise Interrupted("interrupted; " + "; ".join(parts),
+                          done=sorted(finished), not_started=skipped) from None
+    pool.shutdown(wait=True)
+    return [r for r in results if r is not None]
 
 
 def clear_one(link: Link, nf: NodeFaults, timeout: float = RESET_TIMEOUT,
