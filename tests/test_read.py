@@ -131,6 +131,6 @@ def test_nmt_dry_run(sim: Sim, recorder: Recorder) -> None:
 
 def test_nmt_reset_of_absent_node_exits_4(sim: Sim) -> None:
     """No boot-up after a reset: exit 4 with a hint to scan."""
-    r = sim("nmt", "reset", "9")
+    r = sim("nmt", "reset", "9", "--boot-timeout", "0.2")
     assert r.exit_code == 4
     assert "no boot-up from node(s) 9" in r.stderr

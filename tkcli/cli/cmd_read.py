@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import click
 
-from tkcli.cli.runtime import dry_run_option, json_option, runtime, yes_option
+from tkcli.cli.runtime import (
+    boot_timeout_option,
+    dry_run_option,
+    json_option,
+    runtime,
+    yes_option,
+)
 from tkcli.errors import NoResponse, PartialFailure, TkError
 
 
@@ -244,10 +250,11 @@ Examples:
 @click.argument("command", type=click.Choice(["start", "stop", "preop", "reset",
                                               "reset-comm"]))
 @click.argument("nodes")
+@boot_timeout_option
 @dry_run_option
 @yes_option
 @json_option
-def nmt(command: str, nodes: str, dry_run: bool, yes: bool) -> None:
+def nmt(command: str, nodes: str, boot_timeout: float, dry_run: bool, yes: bool) -> None:
     """Send an NMT command to NODES (all = one broadcast frame).
 
     A reset waits for the boot-up of each node and reports it.
@@ -264,7 +271,7 @@ def nmt(command: str, nodes: str, dry_run: bool, yes: bool) -> None:
     if spec is None or len(spec) > 1:
         rt.confirm(f"send NMT {command} to {'all nodes' if spec is None else nodes}?", yes)
     with rt.link() as link:
-        results = nmt_ops.send(link, command, spec)
+        results = nmt_ops.send(link, command, spec, boot_timeout)
         bus = link.describe()
     doc = {"bus": bus, "command": command,
            "nodes": [{"node_id": r.node_id, "booted": r.booted} for r in results]}

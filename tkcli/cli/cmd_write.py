@@ -12,7 +12,14 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from tkcli.cli.runtime import Runtime, dry_run_option, json_option, runtime, yes_option
+from tkcli.cli.runtime import (
+    Runtime,
+    boot_timeout_option,
+    dry_run_option,
+    json_option,
+    runtime,
+    yes_option,
+)
 from tkcli.errors import TkError
 
 if TYPE_CHECKING:
@@ -23,12 +30,6 @@ if TYPE_CHECKING:
 
 def _bus_line(bus: str, simulated: bool) -> str:
     return f"bus: {bus}" + (" -- SIMULATED actuators" if simulated else "")
-
-
-def _boot_timeout_option(f: Callable[..., Any]) -> Callable[..., Any]:
-    return click.option("--boot-timeout", type=click.FloatRange(0.01, 60), default=3.0,
-                        show_default=True, metavar="S",
-                        help="How long to wait for the boot-up after the reset.")(f)
 
 
 def _save_option(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -503,7 +504,7 @@ Examples:
 Node ID and bitrate are kept. The backup written first restores the old values:
   tkcli -i sim apply BACKUP.yaml --save""")
 @click.argument("nodes")
-@_boot_timeout_option
+@boot_timeout_option
 @dry_run_option
 @yes_option
 @json_option
@@ -599,7 +600,7 @@ reset the node, wait for its boot-up on NEW_ID, verify serial and 0x2001 there. 
 does not reappear, tkcli searches IDs 1-127 for its serial and says where it is.""")
 @click.argument("node")
 @click.argument("new_id")
-@_boot_timeout_option
+@boot_timeout_option
 @dry_run_option
 @yes_option
 @json_option
@@ -652,7 +653,7 @@ transaction: write all, verify all, save all, reset all, reopen at the new rate,
 all. A failure before the reset puts the old value back on every node.""")
 @click.argument("nodes")
 @click.argument("rate")
-@_boot_timeout_option
+@boot_timeout_option
 @dry_run_option
 @yes_option
 @json_option

@@ -179,6 +179,12 @@ def yes_option(f: Callable[..., Any]) -> Callable[..., Any]:
                         help="Confirm without a prompt (needed off a terminal).")(f)
 
 
+def boot_timeout_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option("--boot-timeout", type=click.FloatRange(0.01, 60), default=3.0,
+                        show_default=True, metavar="S",
+                        help="How long to wait for the boot-up after the reset.")(f)
+
+
 def dry_run_option(f: Callable[..., Any]) -> Callable[..., Any]:
     return click.option("-n", "--dry-run", is_flag=True,
                         help="Print the exact SDO/NMT sequence; send nothing.")(f)

@@ -10,7 +10,6 @@ from tkcli.errors import TkError
 from tkcli.link import Link
 
 
-
 @dataclass
 class Identity:
     node_id: int
