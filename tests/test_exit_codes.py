@@ -151,3 +151,22 @@ def test_debug_shows_traceback_for_errors(sim: Sim) -> None:
     r = invoke("-i", "sim", "-c", sim.channel, "--debug", "--timeout", "0.05", "get", "9", "kp")
     assert r.exit_code == 4
     assert "Traceback" in r.stderr
+
+
+def test_internal_error_exits_1_and_says_how_to_report(sim: Sim, monkeypatch: object) -> None:
+    """A bug (an unexpected exception) is exit 1 with a report hint, no traceback."""
+    import pytest
+
+    import tkcli.ops.scan
+
+    assert isinstance(monkeypatch, pytest.MonkeyPatch)
+
+    def broken(*args: object) -> None:
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(tkcli.ops.scan, "scan", broken)
+    r = sim("scan")
+    assert r.exit_code == 1
+    assert "internal error: RuntimeError: boom" in r.stderr
+    assert "report" in r.stderr and "--debug" in r.stderr
+    assert "Traceback" not in r.stderr
