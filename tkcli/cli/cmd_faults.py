@@ -8,17 +8,13 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from tkcli.cli.runtime import Runtime, dry_run_option, json_option, runtime, yes_option
+from tkcli.cli.runtime import Runtime, bus_line, dry_run_option, json_option, runtime, yes_option
 from tkcli.errors import FaultActive, NoResponse, PartialFailure, TkError, UsageError
 
 if TYPE_CHECKING:
     from tkcli.device.model import DeviceModel
     from tkcli.ops.faults import ClearResult, NodeFaults, WatchEvent
     from tkcli.ops.status import NodeStatus
-
-
-def _bus_line(bus: str, simulated: bool) -> str:
-    return f"bus: {bus}" + (" -- SIMULATED actuators" if simulated else "")
 
 
 def _positive(ctx: click.Context, param: click.Parameter, value: float | None) \
@@ -213,7 +209,7 @@ def faults(nodes: str, clear: bool, watch: bool, duration: float | None, poll: f
            "nodes": [_node_fault_doc(model, nf) for nf in found]}
 
     def human() -> None:
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         for nf in found:
             _print_node_faults(model, nf)
 
@@ -254,7 +250,7 @@ def _report_clear(rt: Runtime, bus: str, simulated: bool, results: list[ClearRes
     doc = {"bus": bus, "simulated": simulated, "nodes": docs}
 
     def human() -> None:
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         for r in results:
             state = cia402.NAMES.get(r.drive_state or "", r.drive_state or "?")
             if r.outcome == "cleared":
@@ -364,7 +360,7 @@ def _watch(rt: Runtime, spec: list[int] | None, duration: float | None, poll: fl
         ids = _resolve(rt, link, spec)
         bus, simulated = link.describe(), link.simulated
         if not as_json:
-            click.echo(_bus_line(bus, simulated))
+            click.echo(bus_line(bus, simulated))
             click.echo(f"watching node(s) {', '.join(map(str, ids))} for EMCY and fault "
                        "changes" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
         try:
@@ -436,7 +432,7 @@ def status(nodes: str, listen: float) -> None:
     def human() -> None:
         from tkcli.render.output import table
 
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         rows = [s.row(model) for s in result]
         table(["node", "nmt", "drive", "mode", "winding °C", "housing °C", "fault"], rows,
               rich=rt.fancy)

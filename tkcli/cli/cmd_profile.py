@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from tkcli.cli.runtime import Runtime, json_option, runtime, yes_option
+from tkcli.cli.runtime import Runtime, bus_line, json_option, runtime, yes_option
 from tkcli.errors import (
     Interrupted,
     Mismatch,
@@ -17,10 +17,6 @@ from tkcli.errors import (
     TkError,
     UsageError,
 )
-
-
-def _bus_line(bus: str, simulated: bool) -> str:
-    return f"bus: {bus}" + (" -- SIMULATED actuators" if simulated else "")
 
 
 def _nodes_text(ids: list[int]) -> str:
@@ -89,7 +85,7 @@ def dump(nodes: str, output: Path | None) -> None:
         if output is None:
             click.echo(text, nl=False)
             return
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         click.echo(f"wrote {output}: {len(good)} node(s) "
                    f"({_nodes_text([c.node_id for c in good])})")
 
@@ -192,7 +188,7 @@ def diff(file: str, nodes_opt: str | None) -> None:
                 f"{show(model, d.param, d.device)}, file {show(model, d.param, d.file)}")
 
     def human() -> None:
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         click.echo(f"compared with {source.source}: node(s) "
                    f"{_nodes_text([p.node_id for p in plans])}")
         for d in diffs:
@@ -256,7 +252,7 @@ def apply(file: str, nodes_opt: str | None, dry_run: bool, save: bool, yes: bool
         plan = make_plan(link, source, ids, save)
         bus, simulated = link.describe(), link.simulated
         if not rt.json:
-            click.echo(_bus_line(bus, simulated))
+            click.echo(bus_line(bus, simulated))
             _print_plan(model, plan)
         if dry_run:
             steps = dry_run_steps(model, plan)

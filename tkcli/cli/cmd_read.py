@@ -6,16 +6,13 @@ import click
 
 from tkcli.cli.runtime import (
     boot_timeout_option,
+    bus_line,
     dry_run_option,
     json_option,
     runtime,
     yes_option,
 )
 from tkcli.errors import NoResponse, PartialFailure, TkError
-
-
-def _bus_line(link_desc: str, simulated: bool) -> str:
-    return f"bus: {link_desc}" + (" -- SIMULATED actuators" if simulated else "")
 
 
 @click.command(epilog="""\b
@@ -64,7 +61,7 @@ def info(nodes: str) -> None:
     doc = {"bus": bus, "simulated": simulated, "nodes": docs}
 
     def human() -> None:
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         for n, d in zip(ids, docs):
             ident = d["identity"]
             assert isinstance(ident, dict)
@@ -128,7 +125,7 @@ def get(node: str, params: tuple[str, ...]) -> None:
             value = r.value
             click.echo(r.display if r.param.enum or isinstance(value, str) else str(value))
             return
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         for r in readings:
             unit = f" {r.param.unit}" if r.param.unit and r.error is None else ""
             click.echo(f"{r.param.name} = {r.display}{unit}")

@@ -15,6 +15,7 @@ import click
 from tkcli.cli.runtime import (
     Runtime,
     boot_timeout_option,
+    bus_line,
     dry_run_option,
     json_option,
     runtime,
@@ -26,10 +27,6 @@ if TYPE_CHECKING:
     from tkcli.link import Link
     from tkcli.ops.backup import NodeConfig
     from tkcli.ops.configure import NodeResult
-
-
-def _bus_line(bus: str, simulated: bool) -> str:
-    return f"bus: {bus}" + (" -- SIMULATED actuators" if simulated else "")
 
 
 def _save_option(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -105,7 +102,7 @@ def _changes_human(rt: Runtime, bus: str, simulated: bool,
     model = rt.model
 
     def human() -> None:
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         rows = []
         for r in results:
             for c in r.changes:
@@ -426,7 +423,7 @@ def _mode_report(rt: Runtime, bus: str, simulated: bool, ids: list[int],
         if len(ids) == 1 and not errors:
             click.echo(rows[0][1])
             return
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         table(["node", "mode", "0x2020"], rows, rich=rt.fancy)
 
     err: TkError | None = None
@@ -485,7 +482,7 @@ def save(nodes: str, dry_run: bool, yes: bool) -> None:
     doc = _results_doc(rt, bus, simulated, results)
 
     def human() -> None:
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         for r in results:
             click.echo(f"node {r.node_id}: " + ("saved to EEPROM (0x1010)" if r.saved else
                                                 f"NOT saved: {r.error.message if r.error else ''}"))
@@ -559,7 +556,7 @@ def restore_defaults(nodes: str, boot_timeout: float, dry_run: bool, yes: bool) 
     def human() -> None:
         from tkcli.render.output import table
 
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         rows = []
         for r in results:
             if r.error is not None:
@@ -631,7 +628,7 @@ def set_node_id(node: str, new_id: str, boot_timeout: float, dry_run: bool,
     doc = {"bus": bus, "simulated": simulated, **result.as_dict()}
 
     def human() -> None:
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         for s in result.steps:
             click.echo(f"  {s}")
         click.echo(f"node {old} (serial {result.serial}) is now node {new}: verified")
@@ -683,7 +680,7 @@ def set_baud(nodes: str, rate: str, boot_timeout: float, dry_run: bool, yes: boo
             bus, simulated = link.describe(), link.simulated
             rt.emit({"bus": bus, "simulated": simulated, "changed": False, "bitrate": new_rate,
                      "nodes": [{"node_id": n} for n in ids]},
-                    lambda: click.echo(f"{_bus_line(bus, simulated)}\n"
+                    lambda: click.echo(f"{bus_line(bus, simulated)}\n"
                                        f"every node is already at {text}bit/s; nothing to do"))
             return
         _backups(rt, [configs[n] for n in ids], f"set-baud {text}")
@@ -706,7 +703,7 @@ def set_baud(nodes: str, rate: str, boot_timeout: float, dry_run: bool, yes: boo
     def human() -> None:
         from tkcli.render.output import table
 
-        click.echo(_bus_line(bus, simulated))
+        click.echo(bus_line(bus, simulated))
         rows = [[n.node_id, n.serial, format_bitrate(model.baud_table.get(n.old_index)),
                  n.state_text(model, new_rate)] for n in result.nodes]
         table(["node", "serial", "was", "now"], rows, rich=rt.fancy)

@@ -141,6 +141,11 @@ class Runtime:
                          hint="add --yes to run this without a prompt")
 
 
+def bus_line(bus: str, simulated: bool) -> str:
+    """The line naming the bus a result came from; the sim always says it is simulated."""
+    return f"bus: {bus}" + (" -- SIMULATED actuators" if simulated else "")
+
+
 def python_can_interface() -> str | None:
     """python-can's own configuration (CAN_INTERFACE, ~/.canrc, can.ini), if any."""
     from can.util import load_config
