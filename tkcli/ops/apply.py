@@ -14,7 +14,6 @@ bitrate changes alone vanishes from the bus at its next reset).
 from __future__ import annotations
 
 import math
-import struct
 import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -27,12 +26,12 @@ from tkcli.device.model import DeviceModel, Param, Value, format_bitrate
 from tkcli.errors import NoResponse, TkError, UsageError, VerifyError
 from tkcli.link import Link
 from tkcli.ops.backup import CONFIG_PARAMS, NodeConfig, save_backup
+from tkcli.ops.configure import as_sent, download_frame, plan_save
+from tkcli.ops.configure import save as save_once
 from tkcli.ops.profiles import BusFile, GainProfile, NodeSpec, real32
 
 # gains before the mode, so a joint entering impedance mode already has its new gains
 WRITE_ORDER = ("heartbeat", "kp", "kd", "theta_ref", "tau_sat", "control_mode")
-STORE_INDEX = 0x1010
-SAVE_SIGNATURE = 0x65766173  # "save", wire bytes 73 61 76 65
 WORKERS = 32
 REL_TOL = 1e-6  # REAL32 has 24 bits of mantissa (~6e-8); dump rounds to 7 digits (5e-7)
 ABS_TOL = 1e-6
@@ -44,11 +43,6 @@ def same(param: Param, device: Value, target: Value) -> bool:
         assert isinstance(device, (int, float)) and isinstance(target, (int, float))
         return math.isclose(float(device), float(target), rel_tol=REL_TOL, abs_tol=ABS_TOL)
     return device == target
-
-
-def as_sent(param: Param, value: Value) -> Value:
-    """The value as the device stores it (a REAL32 is rounded to float32)."""
-    return codec.decode(param.dtype, codec.encode(param.dtype, value))
 
 
 def show(model: DeviceModel, name: str, value: Value | None) -> str:
@@ -214,19 +208,11 @@ def dry_run_steps(model: DeviceModel, plan: Plan) -> list[str]:
             data = codec.encode(param.dtype, c.target)
             steps.append(f"node {p.node_id}: SDO write {param.object} ({c.param}) = "
                          f"{show(model, c.param, c.target)}: "
-                         f"{_frame(p.node_id, param.index, param.subindex, data)}")
+                         f"{download_frame(p.node_id, param.index, param.subindex, data)}")
             steps.append(f"node {p.node_id}: SDO read  {param.object} ({c.param}) to verify")
         if plan.save:
-            data = struct.pack("<I", SAVE_SIGNATURE)
-            steps.append(f"node {p.node_id}: SDO write 0x1010:1 = save (store to EEPROM): "
-                         f"{_frame(p.node_id, STORE_INDEX, 1, data)}")
+            steps.append(f"node {p.node_id}: {plan_save(p.node_id)}")
     return steps
-
-
-def _frame(node_id: int, index: int, sub: int, data: bytes) -> str:
-    cmd = 0x23 | ((4 - len(data)) << 2)
-    frame = struct.pack("<BHB", cmd, index, sub) + data + b"\0" * (4 - len(data))
-    return f"{0x600 + node_id:03X}#{frame.hex().upper()}"
 
 
 # -- applying --------------------------------------------------------------------------------
@@ -302,8 +288,7 @@ def apply_node(link: Link, plan: NodePlan, save: bool, backup_dir: Path | None,
                 res.status = "interrupted"
                 return res
             res.save_attempted = True
-            # sent once, never retried (DESIGN §7)
-            link.download(plan.node_id, STORE_INDEX, 1, struct.pack("<I", SAVE_SIGNATURE))
+            save_once(link, plan.node_id)
             res.saved = True
     except TkError as exc:
         res.status = "failed"
