@@ -90,6 +90,10 @@ def test_remote_scan_inject_and_fault_across_processes(server: Server) -> None:
     doc = _json(_tkcli("-i", "remote", "-c", server.url, "scan", "--json"))
     assert [n["node_id"] for n in doc["nodes"]] == [1, 2, 3, 4, 5, 6]
     assert all(n["last_fault"] == 0 for n in doc["nodes"])
+    # nobody mistakes the served sim for hardware
+    assert doc["simulated"] is True and "simulated actuators" in doc["bus"]
+    human = _tkcli("-i", "remote", "-c", server.url, "scan")
+    assert "SIMULATED" in human.stdout.splitlines()[0]
 
     inj = _tkcli("sim", "inject", "3", "over-current")
     assert inj.returncode == 0, inj.stderr

@@ -399,6 +399,9 @@ def load_model(extra_model_dir: str | None = None) -> DeviceModel:
     return DeviceModel(eds_text, str(eds_res), data, models)
 
 
+SERVED_SIM_CHANNEL = "tkcli-serve-"  # prefix of the channels `tkcli sim serve` offers
+
+
 def sim_channel(name: str, bitrate: int) -> str:
     """The in-process channel of a simulated bus at one bitrate.
 

@@ -13,7 +13,15 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
 
 from tkcli.device import codec
-from tkcli.device.model import DeviceModel, ObjectRef, Param, Value, format_object, sim_channel
+from tkcli.device.model import (
+    SERVED_SIM_CHANNEL,
+    DeviceModel,
+    ObjectRef,
+    Param,
+    Value,
+    format_object,
+    sim_channel,
+)
 from tkcli.errors import BusError, DeviceRefused, NoResponse, TkError, UsageError
 from tkcli.link.aborts import ABORT_HINT, abort_text
 from tkcli.link.config import BusConfig
@@ -110,19 +118,22 @@ class Link:
         self._locks_guard = threading.Lock()
         self._tap = _Tap()
         self.frames_sent = 0
+        self.served_sim = False
 
     # -- lifetime ------------------------------------------------------------------------
 
     @property
     def simulated(self) -> bool:
-        return self.config.simulated
+        """In-process sim, or the actuators of a `tkcli sim serve` reached over remote."""
+        return self.config.simulated or self.served_sim
 
     @property
     def bitrate(self) -> int | None:
         return self.config.bitrate
 
     def describe(self) -> str:
-        return self.config.describe()
+        text = self.config.describe()
+        return text + " (tkcli sim serve: simulated actuators)" if self.served_sim else text
 
     def open(self) -> None:
         import can
@@ -149,13 +160,17 @@ class Link:
         try:
             bus = can.Bus(**kwargs)
         except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+            hint = ("is `tkcli sim serve` running at that URL?" if cfg.interface == "remote"
+                    else "check the adapter, its driver and -i/-c; "
+                         "or use -i sim for the virtual actuators")
             raise BusError(f"cannot open CAN interface {self.describe()}: {exc}",
-                           hint="check the adapter, its driver and -i/-c; "
-                                "or use -i sim for the virtual actuators") from None
+                           hint=hint) from None
         except Exception as exc:  # python-can-remote raises its own types on connect
             raise BusError(f"cannot open CAN interface {self.describe()}: {exc}",
                            hint="check -i/-c; or use -i sim for the virtual actuators") from None
         if cfg.interface == "remote":
+            # the server names its channel after itself: say that these are simulated
+            self.served_sim = SERVED_SIM_CHANNEL in str(getattr(bus, "channel_info", ""))
             # python-can-remote's server-side periodic tasks are broken (canopen-notes §5.2)
             bus._send_periodic_internal = (  # type: ignore[method-assign]
                 can.BusABC._send_periodic_internal.__get__(bus))

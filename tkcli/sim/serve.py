@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tkcli.device.model import DeviceModel, sim_channel
+from tkcli.device.model import SERVED_SIM_CHANNEL, DeviceModel, sim_channel
 from tkcli.errors import BusError, UsageError
 from tkcli.files import write_atomic
 from tkcli.sim import store
@@ -227,7 +227,7 @@ class SimServer:
         self.host = host
         self.port = port
         self.poll = poll
-        self.name = name or f"tkcli-serve-{os.getpid()}"
+        self.name = name or f"{SERVED_SIM_CHANNEL}{os.getpid()}"
         self._requested_bitrate = bitrate
         self.bitrate = 0
         self.bench: Bench | None = None
