@@ -459,16 +459,9 @@ def save(nodes: str, dry_run: bool, yes: bool) -> None:
     rt = runtime()
     spec = parse_nodes(nodes)
     if dry_run:
-        who: list[Any] = list(spec) if spec is not None else ["N"]
-        steps = ([] if spec is not None else
-                 ["SDO probe nodes 1-127 (0x1000) to find every node ('all')"])
-        for n in who:
-            steps.append(configure.plan_backup(n) if isinstance(n, int) else
-                         "SDO read  node N configuration (backup file)")
-        for n in who:
-            steps.append(configure.plan_save(n) if isinstance(n, int) else
-                         "SDO write node N 0x1010:1 = 'save' (once)")
-        rt.print_plan(steps)
+        rt.print_plan(_per_node_plan(spec, [
+            (configure.plan_backup, "SDO read  node N configuration (backup file)"),
+            (configure.plan_save, "SDO write node N 0x1010:1 = 'save' (once)")]))
         return
     if _multi(spec):
         rt.confirm(f"save the configuration of {_targets(spec, nodes)} to EEPROM?", yes)
@@ -488,6 +481,16 @@ def save(nodes: str, dry_run: bool, yes: bool) -> None:
                                                 f"NOT saved: {r.error.message if r.error else ''}"))
 
     _finish(rt, doc, human, configure.failure(results, "save"))
+
+
+def _per_node_plan(spec: list[int] | None, makers: list[tuple[Callable[[int], str], str]],
+                   probe: bool = True) -> list[str]:
+    """Dry-run steps, each maker over every node in turn; ``all`` is shown as node N."""
+    steps = ["SDO probe nodes 1-127 (0x1000) to find every node ('all')"] \
+        if spec is None and probe else []
+    for make, generic in makers:
+        steps += [make(n) for n in spec] if spec is not None else [generic]
+    return steps
 
 
 # -- restore-defaults ------------------------------------------------------------------------
@@ -515,22 +518,15 @@ def restore_defaults(nodes: str, boot_timeout: float, dry_run: bool, yes: bool) 
     spec = parse_nodes(nodes)
     model = rt.model
     if dry_run:
-        who: list[Any] = list(spec) if spec is not None else ["N"]
-        steps = ([] if spec is not None else
-                 ["SDO probe nodes 1-127 (0x1000) to find every node ('all')"])
-        for n in who:
-            steps.append(configure.plan_backup(n) if isinstance(n, int) else
-                         "SDO read  node N configuration (backup file)")
-        for n in who:
-            steps.append(configure.plan_load(n) if isinstance(n, int) else
-                         "SDO write node N 0x1011:1 = 'load' (once)")
+        report = ", ".join(configure.RESTORED_PARAMS) + " (report the values now in force)"
+        steps = _per_node_plan(spec, [
+            (configure.plan_backup, "SDO read  node N configuration (backup file)"),
+            (configure.plan_load, "SDO write node N 0x1011:1 = 'load' (once)")])
         steps.append("listen for the boot-up frames")
-        for n in who:
-            steps.append(configure.plan_reset(n) if isinstance(n, int) else
-                         "NMT reset node N")
-        for n in who:
-            steps.append(f"SDO read  node {n} " + ", ".join(configure.RESTORED_PARAMS)
-                         + " (report the values now in force)")
+        steps += _per_node_plan(spec, [
+            (configure.plan_reset, "NMT reset node N"),
+            (lambda n: f"SDO read  node {n} {report}", f"SDO read  node N {report}")],
+            probe=False)
         rt.print_plan(steps)
         return
     rt.confirm(f"restore the factory defaults of {_targets(spec, nodes)} (gains, mode, "
