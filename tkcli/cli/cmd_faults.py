@@ -8,20 +8,22 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from tkcli.cli.runtime import Runtime, bus_line, dry_run_option, json_option, runtime, yes_option
+from tkcli.cli.runtime import (
+    Runtime,
+    bus_line,
+    dry_run_option,
+    json_option,
+    positive_seconds,
+    runtime,
+    yes_option,
+)
 from tkcli.errors import FaultActive, NoResponse, PartialFailure, TkError, UsageError
+from tkcli.ops import nodes as node_ops
 
 if TYPE_CHECKING:
     from tkcli.device.model import DeviceModel
     from tkcli.ops.faults import ClearResult, NodeFaults, WatchEvent
     from tkcli.ops.status import NodeStatus
-
-
-def _positive(ctx: click.Context, param: click.Parameter, value: float | None) \
-        -> float | None:
-    if value is not None and not 0 < value <= 86400 * 365:
-        raise click.BadParameter(f"{value:g} is out of range; allowed: more than 0 s")
-    return value
 
 
 def _fault_text(model: DeviceModel, code: int) -> str:
@@ -116,12 +118,6 @@ def _print_node_faults(model: DeviceModel, nf: NodeFaults) -> None:
             click.echo(f"  ({nf.history_note})")
 
 
-def _resolve(rt: Runtime, link: Any, spec: list[int] | None) -> list[int]:
-    from tkcli.ops import nodes as node_ops
-
-    return node_ops.resolve(link, spec, tk_only=True)
-
-
 def _unreachable(failed: list[int], total: int, first: TkError | None) -> None:
     if not failed:
         return
@@ -150,7 +146,7 @@ Exit codes: 0 no fault, 8 a fault is active (or --clear could not clear it, or
                    "0x6040=0x0000, 0x009B, poll 0x6041/0x2040, 0x0000.")
 @click.option("--watch", is_flag=True,
               help="Stream EMCY frames and fault changes until Ctrl-C or --duration.")
-@click.option("--duration", type=float, callback=_positive, metavar="S",
+@click.option("--duration", type=float, callback=positive_seconds, metavar="S",
               help="With --watch: stop after S seconds.")
 @click.option("--poll", type=click.FloatRange(0, 60), default=0.25, show_default=True,
               metavar="S",
@@ -195,7 +191,7 @@ def faults(nodes: str, clear: bool, watch: bool, duration: float | None, poll: f
         _watch(rt, spec, duration, poll)
         return
     with rt.link() as link:
-        ids = _resolve(rt, link, spec)
+        ids = node_ops.resolve(link, spec, tk_only=True)
         found = ops.read_faults(link, ids)
         results = None
         if clear:
@@ -357,7 +353,7 @@ def _watch(rt: Runtime, spec: list[int] | None, duration: float | None, poll: fl
         # event times count from the moment the bus is open (with -i sim: the bench runs),
         # so they compare with the moment a fault was due (`sim inject --after`)
         started = time.monotonic()
-        ids = _resolve(rt, link, spec)
+        ids = node_ops.resolve(link, spec, tk_only=True)
         bus, simulated = link.describe(), link.simulated
         if not as_json:
             click.echo(bus_line(bus, simulated))
@@ -423,7 +419,7 @@ def status(nodes: str, listen: float) -> None:
     spec = parse_nodes(nodes)
     model = rt.model
     with rt.link() as link:
-        ids = _resolve(rt, link, spec)
+        ids = node_ops.resolve(link, spec, tk_only=True)
         result = read_status(link, ids, listen)
         bus, simulated = link.describe(), link.simulated
     doc = {"bus": bus, "simulated": simulated,

@@ -9,19 +9,12 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from tkcli.cli.runtime import json_option, runtime
+from tkcli.cli.runtime import json_option, positive_seconds, runtime
 from tkcli.errors import NoResponse, PartialFailure
 
 if TYPE_CHECKING:
     from tkcli.device.model import DeviceModel
     from tkcli.ops.monitor import Sample
-
-
-def _positive(ctx: click.Context, param: click.Parameter, value: float | None) \
-        -> float | None:
-    if value is not None and not 0 < value <= 86400 * 365:
-        raise click.BadParameter(f"{value:g} is out of range; allowed: more than 0 s")
-    return value
 
 
 def _fmt(v: float | None, spec: str) -> str:
@@ -66,7 +59,7 @@ Ctrl-C ends the stream normally (exit 0) after a summary on stderr.""")
 @click.argument("nodes", default="all")
 @click.option("--rate", type=click.FloatRange(0.1, 500), default=10.0, show_default=True,
               metavar="HZ", help="Samples per second (paced to an absolute schedule).")
-@click.option("--duration", type=float, callback=_positive, metavar="S",
+@click.option("--duration", type=float, callback=positive_seconds, metavar="S",
               help="Stop after S seconds (default: until Ctrl-C).")
 @click.option("--csv", "as_csv", is_flag=True,
               help="CSV with a header line, one row per node per sample.")

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import datetime
-import sys
 from pathlib import Path
 from typing import Any
 
 import click
 
 from tkcli.cli.runtime import Runtime, bus_line, json_option, runtime, yes_option
+from tkcli.device.nodes import format_nodes
 from tkcli.errors import (
     Interrupted,
     Mismatch,
@@ -17,17 +17,6 @@ from tkcli.errors import (
     TkError,
     UsageError,
 )
-
-
-def _nodes_text(ids: list[int]) -> str:
-    from tkcli.device.nodes import format_nodes
-
-    return format_nodes(ids)
-
-
-def _interactive() -> bool:
-    return sys.stdin.isatty() and sys.stdout.isatty()
-
 
 # -- dump ------------------------------------------------------------------------------------
 
@@ -68,7 +57,7 @@ def dump(nodes: str, output: Path | None) -> None:
     if not good:
         raise next(iter(failed.values()))
     now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    comment = f"tkcli dump of node(s) {_nodes_text([c.node_id for c in good])} on {bus}, {now}"
+    comment = f"tkcli dump of node(s) {format_nodes([c.node_id for c in good])} on {bus}, {now}"
     doc = bus_document(model, good, comment)
     text = to_yaml(doc)
     if output is not None:
@@ -87,7 +76,7 @@ def dump(nodes: str, output: Path | None) -> None:
             return
         click.echo(bus_line(bus, simulated))
         click.echo(f"wrote {output}: {len(good)} node(s) "
-                   f"({_nodes_text([c.node_id for c in good])})")
+                   f"({format_nodes([c.node_id for c in good])})")
 
     rt.emit(out, human)
     if failed:
@@ -190,13 +179,13 @@ def diff(file: str, nodes_opt: str | None) -> None:
     def human() -> None:
         click.echo(bus_line(bus, simulated))
         click.echo(f"compared with {source.source}: node(s) "
-                   f"{_nodes_text([p.node_id for p in plans])}")
+                   f"{format_nodes([p.node_id for p in plans])}")
         for d in diffs:
             click.echo(line(d))
         if not diffs:
             click.echo("no differences")
         else:
-            click.echo(f"{len(diffs)} difference(s) on node(s) {_nodes_text(sorted(by_node))}")
+            click.echo(f"{len(diffs)} difference(s) on node(s) {format_nodes(sorted(by_node))}")
 
     rt.emit(doc, human)
     if diffs:
@@ -245,7 +234,7 @@ def apply(file: str, nodes_opt: str | None, dry_run: bool, save: bool, yes: bool
     count = (len(ids) if ids is not None else len(source.nodes)
              if not isinstance(source, GainProfile) else 2)
     question = f"apply {source.source} to {count} nodes" + (" and save" if save else "") + "?"
-    if count > 1 and not dry_run and not _interactive():
+    if count > 1 and not dry_run and not rt.interactive:
         rt.confirm(question, yes)  # off a terminal: --yes, or exit 2 before the first frame
     with rt.link() as link:
         ids = _resolve(link, source, ids)
@@ -272,7 +261,7 @@ def apply(file: str, nodes_opt: str | None, dry_run: bool, save: bool, yes: bool
             return
         if plan.blocked:
             raise baud_refusal(model, plan)
-        if len(plan.nodes) > 1 and _interactive():
+        if len(plan.nodes) > 1 and rt.interactive:
             rt.confirm(question, yes)
         results, interrupted = execute(
             link, plan, backup_dir=backup_dir() if save else None,

@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from tkcli.cli.runtime import json_option, runtime
+from tkcli.device.nodes import parse_nodes
 
 
 @click.group(epilog="""\b
@@ -46,12 +47,6 @@ def _catch_up(rt: Any, bench: Any) -> None:
     from tkcli.sim.control import catch_up
 
     catch_up(rt.model, bench)
-
-
-def _nodes(text: str) -> list[int] | None:
-    from tkcli.device.nodes import parse_nodes
-
-    return parse_nodes(text)
 
 
 @sim.command("init", epilog="""\b
@@ -178,7 +173,7 @@ def sim_set(nodes: str, assignments: tuple[str, ...]) -> None:
     from tkcli.sim.control import select, set_values
 
     rt = runtime()
-    spec = _nodes(nodes)
+    spec = parse_nodes(nodes)
     with _bench() as bench:
         targets = select(bench, spec)
         applied = set_values(rt.model, targets, list(assignments), bench.sim_time)
@@ -204,7 +199,7 @@ def sim_inject(nodes: str, fault: str, after: float) -> None:
     from tkcli.sim.control import inject, select
 
     rt = runtime()
-    spec = _nodes(nodes)
+    spec = parse_nodes(nodes)
     f = rt.model.fault_by_name(fault)
     with _bench() as bench:
         targets = select(bench, spec)
@@ -230,7 +225,7 @@ def sim_power_cycle(nodes: str) -> None:
     from tkcli.sim.control import power_cycle, select
 
     rt = runtime()
-    spec = _nodes(nodes)
+    spec = parse_nodes(nodes)
     with _bench() as bench:
         targets = select(bench, spec)
         before = [a.node_id for a in targets]

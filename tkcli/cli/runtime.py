@@ -65,6 +65,11 @@ class Runtime:
         return sys.stdout.isatty()
 
     @property
+    def interactive(self) -> bool:
+        """A person at a terminal who can answer a prompt."""
+        return sys.stdin.isatty() and sys.stdout.isatty()
+
+    @property
     def fancy(self) -> bool:
         """Colour and boxes: a terminal, no --json, no NO_COLOR."""
         return self.stdout_tty and not self.json and "NO_COLOR" not in os.environ
@@ -133,7 +138,7 @@ class Runtime:
         """Ask on a TTY; off a TTY only ``--yes`` lets the change through."""
         if yes:
             return
-        if sys.stdin.isatty() and sys.stdout.isatty():
+        if self.interactive:
             if not click.confirm(question, default=False, err=True):
                 raise UsageError("cancelled; nothing was changed")
             return
@@ -182,6 +187,14 @@ def json_option(f: Callable[..., Any]) -> Callable[..., Any]:
 def yes_option(f: Callable[..., Any]) -> Callable[..., Any]:
     return click.option("-y", "--yes", is_flag=True,
                         help="Confirm without a prompt (needed off a terminal).")(f)
+
+
+def positive_seconds(ctx: click.Context, param: click.Parameter, value: float | None) \
+        -> float | None:
+    """Callback for durations: more than 0 s (and at most a year)."""
+    if value is not None and not 0 < value <= 86400 * 365:
+        raise click.BadParameter(f"{value:g} is out of range; allowed: more than 0 s")
+    return value
 
 
 def boot_timeout_option(f: Callable[..., Any]) -> Callable[..., Any]:
