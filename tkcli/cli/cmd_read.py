@@ -37,15 +37,7 @@ def info(nodes: str) -> None:
     params = list(model.params.values())
     with rt.link() as link:
         ids = node_ops.resolve(link, spec)
-        idents: dict[int, Identity] = {}
-        first = read_params(link, ids, [model.param(n) for n in
-                                        ("vendor_id", "product_code")])
-        for n in ids:
-            ident = Identity(n)
-            fill_identity(model, ident, {r.param.name: r.value for r in first[n]})
-            idents[n] = ident
-        models = {n: model.model_for(idents[n].product_code) for n in ids}
-        readings = read_params(link, ids, params, models)
+        readings = read_params(link, ids, params)
         bus, simulated = link.describe(), link.simulated
     docs = []
     failed = []
@@ -102,18 +94,17 @@ def get(node: str, params: tuple[str, ...]) -> None:
     With one parameter the bare value is printed, for $(tkcli get 3 kp).
     """
     from tkcli.device.nodes import parse_node
-    from tkcli.ops.identity import read_identity
     from tkcli.ops.values import read_params
 
     rt = runtime()
     nid = parse_node(node)
     model = rt.model
     plist = [model.param(p) for p in params]
+    # SI scaling needs the actuator model: its identity comes in the same batch read
+    extra = [model.param(n) for n in ("vendor_id", "product_code")
+             if any(p.scale for p in plist) and model.param(n) not in plist]
     with rt.link() as link:
-        am = None
-        if any(p.scale for p in plist):
-            am = model.model_for(read_identity(link, nid).product_code)
-        readings = read_params(link, [nid], plist, {nid: am})[nid]
+        readings = read_params(link, [nid], plist + extra)[nid][:len(plist)]
         bus, simulated = link.describe(), link.simulated
     errors = [r.error for r in readings if r.error is not None]
     doc = {"bus": bus, "simulated": simulated, "node_id": nid,

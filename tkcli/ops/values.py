@@ -50,15 +50,28 @@ def to_si(param: Param, raw: Value, am: ActuatorModel | None) -> Value:
     return raw
 
 
+def _model_in(model: DeviceModel, params: list[Param], values: list[Value | TkError]) \
+        -> ActuatorModel | None:
+    got = {p.name: v for p, v in zip(params, values)}
+    if got.get("vendor_id") != model.vendor_id:
+        return None
+    code = got.get("product_code")
+    return model.model_for(code) if isinstance(code, int) else None
+
+
 def read_params(link: Link, nodes: list[int], params: list[Param],
                 models: dict[int, ActuatorModel | None] | None = None) \
         -> dict[int, list[Reading]]:
-    """Every param of every node, all nodes at once; failures are kept per reading."""
+    """Every param of every node, all nodes at once; failures are kept per reading.
+
+    Without ``models``, a node's actuator model (for SI scaling) comes from the vendor ID
+    and product code among the same readings, so no extra round trip is needed.
+    """
     model: DeviceModel = link.model
     raw = link.read_many(nodes, params)
     out: dict[int, list[Reading]] = {}
     for n, values in raw.items():
-        am = (models or {}).get(n)
+        am = models.get(n) if models is not None else _model_in(model, params, values)
         readings = []
         for p, v in zip(params, values):
             if isinstance(v, TkError):
