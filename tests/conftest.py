@@ -1,13 +1,17 @@
-"""Shared fixtures: isolation from the user's CAN config and state, the CLI, a bus recorder."""
+"""Shared fixtures and helpers: isolation, the CLI, the sim, a bus recorder, a foreign device.
+
+Every helper a test module needs lives here; test modules do not import each other.
+"""
 
 from __future__ import annotations
 
 import itertools
+import json
 import os
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 from click.testing import CliRunner
@@ -16,6 +20,10 @@ from tkcli.cli.main import run
 
 _channels = itertools.count(1)
 BITRATES = (250_000, 500_000, 1_000_000)
+DATA = Path(__file__).parent / "data"
+SAVE_BYTES = bytes([0x23, 0x10, 0x10, 0x01, 0x73, 0x61, 0x76, 0x65])
+LOAD_BYTES = bytes([0x23, 0x11, 0x10, 0x01, 0x6C, 0x6F, 0x61, 0x64])
+FOREIGN_ID = 18
 
 
 @pytest.fixture(autouse=True)
@@ -40,13 +48,14 @@ class Result:
     stderr: str
 
     @property
-    def json(self) -> object:
-        import json
-
+    def json(self) -> Any:
         return json.loads(self.stdout)
 
+    def lines(self) -> list[str]:
+        return self.stdout.splitlines()
 
-def invoke(*args: str) -> Result:
+
+def invoke(*args: str | int) -> Result:
     """Run the real CLI entry point (error boundary included) with captured streams."""
     runner = CliRunner()
     with runner.isolation() as (out, err, _):
@@ -54,60 +63,81 @@ def invoke(*args: str) -> Result:
     return Result(code, out.getvalue().decode(), err.getvalue().decode())
 
 
-@pytest.fixture
-def tk() -> object:
-    return invoke
+# -- frames on the simulated bus -------------------------------------------------------------
+
+
+Frame = tuple[int, int, bytes]  # (bitrate, cob_id, data)
 
 
 class Recorder:
-    """Every frame on the simulated bus (all bitrates), as (bitrate, cob_id, data)."""
+    """Every frame on the simulated bus (all bitrates), in the order they were sent.
+
+    python-can's virtual bus puts a frame into every other bus's queue as it is sent, so
+    once a command has returned, all of its frames are in the recorder's queues: reading
+    them is deterministic (no listener thread, no sleep)."""
 
     def __init__(self, channel: str) -> None:
         import can
 
-        self.frames: list[tuple[int, int, bytes]] = []
-        self._lock = threading.Lock()
         self._buses = {r: can.Bus(interface="virtual", channel=f"{channel}@{r}")
                        for r in BITRATES}
-        self._notifiers = [can.Notifier(b, [self._listener(r)], timeout=0.02)
-                           for r, b in self._buses.items()]
+        self._frames: list[Frame] = []
 
-    def _listener(self, rate: int) -> object:
-        rec = self
+    @property
+    def frames(self) -> list[Frame]:
+        fresh: list[tuple[float, int, Frame]] = []
+        for rate, bus in self._buses.items():
+            while True:
+                msg = bus.recv(0)
+                if msg is None:
+                    break
+                fresh.append((msg.timestamp, len(fresh),
+                              (rate, msg.arbitration_id, bytes(msg.data))))
+        # the send time orders frames across bitrates; within one rate the queue order
+        # is kept (the sort is stable on equal times)
+        fresh.sort(key=lambda t: t[0])
+        self._frames += [f for _, _, f in fresh]
+        return list(self._frames)
 
-        class L:
-            def __call__(self, msg: object) -> None:
-                self.on_message_received(msg)
-
-            def on_message_received(self, msg: object) -> None:
-                with rec._lock:
-                    rec.frames.append((rate, msg.arbitration_id, bytes(msg.data)))  # type: ignore[attr-defined]
-
-            def on_error(self, exc: Exception) -> None:
-                pass
-
-            def stop(self) -> None:
-                pass
-
-        return L()
-
-    def tool_frames(self) -> list[tuple[int, int, bytes]]:
+    def tool_frames(self) -> list[Frame]:
         """Frames a master sends: NMT (0x000) and SDO requests (0x601-0x67F)."""
-        import time
+        return [f for f in self.frames if f[1] == 0 or 0x601 <= f[1] <= 0x67F]
 
-        time.sleep(0.03)
-        with self._lock:
-            return [f for f in self.frames if f[1] == 0 or 0x601 <= f[1] <= 0x67F]
+    def downloads(self, node: int | None = None, index: int | None = None) -> list[Frame]:
+        """SDO download requests (initiate frames: the writes), optionally of one node or
+        object."""
+        out = []
+        for f in self.tool_frames():
+            if f[1] == 0 or f[2][0] & 0xE0 != 0x20:
+                continue
+            if node is not None and f[1] != 0x600 + node:
+                continue
+            if index is not None and int.from_bytes(f[2][1:3], "little") != index:
+                continue
+            out.append(f)
+        return out
+
+    def requests(self, node: int) -> list[Frame]:
+        return [f for f in self.tool_frames() if f[1] == 0x600 + node]
+
+    def nmt(self) -> list[Frame]:
+        return [f for f in self.tool_frames() if f[1] == 0]
+
+    def sent(self) -> list[str]:
+        """The tool's writes, saves and NMT commands as candump text (the plan's frames)."""
+        return [f"{f[1]:03X}#{f[2].hex().upper()}" for f in self.tool_frames()
+                if f[1] == 0 or f[2][0] & 0xE0 in (0x20, 0x00)]
 
     def clear(self) -> None:
-        with self._lock:
-            self.frames.clear()
+        _ = self.frames
+        self._frames.clear()
 
     def close(self) -> None:
-        for n in self._notifiers:
-            n.stop()
         for b in self._buses.values():
             b.shutdown()
+
+
+# -- the simulated actuators -----------------------------------------------------------------
 
 
 @dataclass
@@ -117,11 +147,29 @@ class Sim:
     channel: str
     state: Path
 
-    def __call__(self, *args: str) -> Result:
+    def __call__(self, *args: str | int) -> Result:
         return invoke("-i", "sim", "-c", self.channel, *args)
 
-    def sim(self, *args: str) -> Result:
+    def sim(self, *args: str | int) -> Result:
         return invoke("sim", *args)
+
+    def node(self, node_id: int) -> dict[str, Any]:
+        """The hidden state of the simulated actuator now at ``node_id``."""
+        r = self.sim("status", "--json")
+        assert r.exit_code == 0, r.stderr
+        for a in r.json["actuators"]:
+            if a["node_id"] == node_id:
+                return dict(a)
+        raise AssertionError(f"no simulated actuator at {node_id}")
+
+    def nodes(self) -> list[dict[str, Any]]:
+        r = self.sim("status", "--json")
+        assert r.exit_code == 0, r.stderr
+        return list(r.json["actuators"])
+
+    def set(self, nodes: str | int, *assignments: str) -> None:
+        r = self.sim("set", nodes, *assignments)
+        assert r.exit_code == 0, r.stderr
 
 
 @pytest.fixture
@@ -136,3 +184,71 @@ def recorder(sim: Sim) -> Iterator[Recorder]:
     rec = Recorder(sim.channel)
     yield rec
     rec.close()
+
+
+class Foreign:
+    """Another vendor's CiA 301 device (canopen LocalNode) whose 0x2000-0x2040 collide."""
+
+    def __init__(self, channel: str, node_id: int = FOREIGN_ID,
+                 bitrate: int = 1_000_000) -> None:
+        import can
+        import canopen
+
+        canopen.Network.NOTIFIER_CYCLE = 0.01
+        self.node_id = node_id
+        self.network = canopen.Network(can.Bus(interface="virtual",
+                                               channel=f"{channel}@{bitrate}"))
+        self.network.connect()
+        self.node = canopen.LocalNode(node_id, str(DATA / "foreign-collide.eds"))
+        self.network.add_node(self.node)
+
+    def value(self, index: int, subindex: int = 0) -> bytes:
+        return bytes(self.node.get_data(index, subindex))
+
+    def close(self) -> None:
+        self.network.disconnect()
+
+
+@pytest.fixture
+def foreign(sim: Sim) -> Iterator[Foreign]:
+    dev = Foreign(sim.channel)
+    yield dev
+    dev.close()
+
+
+# -- files -----------------------------------------------------------------------------------
+
+
+def backups(home: Path) -> list[Path]:
+    d = home / "state" / "tkcli" / "backups"
+    return sorted(d.glob("*.yaml")) if d.is_dir() else []
+
+
+def load_backup(path: Path) -> dict[str, Any]:
+    """A backup as YAML, after checking that tkcli's own bus-file loader accepts it."""
+    import yaml
+
+    from tkcli.device.model import load_model
+    from tkcli.ops.profiles import load_bus_file
+
+    assert load_bus_file(path, load_model()).nodes
+    doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    assert isinstance(doc, dict)
+    return doc
+
+
+# -- the JSON contract -----------------------------------------------------------------------
+
+
+def check_schema(doc: dict[str, Any]) -> None:
+    """``doc`` validates against the schema it names (the files shipped in the package)."""
+    from tkcli.schemas import validate
+
+    validate(doc)
+
+
+def plan_frames(doc: dict[str, Any], node: int | None = None) -> list[str]:
+    """The frames of a dry-run document's steps that change something, in order."""
+    kinds = {"write", "save", "restore", "nmt"}
+    return [f for s in doc["steps"] if s["kind"] in kinds
+            and (node is None or s["node_id"] == node) for f in s["frames"]]

@@ -40,10 +40,6 @@ class TkError(Exception):
         return doc
 
 
-class InternalError(TkError):
-    """A bug in tkcli."""
-
-
 class UsageError(TkError):
     """Bad option or value; nothing was sent on the bus."""
 
@@ -78,6 +74,12 @@ class DeviceRefused(TkError):
     kind = "refused"
 
 
+class InvalidAnswer(DeviceRefused):
+    """A device answered, but not with a valid SDO frame or a possible value."""
+
+    kind = "invalid_answer"
+
+
 class VerifyError(TkError):
     """A read-back differed or a node did not reappear where it should."""
 
@@ -106,6 +108,18 @@ class Mismatch(TkError):
     kind = "mismatch"
 
 
+class NotTkActuator(Mismatch):
+    """The node's identity (0x1018) says it is not a TK actuator: nothing TK is done to it."""
+
+    kind = "not_tk"
+
+
+class SharedId(Mismatch):
+    """Two or more devices answer on one node ID: no write is sent to that ID."""
+
+    kind = "shared_id"
+
+
 class Interrupted(TkError):
     """Ctrl-C; the job stopped at a safe point."""
 
@@ -120,10 +134,11 @@ EXIT_CODES: list[tuple[int, str]] = [
         "nothing was sent"),
     (3, "bus unavailable: interface missing, cannot open, bus-off, sim server gone"),
     (4, "no response: node absent or timed out"),
-    (5, "refused by the device: SDO abort (code shown)"),
+    (5, "refused by the device: SDO abort (code shown), invalid answer, LSS error"),
     (6, "verification failed: read-back differs, node did not reappear at its new ID or bitrate"),
     (7, "partial: a multi-node or multi-parameter job where some parts failed (each listed)"),
     (8, "fault active: faults found, or --clear could not clear them"),
-    (9, "mismatch: diff found differences, scan --expect found another set"),
+    (9, "mismatch: diff found differences, scan --expect found another set, the node is "
+        "not a TK actuator, two devices share the ID"),
     (130, "interrupted"),
 ]

@@ -44,8 +44,9 @@ def completion(shell: str) -> None:
     rt = runtime()
     script = completion_script(shell)
     if rt.json:
-        from tkcli.render.output import dump_json
+        from tkcli.render.common import schema
 
-        dump_json({"shell": shell, "complete_var": COMPLETE_VAR, "script": script})
+        rt.emit({"schema": schema("completion"), "shell": shell, "complete_var": COMPLETE_VAR,
+                 "script": script})
         return
     click.echo(script, nl=not script.endswith("\n"))

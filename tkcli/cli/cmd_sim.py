@@ -92,7 +92,7 @@ def sim_init(nodes: str, bitrate: str, factory: int | None, generic: tuple[str, 
         store.save(path, bench)
     doc = {"state_file": str(path), "bitrate": rate,
            "actuators": [_act_doc(a) for a in bench.actuators]}
-    rt.emit(doc, lambda: click.echo(
+    rt.report(doc, lambda out: out.line(
         f"sim bench: {len(bench.actuators)} simulated device(s) at "
         f"{', '.join(str(a.node_id) for a in bench.actuators)}; {path}"))
 
@@ -117,8 +117,7 @@ Example:
 @json_option
 def sim_status() -> None:
     """Show every simulated device, hidden state included."""
-    from tkcli.render.output import table
-
+    
     rt = runtime()
     with _bench(write=False) as bench:
         acts = list(bench.actuators)
@@ -126,10 +125,10 @@ def sim_status() -> None:
     doc = {"state_file": str(rt.sim_state_path), "bitrate": rate,
            "actuators": [_act_doc(a) for a in acts]}
 
-    def human() -> None:
+    def human(out: Any) -> None:
         from tkcli.device.model import format_bitrate
 
-        click.echo(f"sim bench at {format_bitrate(rate)}bit/s ({rt.sim_state_path}); "
+        out.line(f"sim bench at {format_bitrate(rate)}bit/s ({rt.sim_state_path}); "
                    "SIMULATED actuators")
         rows = []
         for a in acts:
@@ -147,10 +146,10 @@ def sim_status() -> None:
             rows.append([nid, a.serial, a.model, format_bitrate(rt.model.baud_table.get(a.baud)),
                          a.nmt, a.drive_state, "none" if not a.fault else f"0x{a.fault:04X}",
                          f"{a.winding_temp:.1f}", f"{a.supply_voltage:g}", " ".join(knobs)])
-        table(["node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
-               "supply V", "knobs"], rows, rich=rt.fancy)
+        out.table(["node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
+               "supply V", "knobs"], rows)
 
-    rt.emit(doc, human)
+    rt.report(doc, human)
 
 
 @sim.command("set", epilog="""\b
@@ -179,7 +178,7 @@ def sim_set(nodes: str, assignments: tuple[str, ...]) -> None:
         applied = set_values(rt.model, targets, list(assignments), bench.sim_time)
         ids = [a.node_id for a in targets]
     doc = {"nodes": ids, "set": applied}
-    rt.emit(doc, lambda: click.echo(f"sim: {' '.join(applied)} on node(s) "
+    rt.report(doc, lambda out: out.line(f"sim: {' '.join(applied)} on node(s) "
                                     f"{', '.join(map(str, ids))}"))
 
 
@@ -210,7 +209,7 @@ def sim_inject(nodes: str, fault: str, after: float) -> None:
             inject(rt.model, targets, f.code)
         ids = [a.node_id for a in targets]
     doc = {"nodes": ids, "fault": f.code, "fault_hex": f.hex, "name": f.name, "after_s": after}
-    rt.emit(doc, lambda: click.echo(f"sim: {f.hex} {f.name} "
+    rt.report(doc, lambda out: out.line(f"sim: {f.hex} {f.name} "
                                     f"{'latched' if not after else f'due in {after:g} s'} "
                                     f"on node(s) {', '.join(map(str, ids))}"))
 
@@ -233,12 +232,12 @@ def sim_power_cycle(nodes: str) -> None:
         after = [a.node_id for a in targets]
     doc = {"nodes": [{"was": b, "now": a} for b, a in zip(before, after)]}
 
-    def human() -> None:
+    def human(out: Any) -> None:
         for b, a in zip(before, after):
-            click.echo(f"sim: node {b} power-cycled" + (f", now at node ID {a}" if a != b
+            out.line(f"sim: node {b} power-cycled" + (f", now at node ID {a}" if a != b
                                                        else ""))
 
-    rt.emit(doc, human)
+    rt.report(doc, human)
 
 
 @sim.command("reset", epilog="""\b
@@ -255,8 +254,8 @@ def sim_reset() -> None:
     bench = init_bench(rt.model, list(range(1, 7)), 1_000_000, None, [], [])
     with store.locked(path):
         store.save(path, bench)
-    rt.emit({"state_file": str(path), "actuators": len(bench.actuators)},
-            lambda: click.echo(f"sim: reset to 6 actuators at IDs 1-6; {path}"))
+    rt.report({"state_file": str(path), "actuators": len(bench.actuators)},
+            lambda out: out.line(f"sim: reset to 6 actuators at IDs 1-6; {path}"))
 
 
 @sim.command("advance", epilog="""\b
@@ -271,7 +270,7 @@ def sim_advance(seconds: float) -> None:
 
     with _bench() as bench:
         advance(rt.model, bench, seconds)
-    rt.emit({"advanced_s": seconds}, lambda: click.echo(f"sim: clock advanced {seconds:g} s"))
+    rt.report({"advanced_s": seconds}, lambda out: out.line(f"sim: clock advanced {seconds:g} s"))
 
 
 @sim.command("serve", epilog="""\b
@@ -330,7 +329,7 @@ def sim_serve(port: int, host: str, allow_remote_host: bool, bitrate: str | None
             doc = {"url": url, "host": bind, "port": server.port, "bitrate": server.bitrate,
                    "channel": server.channel, "actuators": server.actuator_count,
                    "state_file": str(rt.sim_state_path)}
-            rt.emit(doc, lambda: click.echo(
+            rt.report(doc, lambda out: out.line(
                 f"serving {server.actuator_count} simulated actuators on {url}"))
             if not rt.json:
                 click.echo(f"sim serve: bench at {format_bitrate(server.bitrate)}bit/s, state "

@@ -16,29 +16,31 @@ import click
 
 from tkcli import __version__
 from tkcli.cli.runtime import Runtime, set_json
+from tkcli.cli.types import RATE, Finite
 from tkcli.errors import TkError
 
 # name -> (module:attribute, short help); the short help is here so --help imports nothing
 COMMANDS: dict[str, tuple[str, str]] = {
     "scan": ("tkcli.cli.cmd_scan:scan", "Find every node on the bus and identify it."),
-    "info": ("tkcli.cli.cmd_read:info", "Everything a node tells about itself."),
-    "get": ("tkcli.cli.cmd_read:get", "Read named parameters."),
-    "set": ("tkcli.cli.cmd_write:set_", "Write named parameters (read back, optional save)."),
-    "set-node-id": ("tkcli.cli.cmd_write:set_node_id", "Change a node's ID (verified)."),
-    "set-baud": ("tkcli.cli.cmd_write:set_baud", "Change the bitrate of one or all nodes."),
-    "set-impedance": ("tkcli.cli.cmd_write:set_impedance", "Tune Kp, Kd, theta_ref, tau_sat."),
-    "mode": ("tkcli.cli.cmd_write:mode", "Read or set the control mode."),
-    "save": ("tkcli.cli.cmd_write:save", "Store the configuration to EEPROM."),
-    "restore-defaults": ("tkcli.cli.cmd_write:restore_defaults",
+    "info": ("tkcli.cli.cmd_info:info", "Everything a node tells about itself."),
+    "get": ("tkcli.cli.cmd_get:get", "Read named parameters."),
+    "set": ("tkcli.cli.cmd_set:set_", "Write named parameters (read back, optional save)."),
+    "set-node-id": ("tkcli.cli.cmd_set_node_id:set_node_id", "Change a node's ID (verified)."),
+    "set-baud": ("tkcli.cli.cmd_set_baud:set_baud", "Change the bitrate of one or all nodes."),
+    "set-impedance": ("tkcli.cli.cmd_set_impedance:set_impedance",
+                      "Tune Kp, Kd, theta_ref, tau_sat."),
+    "mode": ("tkcli.cli.cmd_mode:mode", "Read or set the control mode."),
+    "save": ("tkcli.cli.cmd_save:save", "Store the configuration to EEPROM."),
+    "restore-defaults": ("tkcli.cli.cmd_restore_defaults:restore_defaults",
                          "Restore factory defaults (0x1011), reset, report."),
     "faults": ("tkcli.cli.cmd_faults:faults", "Decode active faults and history; clear them."),
-    "status": ("tkcli.cli.cmd_faults:status", "One line per node: NMT, drive, mode, fault."),
+    "status": ("tkcli.cli.cmd_status:status", "One line per node: NMT, drive, mode, fault."),
     "monitor": ("tkcli.cli.cmd_monitor:monitor", "Stream position, velocity, torque, temps."),
-    "dump": ("tkcli.cli.cmd_profile:dump", "Write a bus file from live devices."),
-    "diff": ("tkcli.cli.cmd_profile:diff", "Compare a bus file with the devices."),
-    "apply": ("tkcli.cli.cmd_profile:apply", "Bring the devices to a bus or gain file."),
-    "sdo": ("tkcli.cli.cmd_read:sdo", "Raw SDO read and write of any object."),
-    "nmt": ("tkcli.cli.cmd_read:nmt", "Send NMT commands (start, stop, preop, reset...)."),
+    "dump": ("tkcli.cli.cmd_dump:dump", "Write a bus file from live devices."),
+    "diff": ("tkcli.cli.cmd_diff:diff", "Compare a bus file with the devices."),
+    "apply": ("tkcli.cli.cmd_apply:apply", "Bring the devices to a bus or gain file."),
+    "sdo": ("tkcli.cli.cmd_sdo:sdo", "Raw SDO read and write of any object."),
+    "nmt": ("tkcli.cli.cmd_nmt:nmt", "Send NMT commands (start, stop, preop, reset...)."),
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
 }
@@ -72,29 +74,6 @@ class LazyGroup(click.Group):
             formatter.write_dl(rows)
 
 
-def _bitrate(ctx: click.Context, param: click.Parameter, value: str | None) -> int | None:
-    if value is None:
-        return None
-    from tkcli.device.model import parse_bitrate
-
-    try:
-        return parse_bitrate(value)
-    except TkError as exc:
-        raise click.BadParameter(exc.message) from None
-
-
-def _timeout(ctx: click.Context, param: click.Parameter, value: str | None) -> float:
-    if value is None:
-        return 0.3
-    try:
-        t = float(value)
-    except ValueError:
-        raise click.BadParameter(f"{value!r} is not a number of seconds") from None
-    if not 0.001 <= t <= 60:
-        raise click.BadParameter(f"{value} is out of range; allowed: 0.001 to 60 s")
-    return t
-
-
 EPILOG = """\b
 Examples:
   tkcli -i sim scan                 # the bundled virtual actuators
@@ -117,10 +96,11 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.option("-c", "--channel", envvar="TKCLI_CHANNEL", metavar="CHANNEL",
               help="Interface channel (can0, PCAN_USBBUS1, ws://127.0.0.1:N/ ...). "
                    "[env: TKCLI_CHANNEL]")
-@click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", callback=_bitrate,
+@click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", type=RATE,
               help="Bitrate: 250000, 250k, 500k, 1M. Default: as the adapter is "
                    "configured. [env: TKCLI_BITRATE]")
-@click.option("--timeout", envvar="TKCLI_TIMEOUT", metavar="S", callback=_timeout,
+@click.option("--timeout", envvar="TKCLI_TIMEOUT", metavar="S",
+              type=Finite(0.001, 60, unit="s"),
               help="SDO response timeout in seconds (default 0.3). [env: TKCLI_TIMEOUT]")
 @click.option("--sim-state", envvar="TKCLI_SIM_STATE", metavar="PATH",
               type=click.Path(dir_okay=False, path_type=Path),
@@ -130,7 +110,7 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.option("--debug", is_flag=True, help="Show tracebacks and library logs.")
 @click.pass_context
 def cli(ctx: click.Context, interface: str | None, channel: str | None, bitrate: int | None,
-        timeout: float, sim_state: Path | None, debug: bool) -> None:
+        timeout: float | None, sim_state: Path | None, debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
     rt.interface = interface.strip().lower() if interface else None
@@ -153,13 +133,6 @@ def _quiet_libraries(debug: bool) -> None:
         log.propagate = False
 
 
-def _command_name(args: list[str]) -> str:
-    for a in args:
-        if a in COMMANDS:
-            return f"tkcli {a}"
-    return "tkcli"
-
-
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the group, map every failure onto the exit codes of DESIGN §6."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -178,7 +151,9 @@ def run(args: list[str], prog_name: str = "tkcli") -> int:
         click.echo("interrupted", err=True)
         return 130
     except click.UsageError as exc:
-        hint = f"see '{_command_name(args)} -h'"
+        # the help of the command that was actually given, from click's own context
+        path = exc.ctx.command_path if exc.ctx is not None else prog_name
+        hint = f"see '{path} -h'"
         return _report(rt, "usage", exc.format_message(), hint, 2)
     except TkError as exc:
         if rt.debug:
@@ -205,9 +180,10 @@ def _report(rt: Runtime, kind: str, message: str, hint: str | None, code: int,
     line = f"error: {message}" + (f" ({hint})" if hint else "")
     click.echo(line, err=True)
     if rt.json and not rt.emitted:
+        from tkcli.render.common import schema
         from tkcli.render.output import dump_json
 
         err = doc or {"type": kind, "message": message, "hint": hint, "node": None,
                       "exit_code": code}
-        dump_json({"error": err})
+        dump_json({"schema": schema("error"), "error": err})
     return code

@@ -1,4 +1,8 @@
-"""What every command needs: options, the device model, the bus, output and confirmation."""
+"""What every command needs: options, the device model, the bus, confirmation, output.
+
+A command is a thin wrapper: parse (ParamTypes), ``rt.gate`` (the --yes rule, before any
+frame), ``plan``, ``rt.execute`` (dry run, or confirm + run), and rendering of the Result.
+"""
 
 from __future__ import annotations
 
@@ -8,27 +12,33 @@ import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import click
 
-from tkcli.errors import UsageError
+from tkcli import paths
+from tkcli.errors import TkError, UsageError
 
 if TYPE_CHECKING:
     from tkcli.device.model import DeviceModel
     from tkcli.link import Link
+    from tkcli.ops.job import Event, JobContext
+    from tkcli.render.output import Out
+
+P = TypeVar("P")
+R = TypeVar("R")
 
 
-def state_dir() -> Path:
-    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local",
-                                                            "state")
-    return Path(base) / "tkcli"
+class Renderer(Protocol):
+    """A render module: the JSON document and the human form of one kind of Result."""
+
+    def document(self, result: Any) -> dict[str, Any]: ...
+
+    def human(self, result: Any, out: Out) -> None: ...
 
 
-def config_dir() -> Path:
-    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"),
-                                                             ".config")
-    return Path(base) / "tkcli"
+class HasFailure(Protocol):
+    def failure(self) -> TkError | None: ...
 
 
 @dataclass
@@ -36,13 +46,12 @@ class Runtime:
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = None
-    timeout: float = 0.3
+    timeout: float | None = None
     json: bool = False
     debug: bool = False
     sim_state: Path | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     _model: Any = field(default=None, repr=False)
-    bench: Any = field(default=None, repr=False)
 
     @property
     def simulated(self) -> bool:
@@ -53,16 +62,12 @@ class Runtime:
         if self._model is None:
             from tkcli.device.model import load_model
 
-            self._model = load_model(str(config_dir() / "models"))
+            self._model = load_model(str(paths.config_dir(os.environ) / "models"))
         return self._model  # type: ignore[no-any-return]
 
     @property
     def sim_state_path(self) -> Path:
-        return self.sim_state or state_dir() / "sim-state.json"
-
-    @property
-    def stdout_tty(self) -> bool:
-        return sys.stdout.isatty()
+        return self.sim_state or paths.sim_state_file(os.environ)
 
     @property
     def interactive(self) -> bool:
@@ -72,98 +77,116 @@ class Runtime:
     @property
     def fancy(self) -> bool:
         """Colour and boxes: a terminal, no --json, no NO_COLOR."""
-        return self.stdout_tty and not self.json and "NO_COLOR" not in os.environ
+        return sys.stdout.isatty() and not self.json and "NO_COLOR" not in os.environ
 
-    def progress(self, text: str) -> None:
-        if sys.stderr.isatty() and not self.json:
-            click.echo(text, err=True)
+    def out(self) -> Out:
+        from tkcli.render.output import Out
+
+        return Out(rich=self.fancy)
 
     # -- bus -------------------------------------------------------------------------------
 
     @contextlib.contextmanager
     def link(self, bitrate: int | None = None) -> Iterator[Link]:
         """The open bus; with ``-i sim`` the bench of the state file runs meanwhile."""
-        from tkcli.link import BusConfig, Link
+        from tkcli import connect
 
-        rate = bitrate or self.bitrate
-        if self.simulated:
-            from tkcli.sim.session import max_latency, sim_session
-
-            with sim_session(self.sim_state_path, self.model, name=self.channel) as bench:
-                self.bench = bench
-                cfg = BusConfig("sim", bench.name, rate or bench.state.bitrate, self.timeout,
-                                simulated=True, scan_window=0.01 + 2 * max_latency(bench))
-                link = Link(cfg, self.model)
-                try:
-                    link.open()
-                    yield link
-                finally:
-                    link.close()
-                    self.bench = None
-            return
-        interface = self.interface
-        if interface is None:
-            interface = python_can_interface()
-        cfg = BusConfig(interface, self.channel, rate, self.timeout)
-        link = Link(cfg, self.model)
-        try:
-            link.open()
+        config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
+                                 self.timeout, environ={})
+        with connect.open_link(config, self.model, sim_state=self.sim_state_path) as link:
             yield link
-        finally:
-            link.close()
 
-    # -- output ----------------------------------------------------------------------------
+    def job_context(self) -> JobContext:
+        from tkcli.ops.job import JobContext
 
-    def emit(self, doc: dict[str, Any], human: Callable[[], None]) -> None:
-        if self.json:
-            from tkcli.render.output import dump_json
+        return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ))
 
-            dump_json(doc)
-            self.emitted = True
-        else:
-            human()
+    def on_event(self, event: Event) -> None:
+        if event.kind == "warning":
+            click.echo(f"warning: {event.text}", err=True)
+        elif event.kind == "backup":
+            if not self.json:
+                click.echo(event.text, err=True)
+        elif self.progress_visible:
+            click.echo(event.text, err=True)
 
-    def print_plan(self, steps: list[str]) -> None:
-        """--dry-run: the exact sequence that would be sent; nothing is sent."""
-        if self.json:
-            from tkcli.render.output import dump_json
+    @property
+    def progress_visible(self) -> bool:
+        return sys.stderr.isatty() and not self.json and "NO_COLOR" not in os.environ
 
-            dump_json({"dry_run": True, "steps": steps})
-            return
-        click.echo("dry run: nothing is sent. The sequence would be:")
-        for i, s in enumerate(steps, 1):
-            click.echo(f"  {i}. {s}")
+    def progress(self, text: str) -> None:
+        if self.progress_visible:
+            click.echo(text, err=True)
+
+    # -- confirmation ----------------------------------------------------------------------
+
+    def gate(self, needed: bool, yes: bool, dry_run: bool = False) -> None:
+        """Off a terminal a change that asks for confirmation needs --yes: refused before
+        the bus is opened, so nothing is sent (exit 2)."""
+        if needed and not yes and not dry_run and not self.interactive:
+            raise UsageError("this change asks for confirmation and this is not a terminal: "
+                             "pass --yes to confirm it")
 
     def confirm(self, question: str, yes: bool) -> None:
-        """Ask on a TTY; off a TTY only ``--yes`` lets the change through."""
-        if yes:
+        """On a terminal, ask (after the plan is known); --yes skips the question."""
+        if yes or not self.interactive:
             return
-        if self.interactive:
-            if not click.confirm(question, default=False, err=True):
-                raise UsageError("cancelled; nothing was changed")
-            return
-        raise UsageError(f"{question.rstrip('?')}: not a terminal, so pass --yes to confirm",
-                         hint="add --yes to run this without a prompt")
+        if not click.confirm(question, default=False, err=True):
+            raise UsageError("cancelled; nothing was changed")
 
+    # -- running and rendering -------------------------------------------------------------
 
-def bus_line(bus: str, simulated: bool) -> str:
-    """The line naming the bus a result came from; the sim always says it is simulated."""
-    return f"bus: {bus}" + (" -- SIMULATED actuators" if simulated else "")
+    def execute(self, link: Link, command: str, plan: P,
+                run: Callable[[Link, P, JobContext], R], renderer: Renderer, *,
+                dry_run: bool = False, yes: bool = False,
+                question: str | None = None) -> R | None:
+        """The dry run of ``plan``, or (confirmed) its run and the rendered Result."""
+        if dry_run:
+            self.show_plan(command, plan)
+            return None
+        if question is not None:
+            self.confirm(question, yes)
+        result = run(link, plan, self.job_context())
+        self.finish(result, renderer)
+        return result
 
+    def show_plan(self, command: str, plan: Any) -> None:
+        from tkcli.render import plan as render_plan
 
-def python_can_interface() -> str | None:
-    """python-can's own configuration (CAN_INTERFACE, ~/.canrc, can.ini), if any."""
-    from can.util import load_config
+        skipped = getattr(plan, "skipped", ())
+        if self.json:
+            self.emit(render_plan.document(command, plan, skipped))
+        else:
+            render_plan.human(plan, self.out(), skipped)
 
-    try:
-        cfg = load_config()
-    except Exception as exc:  # an unknown interface named in CAN_INTERFACE or ~/.canrc
-        from tkcli.errors import BusError
+    def report(self, doc: dict[str, Any], human: Callable[[Out], None]) -> None:
+        """A document that is not a job's Result (sim, completion): JSON or human."""
+        if self.json:
+            self.emit(doc)
+        else:
+            human(self.out())
 
-        raise BusError(f"python-can configuration names an unusable interface: {exc}",
-                       hint="fix CAN_INTERFACE / ~/.canrc, give -i, or use -i sim") from None
-    value = cfg.get("interface")
-    return str(value) if value else None
+    def emit(self, doc: dict[str, Any]) -> None:
+        from tkcli.render.output import dump_json
+
+        dump_json(doc)
+        self.emitted = True
+
+    def finish(self, result: HasFailure, renderer: Renderer) -> None:
+        """Render the Result; its failure (if any) becomes the exit code (DESIGN §6).
+
+        With --json a failure's one document is the error, with the result inside it."""
+        error = result.failure()
+        doc = renderer.document(result)
+        if self.json:
+            if error is None:
+                self.emit(doc)
+                return
+            error.details.setdefault("result", doc)
+            raise error
+        renderer.human(result, self.out())
+        if error is not None:
+            raise error
 
 
 def runtime() -> Runtime:
@@ -181,7 +204,8 @@ def set_json(ctx: click.Context, param: click.Parameter, value: bool) -> None:
 
 def json_option(f: Callable[..., Any]) -> Callable[..., Any]:
     return click.option("--json", "json_", is_flag=True, expose_value=False,
-                        callback=set_json, help="Output one JSON document.")(f)
+                        callback=set_json, is_eager=True,
+                        help="Output one JSON document.")(f)
 
 
 def yes_option(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -189,20 +213,26 @@ def yes_option(f: Callable[..., Any]) -> Callable[..., Any]:
                         help="Confirm without a prompt (needed off a terminal).")(f)
 
 
-def positive_seconds(ctx: click.Context, param: click.Parameter, value: float | None) \
-        -> float | None:
-    """Callback for durations: more than 0 s (and at most a year)."""
-    if value is not None and not 0 < value <= 86400 * 365:
-        raise click.BadParameter(f"{value:g} is out of range; allowed: more than 0 s")
-    return value
+def dry_run_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option("-n", "--dry-run", is_flag=True,
+                        help="Read what is needed to plan, print the exact SDO/NMT "
+                             "sequence; write nothing.")(f)
+
+
+def save_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option("--save", is_flag=True,
+                        help="Store to EEPROM (0x1010 'save', once) after the verified "
+                             "writes; a backup is written first.")(f)
 
 
 def boot_timeout_option(f: Callable[..., Any]) -> Callable[..., Any]:
-    return click.option("--boot-timeout", type=click.FloatRange(0.01, 60), default=3.0,
+    from tkcli.cli.types import Finite
+
+    return click.option("--boot-timeout", type=Finite(0.01, 60, unit="s"), default=3.0,
                         show_default=True, metavar="S",
                         help="How long to wait for the boot-up after the reset.")(f)
 
 
-def dry_run_option(f: Callable[..., Any]) -> Callable[..., Any]:
-    return click.option("-n", "--dry-run", is_flag=True,
-                        help="Print the exact SDO/NMT sequence; send nothing.")(f)
+def write_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """--dry-run, --yes and --json: what every write command takes."""
+    return dry_run_option(yes_option(json_option(f)))

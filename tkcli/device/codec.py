@@ -45,6 +45,24 @@ def size_of(dtype: str) -> int | None:
     return struct.calcsize(fmt) if fmt else None
 
 
+def real32(value: float) -> float:
+    """A value as a REAL32 holds it, as a human writes it: the shortest decimal that is the
+    same float32 (0.3, not 0.30000001192092896), so writing it back gives the same bits.
+
+    The one place where REAL32 values are tidied: read-backs, files, JSON and tables."""
+    if not math.isfinite(value):
+        return float(value)
+    try:
+        bits = struct.pack("<f", value)
+    except OverflowError:
+        return float(value)
+    for digits in range(6, 10):
+        short = float(f"{value:.{digits}g}")
+        if struct.pack("<f", short) == bits:
+            return short
+    return float(struct.unpack("<f", bits)[0])
+
+
 def encode(dtype: str, value: int | float | str | bytes) -> bytes:
     if dtype == "str":
         return str(value).encode("latin-1")
@@ -68,8 +86,7 @@ def decode(dtype: str, data: bytes) -> int | float | str | bytes:
         data = data + b"\x00" * (size - len(data))
     value = struct.unpack(fmt, data[:size])[0]
     if dtype == "real32":
-        # show what the device holds, not float32 noise (20.100000381 -> 20.1)
-        return float(f"{value:.7g}") if math.isfinite(value) else float(value)
+        return real32(value)
     if dtype == "bool":
         return int(value)
     return value  # type: ignore[no-any-return]

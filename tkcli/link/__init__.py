@@ -1,4 +1,4 @@
-"""The small SDO/NMT layer: the only place that opens a python-can bus or a canopen network."""
+"""The small SDO/NMT layer: the only place that opens a python-can bus."""
 
 from tkcli.link.config import BusConfig
 from tkcli.link.link import Capture, Frame, Link

@@ -1,36 +1,30 @@
-"""Link: one canopen network on one python-can bus, with per-node SDO serialisation.
+"""Link: one python-can bus, the one SDO engine on it, NMT and passive listening.
 
-Every library exception (canopen, python-can, python-can-remote's ``OSError``\\ s) is mapped
-here onto the project's exception tree, so nothing above this layer sees them.
+This is the only place of the tool that opens a bus. Every library exception (python-can,
+python-can-remote's ``OSError``\\ s and ``WebsocketClosed``) is mapped here onto the
+project's exception tree, so nothing above this layer sees them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any, NamedTuple, TypeVar
 
+from tkcli.clock import MONOTONIC, Clock
 from tkcli.device import codec
-from tkcli.device.model import (
-    SERVED_SIM_CHANNEL,
-    DeviceModel,
-    ObjectRef,
-    Param,
-    Value,
-    format_object,
-    sim_channel,
-)
-from tkcli.errors import BusError, DeviceRefused, NoResponse, TkError, UsageError
-from tkcli.link.aborts import ABORT_HINT, abort_text
+from tkcli.device.model import SERVED_SIM_CHANNEL, DeviceModel, ObjectRef, Param, Value
+from tkcli.errors import BusError, Interrupted, TkError, UsageError
+from tkcli.link import frames, sdo, sdo_errors
 from tkcli.link.config import BusConfig
-
-NMT_COMMANDS = {"start": 0x01, "stop": 0x02, "preop": 0x80, "reset": 0x81, "reset-comm": 0x82}
-NMT_STATES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
+from tkcli.link.frames import CanFrame
 
 # bits of one 8-byte standard frame with worst-case stuffing, for pacing and wait sizing
 FRAME_BITS = 135
+R = TypeVar("R")
 
 
 class Frame(NamedTuple):
@@ -42,22 +36,22 @@ class Frame(NamedTuple):
 class Capture:
     """Frames seen on the bus while it is active; thread-safe."""
 
-    def __init__(self, accept: Callable[[int, bytes], bool] | None = None) -> None:
+    def __init__(self, clock: Clock, accept: Callable[[int, bytes], bool] | None = None) \
+            -> None:
+        self._clock = clock
         self._accept = accept
         self.frames: list[Frame] = []
         self._cond = threading.Condition()
-        self.last_time = 0.0
 
     def feed(self, cob_id: int, data: bytes, timestamp: float) -> None:
         if self._accept is not None and not self._accept(cob_id, data):
             return
         with self._cond:
             self.frames.append(Frame(cob_id, bytes(data), timestamp))
-            self.last_time = time.monotonic()
             self._cond.notify_all()
 
     def wait_for(self, pred: Callable[[Frame], bool], timeout: float) -> Frame | None:
-        deadline = time.monotonic() + timeout
+        deadline = self._clock.now() + timeout
         seen = 0
         with self._cond:
             while True:
@@ -65,10 +59,10 @@ class Capture:
                     if pred(f):
                         return f
                 seen = len(self.frames)
-                left = deadline - time.monotonic()
+                left = deadline - self._clock.now()
                 if left <= 0:
                     return None
-                self._cond.wait(left)
+                self._clock.wait(self._cond, left)
 
     def snapshot(self) -> list[Frame]:
         with self._cond:
@@ -78,46 +72,33 @@ class Capture:
         """Frames after the first ``seen``; waits up to ``timeout`` for one to arrive."""
         with self._cond:
             if len(self.frames) <= seen and timeout > 0:
-                self._cond.wait(timeout)
+                self._clock.wait(self._cond, timeout)
             return self.frames[seen:]
 
 
-class _Tap:
-    """A python-can listener feeding every received frame to the active captures."""
-
-    def __init__(self) -> None:
-        self.captures: list[Capture] = []
-        self.lock = threading.Lock()
-
-    def on_message_received(self, msg: Any) -> None:
-        if msg.is_error_frame or msg.is_remote_frame:
-            return
-        with self.lock:
-            caps = list(self.captures)
-        for c in caps:
-            c.feed(msg.arbitration_id, bytes(msg.data), msg.timestamp)
-
-    __call__ = on_message_received
-
-    def on_error(self, exc: Exception) -> None:  # python-can calls this on receive errors
-        pass
-
-    def stop(self) -> None:
-        pass
+Observer = Callable[[str, Frame], None]  # ("rx" | "tx", frame)
 
 
 class Link:
     """An open connection to the bus, for SDO, NMT and passive listening."""
 
-    def __init__(self, config: BusConfig, model: DeviceModel) -> None:
+    def __init__(self, config: BusConfig, model: DeviceModel, clock: Clock = MONOTONIC) \
+            -> None:
         self.config = config
         self.model = model
-        self._network: Any = None
-        self._nodes: dict[int, Any] = {}
+        self.clock = clock
+        self._bus: Any = None
+        self._rx: threading.Thread | None = None
+        self._running = False
         self._locks: dict[int, threading.Lock] = {}
         self._locks_guard = threading.Lock()
-        self._tap = _Tap()
+        self._captures: list[Capture] = []
+        self._captures_lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self.observers: list[Observer] = []
+        self.failure: BaseException | None = None  # the receive side died with this
         self.frames_sent = 0
+        self.error_frames = 0
         self.served_sim = False
 
     # -- lifetime ------------------------------------------------------------------------
@@ -131,27 +112,31 @@ class Link:
     def bitrate(self) -> int | None:
         return self.config.bitrate
 
+    @property
+    def timeout(self) -> float:
+        return self.config.timeout
+
     def describe(self) -> str:
         text = self.config.describe()
         return text + " (tkcli sim serve: simulated actuators)" if self.served_sim else text
 
     def open(self) -> None:
         import can
-        import canopen
 
-        # canopen's default (1 s) makes every disconnect cost ~0.7 s (canopen-notes §4.1)
-        canopen.Network.NOTIFIER_CYCLE = 0.01
+        from tkcli.device.model import sim_channel
+
         cfg = self.config
         kwargs: dict[str, Any] = dict(cfg.extra)
         if cfg.simulated:
             assert cfg.bitrate is not None
-            kwargs.update(interface="virtual", channel=sim_channel(cfg.channel or "tkcli",
-                                                                   cfg.bitrate))
+            kwargs.update(interface="virtual",
+                          channel=sim_channel(cfg.channel or "tkcli", cfg.bitrate))
         else:
             if cfg.interface is None:
-                raise BusError("no CAN interface configured",
+                raise BusError("no CAN interface was given",
                                hint="give -i/--interface (e.g. -i socketcan -c can0), set "
-                                    "TKCLI_INTERFACE, or try the virtual actuators with -i sim")
+                                    "TKCLI_INTERFACE or python-can's CAN_INTERFACE / "
+                                    "~/.canrc, or try the virtual actuators with -i sim")
             kwargs["interface"] = cfg.interface
             if cfg.channel is not None:
                 kwargs["channel"] = cfg.channel
@@ -159,39 +144,33 @@ class Link:
                 kwargs["bitrate"] = cfg.bitrate
         try:
             bus = can.Bus(**kwargs)
-        except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        except Exception as exc:  # python-can and its plugins raise many types on open
             hint = ("is `tkcli sim serve` running at that URL?" if cfg.interface == "remote"
                     else "check the adapter, its driver and -i/-c; "
                          "or use -i sim for the virtual actuators")
             raise BusError(f"cannot open CAN interface {self.describe()}: {exc}",
                            hint=hint) from None
-        except Exception as exc:  # python-can-remote raises its own types on connect
-            raise BusError(f"cannot open CAN interface {self.describe()}: {exc}",
-                           hint="check -i/-c; or use -i sim for the virtual actuators") from None
         if cfg.interface == "remote":
             # the server names its channel after itself: say that these are simulated
             self.served_sim = SERVED_SIM_CHANNEL in str(getattr(bus, "channel_info", ""))
-            # python-can-remote's server-side periodic tasks are broken (canopen-notes §5.2)
-            bus._send_periodic_internal = (  # type: ignore[method-assign]
-                can.BusABC._send_periodic_internal.__get__(bus))
-        net: Any = canopen.Network(bus)
-        net.listeners.append(self._tap)
-        try:
-            net.connect()
-        except Exception as exc:
-            raise BusError(f"cannot start the CAN notifier on {self.describe()}: {exc}") \
-                from None
-        self._network = net
+        self._bus = bus
+        self.failure = None
+        self._running = True
+        self._rx = threading.Thread(target=self._receive, args=(bus,), daemon=True,
+                                    name="tkcli-link-rx")
+        self._rx.start()
 
     def close(self) -> None:
-        net, self._network = self._network, None
-        self._nodes.clear()
-        if net is None:
+        bus, self._bus = self._bus, None
+        self._running = False
+        rx, self._rx = self._rx, None
+        if rx is not None and rx is not threading.current_thread():
+            rx.join(0.5)
+        if bus is None:
             return
         with contextlib.suppress(Exception):
-            net.disconnect()
-        bus = getattr(net, "bus", None)
-        if bus is not None and getattr(bus, "_is_shutdown", True) is False:
+            bus.shutdown()
+        if getattr(bus, "_is_shutdown", True) is False:
             # python-can-remote's shutdown raises on a dead socket before it marks the bus
             # closed; python-can would then retry at exit and print a traceback
             bus._is_shutdown = True
@@ -203,19 +182,89 @@ class Link:
         self.open()
 
     def __enter__(self) -> Link:
-        if self._network is None:
+        if self._bus is None:
             self.open()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # -- plumbing ------------------------------------------------------------------------
+    # -- frames --------------------------------------------------------------------------
 
-    def _net(self) -> Any:
-        if self._network is None:
+    def _receive(self, bus: Any) -> None:
+        while self._running:
+            try:
+                msg = bus.recv(0.01)
+            except Exception as exc:  # the adapter or the sim server went away
+                if self._running:
+                    self.failure = exc
+                    self._wake_all()
+                return
+            if msg is None:
+                continue
+            if msg.is_error_frame:
+                self.error_frames += 1
+                continue
+            if msg.is_remote_frame:
+                continue
+            frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+            for obs in list(self.observers):
+                obs("rx", frame)
+            with self._captures_lock:
+                caps = list(self._captures)
+            for c in caps:
+                c.feed(frame.cob_id, frame.data, frame.timestamp)
+
+    def _wake_all(self) -> None:
+        with self._captures_lock:
+            caps = list(self._captures)
+        for c in caps:
+            c.feed(-1, b"", 0.0)  # a wake-up that no filter accepts as a frame
+
+    def _gone(self) -> BusError:
+        exc = self.failure
+        name = type(exc).__name__ if exc is not None else ""
+        if name == "WebsocketClosed" or self.config.interface == "remote":
+            return BusError(f"the connection to {self.describe()} was lost: {exc}",
+                            hint="is `tkcli sim serve` still running?")
+        return BusError(f"the bus {self.describe()} failed: {exc}",
+                        hint="check the adapter and the bus (bus-off? unplugged?)")
+
+    def send(self, frame: CanFrame) -> None:
+        if self._bus is None:
             raise BusError("the bus is not open")
-        return self._network
+        if self.failure is not None:
+            raise self._gone()
+        import can
+
+        msg = can.Message(arbitration_id=frame.cob_id, data=frame.data, is_extended_id=False)
+        try:
+            with self._send_lock:
+                self._bus.send(msg)
+        except Exception as exc:
+            if type(exc).__name__ == "WebsocketClosed" or self.config.interface == "remote":
+                self.failure = exc
+                raise self._gone() from None
+            raise BusError(f"cannot send on {self.describe()}: {exc}",
+                           hint="check the adapter and the bus (bus-off? transmit queue "
+                                "full?)") from None
+        self.frames_sent += 1
+        if self.observers:
+            sent = Frame(frame.cob_id, frame.data, time.time())
+            for obs in list(self.observers):
+                obs("tx", sent)
+
+    @contextlib.contextmanager
+    def capture(self, accept: Callable[[int, bytes], bool] | None = None) -> Iterator[Capture]:
+        """Listen passively; frames received while the block runs are in the capture."""
+        cap = Capture(self.clock, accept)
+        with self._captures_lock:
+            self._captures.append(cap)
+        try:
+            yield cap
+        finally:
+            with self._captures_lock:
+                self._captures.remove(cap)
 
     def node_lock(self, node_id: int) -> threading.Lock:
         with self._locks_guard:
@@ -224,174 +273,130 @@ class Link:
                 lock = self._locks[node_id] = threading.Lock()
             return lock
 
-    def _remote(self, node_id: int) -> Any:
-        node = self._nodes.get(node_id)
-        if node is None:
-            import canopen
-
-            od: Any = canopen.ObjectDictionary()  # type: ignore[no-untyped-call]
-            node = canopen.RemoteNode(node_id, od)
-            node.associate_network(self._net())
-            node.sdo.RESPONSE_TIMEOUT = self.config.timeout
-            node.sdo.MAX_RETRIES = 1  # counts attempts (canopen-notes §4.3): one, no retry
-            self._nodes[node_id] = node
-        return node
-
-    def forget(self, node_id: int) -> None:
-        node = self._nodes.pop(node_id, None)
-        if node is not None:
-            with contextlib.suppress(Exception):
-                node.remove_network()
-
-    def send(self, cob_id: int, data: bytes) -> None:
-        try:
-            self._net().send_message(cob_id, bytes(data))
-            self.frames_sent += 1
-        except TkError:
-            raise
-        except Exception as exc:
-            raise BusError(f"cannot send on {self.describe()}: {exc}",
-                           hint="check the adapter and the bus (bus-off? server gone?)") \
-                from None
-
-    @contextlib.contextmanager
-    def capture(self, accept: Callable[[int, bytes], bool] | None = None) -> Iterator[Capture]:
-        """Listen passively; frames received while the block runs are in the capture."""
-        cap = Capture(accept)
-        with self._tap.lock:
-            self._tap.captures.append(cap)
-        try:
-            yield cap
-        finally:
-            with self._tap.lock:
-                self._tap.captures.remove(cap)
-
-    def _sdo(self, node_id: int, what: str, fn: Callable[[Any], Any]) -> Any:
-        import can
-        from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
-
-        with self.node_lock(node_id):
-            node = self._remote(node_id)
-            try:
-                return fn(node)
-            except SdoAbortedError as exc:
-                code = int(exc.code)
-                raise DeviceRefused(
-                    f"node {node_id} refused {what}: SDO abort 0x{code:08X} ({abort_text(code)})",
-                    hint=ABORT_HINT.get(code), node=node_id, abort_code=code,
-                    abort_code_hex=f"0x{code:08X}", abort_text=abort_text(code),
-                ) from None
-            except SdoCommunicationError as exc:
-                text = str(exc)
-                if "No SDO response" in text:
-                    raise NoResponse(
-                        f"node {node_id} did not answer {what} within "
-                        f"{self.config.timeout:g} s on {self.describe()}",
-                        hint=f"is node {node_id} powered, at this bitrate, and not STOPPED? "
-                             "`tkcli scan` lists the nodes that answer", node=node_id,
-                    ) from None
-                raise NoResponse(f"node {node_id} gave an invalid answer to {what}: {text}",
-                                 hint="two devices sharing one node ID, or another SDO client "
-                                      "on the bus; `tkcli scan` flags duplicates",
-                                 node=node_id) from None
-            except (can.CanError, OSError) as exc:
-                raise BusError(f"bus error during {what} on node {node_id}: {exc}",
-                               hint="check the adapter and the bus (bus-off? server gone?)",
-                               node=node_id) from None
-            except TkError:
-                raise
-            except Exception as exc:
-                if type(exc).__name__ == "WebsocketClosed":
-                    raise BusError(f"the sim server closed the connection: {exc}",
-                                   hint="is `tkcli sim serve` still running?") from None
-                raise
-
     # -- SDO -----------------------------------------------------------------------------
 
+    def run(self, programs: Mapping[int, sdo.Program[R]],
+            stop: threading.Event | None = None) -> sdo.Run[R]:
+        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`)."""
+        result = sdo.run(self, programs, self.config.timeout, stop)
+        if self.failure is not None:
+            raise self._gone()
+        return result
+
+    def _one(self, node_id: int, request: sdo.SdoRequest) -> bytes | None:
+        def program() -> sdo.Program[bytes | None | TkError]:
+            got = yield request
+            return got
+
+        run = self.run({node_id: program()})
+        got = run.results[node_id]
+        if isinstance(got, TkError):
+            raise got
+        if run.interrupted:
+            raise Interrupted("interrupted", node=node_id)
+        return got
+
     def upload(self, node_id: int, index: int, subindex: int = 0) -> bytes:
-        what = f"read of {format_object(index, subindex)}"
-        data: bytes = self._sdo(node_id, what, lambda n: n.sdo.upload(index, subindex))
-        return data
+        got = self._one(node_id, sdo.Upload(index, subindex))
+        assert isinstance(got, bytes)
+        return got
 
     def download(self, node_id: int, index: int, subindex: int, data: bytes) -> None:
-        what = f"write of {format_object(index, subindex)}"
-        self._sdo(node_id, what, lambda n: n.sdo.download(index, subindex, bytes(data)))
+        self._one(node_id, sdo.Download(index, subindex, bytes(data)))
 
     def read(self, node_id: int, ref: Param | ObjectRef) -> Value:
-        data = self.upload(node_id, ref.index, ref.subindex)
-        return codec.decode(ref.dtype, data)
-
-    def read_name(self, node_id: int, name: str) -> Value:
-        return self.read(node_id, self.model.param(name))
+        value = decode(node_id, ref, self.upload(node_id, ref.index, ref.subindex))
+        if isinstance(value, TkError):
+            raise value
+        return value
 
     def write(self, node_id: int, ref: Param | ObjectRef, value: Value) -> None:
         if not ref.access or ref.access in ("ro", "const"):
-            raise UsageError(f"{_ref_name(ref)} is read-only")
+            raise UsageError(f"{ref.name} is read-only")
         self.download(node_id, ref.index, ref.subindex, codec.encode(ref.dtype, value))
 
     def read_many(self, nodes: Sequence[int], refs: Sequence[Param | ObjectRef]) \
             -> dict[int, list[Value | TkError]]:
-        """Read ``refs`` from every node in ``nodes``, all nodes at once (see batch.py)."""
-        from tkcli.link.batch import upload_many
+        """Read ``refs`` from every node in ``nodes``, all nodes at once; failures per value.
 
-        jobs = {n: [(r.index, r.subindex) for r in refs] for n in nodes}
-        raw = upload_many(self, jobs, self.config.timeout)
+        Ctrl-C during the reads raises :class:`Interrupted` (nothing was changed)."""
+        requests = [sdo.Upload(r.index, r.subindex) for r in refs]
+        run = self.run({n: sdo.read_program(requests) for n in nodes})
+        if run.interrupted:
+            raise Interrupted("interrupted while reading; nothing was changed")
         out: dict[int, list[Value | TkError]] = {}
-        for n, results in raw.items():
-            out[n] = [r if isinstance(r, TkError) else codec.decode(ref.dtype, r)
-                      for r, ref in zip(results, refs)]
+        for n in nodes:
+            raw = run.results[n]
+            if isinstance(raw, TkError):
+                out[n] = [raw] * len(refs)
+                continue
+            out[n] = [r if isinstance(r, TkError) else decode(n, ref, r)
+                      for r, ref in zip(raw, refs)]
         return out
 
     # -- NMT -----------------------------------------------------------------------------
 
     def nmt(self, node_id: int, command: str) -> None:
         """Send an NMT command to one node (0 = all). No confirmation exists in CANopen."""
-        code = NMT_COMMANDS[command]
-        self.send(0x000, bytes([code, node_id]))
+        self.send(frames.nmt(command, node_id))
 
     # -- discovery -----------------------------------------------------------------------
 
-    def probe(self, ids: list[int], window: float | None = None) -> dict[int, list[bytes]]:
+    def probe(self, ids: Sequence[int], window: float | None = None) -> dict[int, list[bytes]]:
         """Paced SDO uploads of 0x1000 to ``ids``; every answer per node (2+ = duplicate IDs).
 
         Answers arrive in the capture while the probes go out; the wait after the last
         probe comes from the bitrate on a real bus and from the bench on the sim.
         """
-        wanted = set(ids)
-        answers: dict[int, list[bytes]] = {}
-        request = bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0])
+        return self.collect(ids, 0x1000, 0, window=window, paced=True)
 
-        def sdo_reply(cob: int, data: bytes) -> bool:
-            return 0x581 <= cob <= 0x5FF and (cob - 0x580) in wanted \
-                and data[1:4] == b"\x00\x10\x00"
+    def collect(self, ids: Sequence[int], index: int, subindex: int, *,
+                window: float | None = None, paced: bool = False,
+                until_all: bool = False) -> dict[int, list[bytes]]:
+        """One upload request of (index, sub) to every node; every answer to it per node.
+
+        Two answers on one ID are two devices sharing it. The wait is ``window`` after the
+        last request, or with ``until_all`` until every node answered (at most the SDO
+        timeout) plus ``window`` for a second device's answer."""
+        wanted = set(ids)
+        key = bytes([index & 0xFF, index >> 8, subindex])
+
+        def reply(cob: int, data: bytes) -> bool:
+            # a frame too short to name its object is still this node's answer
+            return (cob - frames.SDO_TX) in wanted and (len(data) < 4 or data[1:4] == key)
 
         rate = self.config.bitrate or 125_000
         frame_time = FRAME_BITS / rate
         burst = 16
-        with self.capture(sdo_reply) as cap:
-            for i, node_id in enumerate(ids):
-                self.send(0x600 + node_id, request)
-                if not self.simulated and (i + 1) % burst == 0:
-                    # keep the adapter's transmit queue from overflowing (canopen-notes §4.2)
-                    time.sleep(burst * frame_time * 1.5)
-            if window is None:
-                window = self.scan_window(len(ids))
-            time.sleep(window)
-        for f in cap.snapshot():
-            answers.setdefault(f.cob_id - 0x580, []).append(f.data)
+        extra = self.scan_window(len(ids)) if window is None else window
+        locks = [self.node_lock(n) for n in sorted(wanted)]
+        for lock in locks:
+            lock.acquire()
+        try:
+            with self.capture(reply) as cap:
+                for i, node_id in enumerate(ids):
+                    self.send(frames.sdo_upload(node_id, index, subindex))
+                    if paced and not self.simulated and (i + 1) % burst == 0:
+                        # keep the adapter's transmit queue from overflowing (notes §4.2)
+                        self.clock.sleep(burst * frame_time * 1.5)
+                if until_all:
+                    deadline = self.clock.now() + self.config.timeout
+                    while {f.cob_id - frames.SDO_TX for f in cap.snapshot()} < wanted:
+                        left = deadline - self.clock.now()
+                        if left <= 0:
+                            break
+                        cap.since(len(cap.snapshot()), min(left, 0.05))
+                self.clock.sleep(extra)
+                got = cap.snapshot()
+        finally:
+            for lock in locks:
+                lock.release()
+        if self.failure is not None:
+            raise self._gone()
+        answers: dict[int, list[bytes]] = {}
+        for f in got:
+            answers.setdefault(f.cob_id - frames.SDO_TX, []).append(f.data)
         return answers
-
-    def collect_serials(self, node_id: int) -> list[int]:
-        """Every serial number (0x1018:4) answered on one ID: two or more = a duplicate ID."""
-        request = bytes([0x40, 0x18, 0x10, 0x04, 0, 0, 0, 0])
-
-        def reply(cob: int, data: bytes) -> bool:
-            return cob == 0x580 + node_id and data[:4] == bytes([0x43, 0x18, 0x10, 0x04])
-
-        with self.node_lock(node_id), self.capture(reply) as cap:
-            self.send(0x600 + node_id, request)
-            time.sleep(self.scan_window(1))
-        return [int.from_bytes(f.data[4:8], "little") for f in cap.snapshot()]
 
     def scan_window(self, count: int) -> float:
         """How long to wait for probe answers after the last probe went out."""
@@ -402,5 +407,14 @@ class Link:
         return wire + 0.05
 
 
-def _ref_name(ref: Param | ObjectRef) -> str:
-    return ref.name if isinstance(ref, Param) else f"{ref.text} ({ref.name})"
+def decode(node_id: int, ref: Param | ObjectRef, data: bytes) -> Value | TkError:
+    """A value as its type says, or "invalid answer" when the bytes cannot be one."""
+    size = codec.size_of(ref.dtype)
+    if size is not None and len(data) < size:
+        return sdo_errors.invalid(node_id, sdo_errors.what("read", ref.index, ref.subindex),
+                                  f"{len(data)} byte(s) for a {ref.dtype}")
+    value = codec.decode(ref.dtype, data)
+    if isinstance(value, float) and not math.isfinite(value):
+        return sdo_errors.invalid(node_id, sdo_errors.what("read", ref.index, ref.subindex),
+                                  f"{ref.name} reads {value} (not a finite number)")
+    return value

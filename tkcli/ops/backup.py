@@ -1,16 +1,19 @@
-"""Backups before persistent changes (DESIGN §7): a bus file of the node as it is now.
+"""Backups before persistent changes (DESIGN §7): a bus file of the node as it was.
 
 A backup is a valid input to ``tkcli apply``, so restoring one is ``tkcli apply FILE``.
+The configuration is read while the job plans; ``run`` writes the file before the first
+write to that node.
 """
 
 from __future__ import annotations
 
 import datetime
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from tkcli.device.model import DeviceModel, format_bitrate
+from tkcli.device.codec import real32
+from tkcli.device.model import DeviceModel, Value, format_bitrate
 from tkcli.errors import TkError
 from tkcli.link import Link
 
@@ -18,7 +21,7 @@ CONFIG_PARAMS = ("serial", "baud", "control_mode", "heartbeat", "kp", "kd", "the
                  "tau_sat")
 
 
-@dataclass
+@dataclass(frozen=True)
 class NodeConfig:
     node_id: int
     serial: int | None
@@ -30,6 +33,10 @@ class NodeConfig:
     theta_ref: float
     tau_sat: float
 
+    def value(self, name: str) -> Value:
+        v: Value = getattr(self, name)
+        return v
+
     def bus_entry(self, model: DeviceModel) -> dict[str, object]:
         entry: dict[str, object] = {}
         if self.serial is not None:
@@ -37,29 +44,42 @@ class NodeConfig:
         entry["baud"] = format_bitrate(model.baud_table.get(self.baud))
         entry["mode"] = model.mode_names.get(self.control_mode, self.control_mode)
         entry["heartbeat"] = self.heartbeat
-        entry["impedance"] = {"kp": self.kp, "kd": self.kd, "theta_ref": self.theta_ref,
-                              "tau_sat": self.tau_sat}
+        entry["impedance"] = {"kp": real32(self.kp), "kd": real32(self.kd),
+                              "theta_ref": real32(self.theta_ref),
+                              "tau_sat": real32(self.tau_sat)}
         return entry
 
 
-def read_configs(link: Link, nodes: list[int]) -> dict[int, NodeConfig | TkError]:
+def config_from(node_id: int, values: Mapping[str, Value | TkError]) -> NodeConfig | TkError:
+    """The configuration among already-read values (names of CONFIG_PARAMS), or the error."""
+    for name in CONFIG_PARAMS:
+        v = values.get(name)
+        if isinstance(v, TkError):
+            return v
+    d = {k: values[k] for k in CONFIG_PARAMS}
+    return NodeConfig(node_id, _int(d["serial"]), _int(d["baud"]), _int(d["control_mode"]),
+                      _int(d["heartbeat"]), _float(d["kp"]), _float(d["kd"]),
+                      _float(d["theta_ref"]), _float(d["tau_sat"]))
+
+
+def _int(v: object) -> int:
+    assert isinstance(v, int)
+    return v
+
+
+def _float(v: object) -> float:
+    assert isinstance(v, (int, float))
+    return float(v)
+
+
+def read_configs(link: Link, nodes: Sequence[int]) -> dict[int, NodeConfig | TkError]:
     model = link.model
     params = [model.param(n) for n in CONFIG_PARAMS]
     raw = link.read_many(nodes, params)
-    out: dict[int, NodeConfig | TkError] = {}
-    for n, values in raw.items():
-        err = next((v for v in values if isinstance(v, TkError)), None)
-        if err is not None:
-            out[n] = err
-            continue
-        d: dict[str, Any] = dict(zip(CONFIG_PARAMS, values))
-        out[n] = NodeConfig(n, int(d["serial"]), int(d["baud"]), int(d["control_mode"]),
-                            int(d["heartbeat"]), float(d["kp"]), float(d["kd"]),
-                            float(d["theta_ref"]), float(d["tau_sat"]))
-    return out
+    return {n: config_from(n, dict(zip(CONFIG_PARAMS, values))) for n, values in raw.items()}
 
 
-def bus_document(model: DeviceModel, configs: list[NodeConfig], comment: str) \
+def bus_document(model: DeviceModel, configs: Sequence[NodeConfig], comment: str) \
         -> dict[str, object]:
     return {
         "format": "tkcli-bus",
@@ -69,15 +89,8 @@ def bus_document(model: DeviceModel, configs: list[NodeConfig], comment: str) \
     }
 
 
-def write_backup(link: Link, node_id: int, backup_dir: Path, reason: str) -> Path:
-    """Read the node's configuration and write it to a new backup file; returns its path."""
-    cfg = read_configs(link, [node_id])[node_id]
-    if isinstance(cfg, TkError):
-        raise cfg
-    return save_backup(link.model, cfg, backup_dir, reason)
-
-
 def save_backup(model: DeviceModel, cfg: NodeConfig, backup_dir: Path, reason: str) -> Path:
+    """Write ``cfg`` to a new backup file named by serial and UTC time; returns its path."""
     import yaml
 
     from tkcli.files import write_atomic

@@ -1,87 +1,234 @@
-"""Who a node is: identity, name, model; shared by scan, info and the write transactions."""
+"""Who a node is (DESIGN §3.1): the identity guard every job goes through first.
+
+A node is a TK actuator only when its 0x1018:1 vendor ID is the TK vendor's; its product
+code (0x1018:2) picks the actuator model. The identity is read before any object of
+0x2000-0x2040, since other vendors' devices put other things there. Two devices answering
+one ID are told apart by their serial numbers (every answer to one 0x1018:4 request is
+collected), and nothing is written to such an ID.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
-from tkcli.device.model import DeviceModel, Param, format_firmware
-from tkcli.errors import TkError
-from tkcli.link import Link
+from tkcli.device.model import ActuatorModel, ObjectRef
+from tkcli.errors import (
+    NoResponse,
+    NotTkActuator,
+    PartialFailure,
+    SharedId,
+    TkError,
+)
+from tkcli.link import Link, sdo_errors
+from tkcli.link.frames import format_object
+from tkcli.ops.job import Step, reads_step
+
+VENDOR = ObjectRef(0x1018, 1, "u32", "vendor_id", "ro", None)
+PRODUCT = ObjectRef(0x1018, 2, "u32", "product_code", "ro", None)
+REVISION = ObjectRef(0x1018, 3, "u32", "revision", "ro", None)
+DEVICE_TYPE = ObjectRef(0x1000, 0, "u32", "device_type", "ro", None)
+SERIAL_INDEX, SERIAL_SUB = 0x1018, 4
+ALL_IDS = tuple(range(1, 128))
 
 
-@dataclass
+def _hex(v: int | None) -> str | None:
+    return None if v is None else f"0x{v:08X}"
+
+
+@dataclass(frozen=True)
 class Identity:
+    """What 0x1018 (and 0x1000) say about the device(s) at one node ID."""
+
     node_id: int
     vendor_id: int | None = None
     product_code: int | None = None
     revision: int | None = None
     serial: int | None = None
     device_type: int | None = None
-    device_name: str | None = None
-    firmware: int | None = None
-    model: str | None = None
-    rated_torque_nm: float | None = None
+    serials: tuple[int, ...] = ()  # every serial that answered (2+: a shared ID)
+    answers: int = 0  # devices that answered the serial request
+    tk: bool = False
+    model: ActuatorModel | None = field(default=None, compare=False)
+    error: TkError | None = field(default=None, compare=False)
 
     @property
-    def firmware_text(self) -> str | None:
-        return None if self.firmware is None else format_firmware(self.firmware)
+    def shared(self) -> bool:
+        return self.answers > 1 or len(set(self.serials)) > 1
 
-    def is_tk(self, model: DeviceModel) -> bool:
-        return self.vendor_id == model.vendor_id
+    @property
+    def identified(self) -> bool:
+        return self.error is None and self.vendor_id is not None
+
+    @property
+    def model_name(self) -> str | None:
+        return self.model.name if self.model is not None else None
+
+    @property
+    def rated_torque_nm(self) -> float | None:
+        return self.model.rated_torque_nm if self.model is not None else None
+
+    def describe(self) -> str:
+        """``vendor 0x00000001, product 0x00001234`` for messages about foreign nodes."""
+        return f"vendor {_hex(self.vendor_id) or '?'}, product {_hex(self.product_code) or '?'}"
 
     def as_dict(self) -> dict[str, object]:
         return {
-            "vendor_id": self.vendor_id,
-            "vendor_id_hex": _hex(self.vendor_id, 8),
-            "product_code": self.product_code,
-            "product_code_hex": _hex(self.product_code, 8),
-            "revision": self.revision,
-            "revision_hex": _hex(self.revision, 8),
-            "serial": self.serial,
-            "device_type": self.device_type,
-            "device_type_hex": _hex(self.device_type, 8),
-            "device_name": self.device_name,
-            "firmware": self.firmware,
-            "firmware_hex": _hex(self.firmware, 8),
-            "firmware_version": self.firmware_text,
-            "model": self.model,
-            "rated_torque_nm": self.rated_torque_nm,
+            "node_id": self.node_id, "tk": self.tk, "model": self.model_name,
+            "vendor_id": self.vendor_id, "vendor_id_hex": _hex(self.vendor_id),
+            "product_code": self.product_code, "product_code_hex": _hex(self.product_code),
+            "revision": self.revision, "revision_hex": _hex(self.revision),
+            "serial": self.serial, "serials": list(self.serials), "shared": self.shared,
+            "device_type": self.device_type, "device_type_hex": _hex(self.device_type),
         }
 
 
-IDENTITY_PARAMS = ("vendor_id", "product_code", "revision", "serial", "device_type",
-                   "device_name")
-
-
-def _hex(v: int | None, width: int) -> str | None:
-    return None if v is None else f"0x{v:0{width}X}"
-
-
-def identity_params(model: DeviceModel) -> list[Param]:
-    return [model.param(n) for n in IDENTITY_PARAMS]
-
-
-def fill_identity(model: DeviceModel, ident: Identity, values: Mapping[str, object]) -> None:
-    for name in (*IDENTITY_PARAMS, "firmware_version"):
-        v = values.get(name)
-        if isinstance(v, TkError) or v is None:
-            continue
-        attr = "firmware" if name == "firmware_version" else name
-        setattr(ident, attr, v)
-    m = model.model_for(ident.product_code) if ident.is_tk(model) else None
-    if m is not None:
-        ident.model, ident.rated_torque_nm = m.name, m.rated_torque_nm
-
-
-def read_identity(link: Link, node_id: int) -> Identity:
-    """Identity of one node; raises on the first failure (the node must answer)."""
+def identify(link: Link, nodes: Sequence[int]) -> dict[int, Identity]:
+    """The identity of every node in ``nodes``, all at once; failures are kept per node."""
     model = link.model
-    refs = identity_params(model)
-    values = link.read_many([node_id], refs)[node_id]
-    for v in values:
-        if isinstance(v, TkError):
-            raise v
-    ident = Identity(node_id)
-    fill_identity(model, ident, {r.name: v for r, v in zip(refs, values)})
-    return ident
+    if not nodes:
+        return {}
+    answers = link.collect(nodes, SERIAL_INDEX, SERIAL_SUB, until_all=True)
+    present = [n for n in nodes if n in answers]
+    values = link.read_many(present, [VENDOR, PRODUCT, REVISION, DEVICE_TYPE])
+    out: dict[int, Identity] = {}
+    for n in nodes:
+        frames = answers.get(n)
+        if not frames:
+            action = sdo_errors.what("read", SERIAL_INDEX, SERIAL_SUB)
+            out[n] = Identity(n, error=sdo_errors.no_response(n, action, link.timeout,
+                                                              link.describe()))
+            continue
+        valid = [f for f in frames if len(f) == 8 and (f[0] & 0xE0 == 0x40 or f[0] == 0x80)]
+        if not valid:
+            action = sdo_errors.what("read", SERIAL_INDEX, SERIAL_SUB)
+            out[n] = Identity(n, answers=len(frames), error=sdo_errors.invalid(
+                n, action, f"command 0x{frames[0][0]:02X}" if frames[0] else "an empty frame"))
+            continue
+        serials = tuple(int.from_bytes(f[4:8], "little") for f in valid
+                        if f[0] & 0xE0 == 0x40 and f[0] & 0x02)
+        vendor, product, revision, dtype = values[n]
+        err = vendor if isinstance(vendor, TkError) else None
+        v = vendor if isinstance(vendor, int) else None
+        p = product if isinstance(product, int) else None
+        is_tk = v == model.vendor_id
+        out[n] = Identity(
+            n, vendor_id=v, product_code=p,
+            revision=revision if isinstance(revision, int) else None,
+            serial=serials[0] if serials else None,
+            device_type=dtype if isinstance(dtype, int) else None,
+            serials=serials, answers=len(valid), tk=is_tk,
+            model=model.model_for(p) if is_tk else None, error=err)
+    return out
+
+
+def identify_steps(nodes: Sequence[int] | None) -> list[Step]:
+    """The planning reads of the guard, as a dry run lists them."""
+    what = (f"identity: {format_object(SERIAL_INDEX, SERIAL_SUB)} (every answer), "
+            "0x1018:1-3, 0x1000")
+    if nodes is None:
+        return [Step(None, "read", "SDO probe 0x1000 of node IDs 1-127 (paced) to find "
+                                   "every node ('all')")]
+    return [reads_step(n, what, "a TK actuator, one device?") for n in nodes]
+
+
+@dataclass
+class Selection:
+    """The nodes a command named, sorted by what their identity said."""
+
+    requested: list[int] | None  # None: all
+    identities: dict[int, Identity]
+
+    @property
+    def all(self) -> bool:
+        return self.requested is None
+
+    def _where(self, pred: object) -> list[Identity]:
+        return [i for i in self.identities.values() if pred(i)]  # type: ignore[operator]
+
+    @property
+    def targets(self) -> list[Identity]:
+        """TK actuators, one device each: what a command may act on."""
+        return self._where(lambda i: i.identified and i.tk and not i.shared)
+
+    @property
+    def foreign(self) -> list[Identity]:
+        return self._where(lambda i: i.identified and not i.tk and not i.shared)
+
+    @property
+    def shared(self) -> list[Identity]:
+        return self._where(lambda i: i.shared)
+
+    @property
+    def unidentified(self) -> list[Identity]:
+        return self._where(lambda i: not i.identified and not i.shared)
+
+    def require_targets(self, action: str) -> list[Identity]:
+        """The targets, or the refusal of DESIGN §3.1 before anything is written.
+
+        Named nodes must all be TK actuators, one device each, and answer; ``all`` skips
+        foreign devices (the caller lists them), refuses shared IDs, and leaves the
+        unidentified ones for the caller to report (exit 7)."""
+        shared = self.shared
+        if shared:
+            raise shared_error(shared[0], action)
+        if not self.all:
+            foreign = self.foreign
+            if foreign:
+                raise not_tk_error(foreign[0], action)
+            silent = self.unidentified
+            if silent:
+                raise silent_error(silent, len(self.identities), action)
+        targets = self.targets
+        if not targets and self.all:
+            raise NoResponse("no TK actuator answered",
+                             hint="check power, wiring, termination and the bitrate (-b); "
+                                  "`tkcli scan` lists what answers")
+        return targets
+
+
+def select(link: Link, nodes: Sequence[int] | None) -> Selection:
+    """Identify the named nodes, or with None every node that answers a probe."""
+    if nodes is None:
+        found = sorted(link.probe(ALL_IDS))
+        if not found:
+            raise NoResponse(f"no node answered on {link.describe()}",
+                             hint="check power, wiring, termination and the bitrate (-b); "
+                                  "`tkcli -b auto scan` tries every bitrate")
+        return Selection(None, identify(link, found))
+    return Selection(list(nodes), identify(link, list(nodes)))
+
+
+def not_tk_error(ident: Identity, action: str) -> NotTkActuator:
+    return NotTkActuator(
+        f"node {ident.node_id} is not a TK actuator: {ident.describe()}; {action}",
+        node=ident.node_id, vendor_id=ident.vendor_id, product_code=ident.product_code,
+        hint="tkcli writes TK parameters only to TK actuators; `tkcli sdo read|write` "
+             "reaches any device")
+
+
+def shared_error(ident: Identity, action: str) -> SharedId:
+    serials = sorted(set(ident.serials))
+    named = f" (serials {', '.join(map(str, serials))})" if len(serials) > 1 else ""
+    count = max(ident.answers, len(serials))
+    return SharedId(
+        f"node ID {ident.node_id} is answered by {count} devices{named}: a write would "
+        f"change all of them; {action}", node=ident.node_id, serials=serials,
+        hint="connect the actuators one at a time and give each its own ID "
+             "(tkcli set-node-id), or commission the factory batch (tkcli commission)")
+
+
+def silent_error(silent: Sequence[Identity], total: int, action: str) -> TkError:
+    first = silent[0]
+    err = first.error
+    if total == 1 and err is not None:
+        return type(err)(f"{err.message}; {action}", hint=err.hint, node=err.node,
+                         **err.details)
+    return PartialFailure(
+        "could not identify " + "; ".join(
+            f"node {i.node_id}: {i.error.message if i.error else 'no identity'}"
+            for i in silent) + f"; {action}", node=first.node_id,
+        failed=[i.node_id for i in silent],
+        hint="every named node must answer before anything is written; `tkcli scan` lists "
+             "the nodes that answer")
+

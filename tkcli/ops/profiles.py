@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import re
-import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
@@ -41,6 +40,7 @@ from typing import Any
 
 import yaml
 
+from tkcli.device.codec import real32
 from tkcli.device.model import DeviceModel, format_bitrate
 from tkcli.errors import ProfileError, UsageError
 
@@ -490,19 +490,6 @@ def _mode(doc: _Doc, vn: yaml.Node, key: str, value: Any, model: DeviceModel) ->
         return value
     raise _error(doc.source, _line(vn), key, f"{value!r} is not a control mode; allowed: "
                  f"{names}")
-
-
-def real32(value: float) -> float:
-    """A REAL32 read-back as a human writes it: the shortest decimal that is the same
-    float32 (0.3, not 0.30000001192092896), so writing it back gives the same bits."""
-    if not math.isfinite(value):
-        return value
-    bits = struct.pack("<f", value)
-    for digits in range(6, 10):
-        short = float(f"{value:.{digits}g}")
-        if struct.pack("<f", short) == bits:
-            return short
-    return value
 
 
 def node_entry(spec: NodeSpec, model: DeviceModel) -> dict[str, object]:

@@ -22,6 +22,8 @@ def _default(o: Any) -> Any:
         return o.hex()
     if hasattr(o, "as_dict"):
         return o.as_dict()
+    if hasattr(o, "__fspath__"):
+        return str(o)
     raise TypeError(f"cannot encode {type(o).__name__}")
 
 
@@ -34,21 +36,35 @@ def plain_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return "\n".join(lines)
 
 
-def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], *, title: str | None = None,
-          rich: bool = False, stream: TextIO | None = None) -> None:
-    out = stream or sys.stdout
-    if rich:
-        from tkcli.render.fancy import rich_table
+class Out:
+    """Where a human rendering goes: lines and tables on stdout, notes on stderr."""
 
-        rich_table(headers, rows, title=title, stream=out)
-        return
-    if title:
-        out.write(title + "\n")
-    out.write(plain_table(headers, rows) + "\n")
-    out.flush()
+    def __init__(self, *, rich: bool = False, stream: TextIO | None = None,
+                 err: TextIO | None = None) -> None:
+        self.rich = rich
+        self._stream = stream
+        self._err = err
 
+    @property
+    def stream(self) -> TextIO:
+        return self._stream or sys.stdout
 
-def lines(text: str, stream: TextIO | None = None) -> None:
-    out = stream or sys.stdout
-    out.write(text if text.endswith("\n") else text + "\n")
-    out.flush()
+    def line(self, text: str = "") -> None:
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def note(self, text: str) -> None:
+        err = self._err or sys.stderr
+        err.write(text + "\n")
+        err.flush()
+
+    def table(self, headers: Sequence[str], rows: Sequence[Sequence[Any]], *,
+              title: str | None = None) -> None:
+        if self.rich:
+            from tkcli.render.fancy import rich_table
+
+            rich_table(headers, rows, title=title, stream=self.stream)
+            return
+        if title:
+            self.line(title)
+        self.line(plain_table(headers, rows))

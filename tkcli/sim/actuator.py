@@ -116,6 +116,9 @@ class SimActuator:
         if index == 0x1010 and subindex == 1:
             if struct.unpack("<I", data)[0] != SAVE:
                 raise _Abort(0x08000020)
+            if a.refuse_next_save is True:
+                a.refuse_next_save = False
+                raise _Abort(0x06060000)  # the store failed (CiA 301)
             for key in EEPROM_KEYS:
                 a.eeprom[key] = a.ram[key]
             return
@@ -124,6 +127,9 @@ class SimActuator:
                 raise _Abort(0x08000020)
             a.restore_pending = True
             return
+        if a.ignore_next_write:
+            a.ignore_next_write = False
+            return  # confirmed, not taken: the read-back shows the old value
         if index == 0x1003:
             if not a.has_history_object:
                 raise _Abort(0x06020000)

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import DeviceModel, sim_channel
 from tkcli.sim import drive
 from tkcli.sim.actuator import SimActuator
@@ -22,25 +23,27 @@ NMT_STATE_BYTE = {"pre-operational": 0x7F, "operational": 0x05, "stopped": 0x04}
 TICK = 0.01  # s between physics/heartbeat checks when nothing else is due
 
 
-def bench_clock(bench: BenchState) -> Callable[[], float]:
+def bench_clock(bench: BenchState, clock: Clock = MONOTONIC) -> Callable[[], float]:
     """Simulated time: the wall clock, or (session clock) time that runs while we run."""
     if bench.clock == "wall":
         return lambda: time.time() + bench.clock_offset
-    base, start = bench.sim_time, time.monotonic()
-    return lambda: base + (time.monotonic() - start)
+    base, start = bench.sim_time, clock.now()
+    return lambda: base + (clock.now() - start)
 
 
 class Bench:
     """Simulated actuators attached to in-process virtual buses (one per bitrate)."""
 
     def __init__(self, state: BenchState, model: DeviceModel, *, name: str = "tkcli",
-                 clock: Callable[[], float] | None = None) -> None:
+                 clock: Clock = MONOTONIC, sim_time: Callable[[], float] | None = None) \
+            -> None:
         import canopen
 
         self.state = state
         self.model = model
         self.name = name
-        self.clock = clock or bench_clock(state)
+        self.rt = clock  # schedules answers and heartbeats
+        self.clock = sim_time or bench_clock(state, clock)  # simulated time
         self.lock = threading.RLock()
         self._od = canopen.import_od(model.eds_path)
         self._buses: dict[int, Any] = {}
@@ -112,6 +115,10 @@ class Bench:
             payload = bytearray(data)
             if a.garble and 0x580 < cob_id < 0x600 and payload:
                 payload[0] = 0xE0  # not a valid SDO server command specifier
+            if a.malformed and 0x580 < cob_id < 0x600:
+                payload = payload[:2]  # a frame no SDO client can take
+                if a.malformed == "next":
+                    a.malformed = False
             bus = self._buses.get(self.model.baud_table.get(a.baud, -1))
             if bus is None:
                 return
@@ -149,6 +156,9 @@ class Bench:
             if cob_id == 0x000 and len(data) >= 2:
                 for act in self.actuators:
                     if self._hears(act, rate) and data[1] in (0, act.state.node_id):
+                        if act.state.drop_next_nmt:
+                            act.state.drop_next_nmt = False
+                            continue
                         self._nmt(act, data[0])
                 return
             if 0x601 <= cob_id <= 0x67F and len(data) == 8:
@@ -160,7 +170,7 @@ class Bench:
                     if a.mute is True or a.nmt == "stopped":
                         continue
                     if a.latency_ms > 0:
-                        due = time.monotonic() + a.latency_ms / 1000.0
+                        due = self.rt.now() + a.latency_ms / 1000.0
                         heapq.heappush(self._delayed, (due, next(self._seq),
                                                        _bind(self._sdo, act, data)))
                         self._wake.notify_all()
@@ -172,8 +182,22 @@ class Bench:
         a = act.state
         # the joint runs up to now before it answers, so reads see current values
         self._advance(act, now)
+        if a.reboot_mid_transfer and data[0] & 0xE0 in (0x00, 0x60):
+            # a segment of a transfer in progress: the node reboots instead of answering
+            a.reboot_mid_transfer = False
+            act.reset_node()
+            self.boot(act)
+            return
         before = (a.drive_state, a.fault)
         a.last_command = now  # any SDO traffic from a master feeds the fieldbus watchdog
+        if a.refuse_next_save == "silent" and data[:4] == b"\x23\x10\x10\x01":
+            a.refuse_next_save = False
+            mute, a.mute = a.mute, True  # stored, but the answer is lost
+            try:
+                act.on_sdo_request(data)
+            finally:
+                a.mute = mute
+            return
         act.on_sdo_request(data)
         if before != (a.drive_state, a.fault) and before[0] == "fault" and a.fault == 0:
             act.emcy(0x0000)  # error reset
@@ -198,7 +222,7 @@ class Bench:
         """The boot-up frame, then PRE-OPERATIONAL (done by the reset) and heartbeats."""
         act._send(0x700 + act.state.node_id, b"\x00")
         period = act.state.ram.get("heartbeat", 0) / 1000.0
-        self._next_hb[act.state.uid] = time.monotonic() + period if period else 0.0
+        self._next_hb[act.state.uid] = self.rt.now() + period if period else 0.0
 
     # -- ticker ----------------------------------------------------------------------------
 
@@ -206,7 +230,7 @@ class Bench:
         last_physics = 0.0
         with self.lock:
             while self._running:
-                now = time.monotonic()
+                now = self.rt.now()
                 while self._running and self._delayed and self._delayed[0][0] <= now:
                     _, _, job = heapq.heappop(self._delayed)
                     job()
@@ -222,8 +246,8 @@ class Bench:
                             self._advance(act, t)
                 wait = TICK
                 if self._delayed:
-                    wait = min(wait, max(0.0, self._delayed[0][0] - time.monotonic()))
-                self._wake.wait(wait)
+                    wait = min(wait, max(0.0, self._delayed[0][0] - self.rt.now()))
+                self.rt.wait(self._wake, wait)
 
     def _heartbeats(self, now: float) -> None:
         for act in self.actuators:

@@ -88,6 +88,14 @@ KNOBS: dict[str, Knob] = {
     "overcurrent": Knob("bool", help="true: phase current above the rated peak"),
     "powered": Knob("bool", help="false: switched off (silent)"),
     "has_history_object": Knob("bool", help="false: firmware without 0x1003"),
+    "refuse_next_save": Knob("save", help="true: the next 0x1010 'save' fails (abort "
+                                          "0x06060000); silent: it stores, its answer is lost"),
+    "ignore_next_write": Knob("bool", help="the next write is confirmed but not taken"),
+    "drop_next_nmt": Knob("bool", help="the next NMT command to the node is lost"),
+    "malformed": Knob("malformed", help="true: every SDO answer is a 2-byte frame; next: "
+                                        "only the next one"),
+    "reboot_mid_transfer": Knob("bool", help="the next segmented SDO transfer: the node "
+                                             "reboots after its first frame"),
 }
 
 
@@ -106,6 +114,12 @@ def set_values(model: DeviceModel, targets: list[ActuatorState], assignments: li
                 parsed.append((key, _float(key, text, k.lo, k.hi)))
             elif k.kind == "mute":
                 parsed.append((key, "on-reset" if text.strip().lower() == "on-reset"
+                               else _bool(key, text)))
+            elif k.kind == "save":
+                parsed.append((key, "silent" if text.strip().lower() == "silent"
+                               else _bool(key, text)))
+            elif k.kind == "malformed":
+                parsed.append((key, "next" if text.strip().lower() == "next"
                                else _bool(key, text)))
             else:
                 parsed.append((key, _bool(key, text)))

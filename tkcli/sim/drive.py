@@ -9,7 +9,7 @@ import math
 
 from tkcli.device.cia402 import encode_state
 from tkcli.device.model import DeviceModel
-from tkcli.sim.state import ActuatorState, rated_torque
+from tkcli.sim.state import ActuatorState
 
 # objects whose valid write counts as a command (feeds the watchdog, resets a timeout fault)
 COMMAND_OBJECTS = {0x6040, 0x6060, 0x2010, 0x2011, 0x2012, 0x2013, 0x2020}
@@ -208,6 +208,3 @@ def _control_torque(a: ActuatorState) -> float:
     sat = a.ram.get("tau_sat", 0.0)
     return max(-sat, min(sat, tau))
 
-
-def max_tau_sat(a: ActuatorState, model: DeviceModel) -> float:
-    return rated_torque(model, a)

@@ -265,7 +265,7 @@ class SimServer:
         with store.locked(self.path):
             state = self._read_state()
             self._clock = _Clock(state)
-            self.bench = Bench(state, self.model, name=self.name, clock=self._clock)
+            self.bench = Bench(state, self.model, name=self.name, sim_time=self._clock)
             self.bitrate = self._requested_bitrate or state.bitrate
             self._write_locked(force=True)
         self.bench.start()

@@ -5,9 +5,10 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
+from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import DeviceModel
 from tkcli.sim import store
 from tkcli.sim.bench import Bench
@@ -22,7 +23,7 @@ def unique_channel() -> str:
 
 @contextlib.contextmanager
 def sim_session(path: Path, model: DeviceModel, *, name: str | None = None,
-                clock: Callable[[], float] | None = None) -> Iterator[Bench]:
+                clock: Clock = MONOTONIC) -> Iterator[Bench]:
     """The bench of ``path`` running in this process for the duration of the block."""
     with store.locked(path):
         state = store.load(path, model)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,6 +64,13 @@ class ActuatorState:
     mute: bool | str = False  # True, False or "on-reset"
     garble: bool = False
     has_history_object: bool = True
+    # one-shot switches for reliability tests (DESIGN §8): each acts once, then clears
+    # the next 0x1010 'save': True aborts 0x06060000; "silent": stores, answer lost
+    refuse_next_save: bool | str = False
+    ignore_next_write: bool = False  # the next write is confirmed but not taken
+    drop_next_nmt: bool = False  # the next NMT command to this node is lost
+    malformed: bool | str = False  # True: every SDO answer is 2 bytes; "next": one answer
+    reboot_mid_transfer: bool = False  # the next segmented transfer: reboot after 1 frame
 
     @property
     def enabled(self) -> bool:
@@ -157,6 +163,3 @@ def rated_torque(model: DeviceModel, a: ActuatorState) -> float:
     m = model.model_for(a.product_code)
     return m.rated_torque_nm if m else 0.0
 
-
-def is_finite(x: float) -> bool:
-    return math.isfinite(x)

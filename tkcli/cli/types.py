@@ -1,0 +1,160 @@
+"""click ParamTypes: every argument is parsed and checked once, before any frame is sent.
+
+A bad value is click's usage error (exit 2, one line, the help of the command given).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import click
+
+from tkcli.errors import TkError
+
+
+@dataclass(frozen=True)
+class NodeList:
+    """A parsed NODES argument: sorted IDs, or ``ids`` None for ``all``."""
+
+    ids: tuple[int, ...] | None
+    text: str
+
+    @property
+    def all(self) -> bool:
+        return self.ids is None
+
+    @property
+    def many(self) -> bool:
+        """More than one node may be touched: a change asks for confirmation."""
+        return self.ids is None or len(self.ids) > 1
+
+    def as_list(self) -> list[int] | None:
+        return None if self.ids is None else list(self.ids)
+
+    def describe(self) -> str:
+        if self.ids is None:
+            return "all nodes"
+        return f"node {self.text}" if len(self.ids) == 1 else f"nodes {self.text}"
+
+
+class NodeType(click.ParamType):
+    """NODE: a node ID, 1-127 (or a narrower range)."""
+
+    name = "node"
+
+    def __init__(self, low: int = 1, high: int = 127) -> None:
+        self.low, self.high = low, high
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> int:
+        if isinstance(value, int):
+            text: str = str(value)
+        else:
+            text = str(value)
+        from tkcli.device.nodes import parse_node
+
+        try:
+            return parse_node(text, low=self.low, high=self.high)
+        except TkError as exc:
+            self.fail(exc.message, param, ctx)
+
+
+class NodesType(click.ParamType):
+    """NODES: ``3``, ``1-6``, ``1,3,5-7`` or ``all``."""
+
+    name = "nodes"
+
+    def __init__(self, allow_all: bool = True) -> None:
+        self.allow_all = allow_all
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> NodeList:
+        if isinstance(value, NodeList):
+            return value
+        from tkcli.device.nodes import parse_nodes
+
+        try:
+            ids = parse_nodes(str(value), allow_all=self.allow_all)
+        except TkError as exc:
+            self.fail(exc.message, param, ctx)
+        return NodeList(None if ids is None else tuple(ids), str(value).strip())
+
+
+class RateType(click.ParamType):
+    """A bitrate: ``250000``, ``250k``, ``500k``, ``1M``."""
+
+    name = "rate"
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> int:
+        if isinstance(value, int):
+            return value
+        from tkcli.device.model import parse_bitrate
+
+        try:
+            return parse_bitrate(str(value))
+        except TkError as exc:
+            self.fail(exc.message, param, ctx)
+
+
+class Finite(click.ParamType):
+    """A finite number in [low, high]: click's FloatRange lets NaN through, this does not."""
+
+    name = "number"
+
+    def __init__(self, low: float | None = None, high: float | None = None, *,
+                 unit: str = "", low_open: bool = False) -> None:
+        self.low, self.high, self.unit, self.low_open = low, high, unit, low_open
+
+    def _range(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        if self.low is not None and self.high is not None:
+            lo = f"more than {self.low:g}" if self.low_open else f"{self.low:g}"
+            return f"{lo} to {self.high:g}{unit}"
+        if self.low is not None:
+            return f"{'more than' if self.low_open else 'at least'} {self.low:g}{unit}"
+        return f"at most {self.high:g}{unit}" if self.high is not None else "a finite number"
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> float:
+        if isinstance(value, float) and math.isfinite(value):
+            v = value
+        else:
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                self.fail(f"{value!r} is not a number; allowed: {self._range()}", param, ctx)
+        if not math.isfinite(v):
+            self.fail(f"{value} is not a finite number; allowed: {self._range()}", param, ctx)
+        too_low = self.low is not None and (v <= self.low if self.low_open else v < self.low)
+        too_high = self.high is not None and v > self.high
+        if too_low or too_high:
+            self.fail(f"{value} is out of range; allowed: {self._range()}", param, ctx)
+        return v
+
+
+class AssignmentType(click.ParamType):
+    """PARAM=VALUE, checked against the device model (``kp=35``)."""
+
+    name = "param=value"
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> Any:
+        if isinstance(value, tuple):
+            return value
+        from tkcli.cli.runtime import runtime
+        from tkcli.ops.params import parse_assignment
+
+        try:
+            return parse_assignment(runtime().model, str(value))
+        except TkError as exc:
+            self.fail(exc.message, param, ctx)
+
+
+NODE = NodeType()
+NODES = NodesType()
+RATE = RateType()
+ASSIGNMENT = AssignmentType()
+SECONDS = Finite(0, 86400 * 365, unit="s", low_open=True)
