@@ -1,7 +1,7 @@
 """The one SDO client of tkcli: expedited and segmented transfers, pipelined across nodes.
 
 A job hands the engine one *program* per node: a generator that yields SDO requests
-(:class:`Upload`, :class:`Download`) and is sent each outcome (the uploaded bytes, ``None``
+(:class:`Upload`, :class:`Download`; :class:`Pause` between polls) and is sent each outcome (the uploaded bytes, ``None``
 for a confirmed download, or the :class:`~tkcli.errors.TkError` that ended the transfer).
 Each node has at most one transaction in flight (CiA 301 allows one per SDO channel), but
 every node's program runs at the same time, so N nodes cost about as long as one.
@@ -51,7 +51,18 @@ class Download:
     label: str = ""
 
 
-SdoRequest = Upload | Download
+@dataclass(frozen=True)
+class Pause:
+    """Not a transfer: let ``seconds`` pass before the program's next request (polls)."""
+
+    seconds: float
+    critical: bool = False
+    index: int = 0
+    subindex: int = 0
+    label: str = ""
+
+
+SdoRequest = Upload | Download | Pause
 SdoOutcome = bytes | TkError | None
 R = TypeVar("R")
 Program = Generator[SdoRequest, SdoOutcome, R]
@@ -86,7 +97,7 @@ class Run(Generic[R]):
 class _Transfer:
     request: SdoRequest
     deadline: float
-    phase: str = "initiate"  # initiate, upload, download
+    phase: str = "initiate"  # initiate, upload, download, pause
     toggle: int = 0
     buffer: bytearray = field(default_factory=bytearray)
     size: int | None = None
@@ -149,7 +160,9 @@ class Engine:
                     now = self.clock.now()
                     for node in self.nodes.values():
                         t = node.transfer
-                        if t is not None and now > t.deadline:
+                        if t is not None and now >= t.deadline and t.phase == "pause":
+                            self._advance(node, None)
+                        elif t is not None and now > t.deadline:
                             self._timed_out(node, t)
         finally:
             for lock in locks:
@@ -195,6 +208,10 @@ class Engine:
 
     def _start(self, node: _Node, request: SdoRequest) -> None:
         n = node.node_id
+        if isinstance(request, Pause):
+            node.transfer = _Transfer(request, self.clock.now() + max(0.0, request.seconds),
+                                      phase="pause")
+            return
         t = _Transfer(request, self.clock.now() + self.timeout)
         node.transfer = t
         if isinstance(request, Upload):
@@ -210,7 +227,7 @@ class Engine:
 
     def _answer(self, node: _Node, data: bytes) -> None:
         t = node.transfer
-        if t is None:
+        if t is None or t.phase == "pause":
             self._late(node, data)
             return
         if len(data) != 8:
@@ -230,7 +247,7 @@ class Engine:
             return
         if isinstance(req, Upload):
             self._upload_answer(node, t, cmd, data)
-        else:
+        elif isinstance(req, Download):
             self._download_answer(node, t, cmd)
 
     def _upload_answer(self, node: _Node, t: _Transfer, cmd: int, data: bytes) -> None:
