@@ -42,3 +42,11 @@ def decode_state(statusword: int) -> str:
 
 def encode_state(state: str) -> int:
     return STATES[state][1]
+
+
+def is_faulted(statusword: int | None, last_fault: int | None) -> bool:
+    """The CiA 402 statusword decides (its fault bit, FAULT and FAULT REACTION ACTIVE);
+    without a readable statusword a non-zero 0x2040 does."""
+    if statusword is not None:
+        return bool(statusword & FAULT_BIT)
+    return bool(last_fault)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from tkcli.device import cia402
+from tkcli.device.cia402 import is_faulted
 from tkcli.device.model import DeviceModel, Fault, ObjectRef, Param, Value
 from tkcli.errors import DeviceRefused, Interrupted, TkError
 from tkcli.link import Link
@@ -98,14 +99,6 @@ class NodeFaults:
         if self.faulted or not self.last_fault:
             return 0
         return self.last_fault
-
-
-def is_faulted(statusword: int | None, last_fault: int | None) -> bool:
-    """The CiA 402 statusword decides (its fault bit, FAULT and FAULT REACTION ACTIVE);
-    without a readable statusword a non-zero 0x2040 does."""
-    if statusword is not None:
-        return bool(statusword & cia402.FAULT_BIT)
-    return bool(last_fault)
 
 
 def _values(model: DeviceModel, names: Sequence[str]) -> list[Param]:

@@ -40,9 +40,7 @@ class NodeStatus:
 
     @property
     def faulted(self) -> bool:
-        from tkcli.ops.faults import is_faulted
-
-        return is_faulted(self.statusword, self.fault)
+        return cia402.is_faulted(self.statusword, self.fault)
 
     def as_dict(self, model: DeviceModel) -> dict[str, Any]:
         fault = None
