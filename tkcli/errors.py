@@ -27,6 +27,7 @@ class TkError(Exception):
         self.hint = hint
         self.node = node
         self.details = details
+        self.result: object = None  # the job's Result, when a library call raised this
 
     def as_dict(self) -> dict[str, Any]:
         doc: dict[str, Any] = {

@@ -89,7 +89,7 @@ class Runtime:
     @contextlib.contextmanager
     def link(self, bitrate: int | None = None) -> Iterator[Link]:
         """The open bus; with ``-i sim`` the bench of the state file runs meanwhile."""
-        from tkcli import connect
+        from tkcli import bus as connect
 
         config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
                                  self.timeout, environ={})

@@ -1,0 +1,149 @@
+"""tkcli as a Python library: open a bus as the CLI does, run any job, get its Result.
+
+    from tkcli import api
+
+    with api.connect("sim") as bus:               # or connect("socketcan", "can0")
+        found = bus.scan()
+        bus.set_impedance([3], kp=35, kd=2, save=True)
+        report = bus.faults("all", check=False)
+
+Every method plans (the identity guard and every check run first, nothing is written
+before they pass), runs, and returns the job's Result dataclass. With ``check=True`` (the
+default) a Result whose ``failure()`` is not None raises that error (the same
+:class:`~tkcli.errors.TkError` subclass, and exit code, as the CLI); its ``result``
+attribute holds the Result. ``dry_run=True`` returns the Plan instead (nothing written).
+
+Options left out fall back as in the CLI: ``TKCLI_*`` variables, then python-can's own
+configuration; ``-i sim`` state and backups go to the user's state directory.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from tkcli import bus as _connect
+from tkcli import paths
+from tkcli.clock import MONOTONIC, Clock
+from tkcli.device.model import DeviceModel, load_model
+from tkcli.device.nodes import parse_nodes
+from tkcli.errors import TkError
+from tkcli.link import Link
+from tkcli.ops.job import Event, JobContext
+
+Nodes = int | str | Sequence[int]
+P = TypeVar("P")
+R = TypeVar("R")
+
+
+def node_list(nodes: Nodes) -> list[int] | None:
+    """``3``, ``[1, 2]``, ``"1-6"``, ``"all"`` -> sorted IDs, or None for all."""
+    if isinstance(nodes, int):
+        return parse_nodes(str(nodes), allow_all=False)
+    if isinstance(nodes, str):
+        return parse_nodes(nodes)
+    return sorted({int(n) for n in nodes})
+
+
+class Bus:
+    """An open bus and the context jobs run in; see the module docstring."""
+
+    def __init__(self, link: Link, context: JobContext) -> None:
+        self.link = link
+        self.context = context
+
+    @property
+    def model(self) -> DeviceModel:
+        return self.link.model
+
+    def _do(self, plan: P, run: Callable[[Link, P, JobContext], R], dry_run: bool,
+            check: bool) -> Any:
+        if dry_run:
+            return plan
+        result = run(self.link, plan, self.context)
+        failure = getattr(result, "failure", lambda: None)()
+        if check and failure is not None:
+            failure.result = result
+            raise failure
+        return result
+
+    # -- configuration ---------------------------------------------------------------------
+
+    def set(self, node: int, values: Mapping[str, object], *, save: bool = False,
+            dry_run: bool = False, check: bool = True) -> Any:
+        """Write named parameters of one node (``{"kp": 35, "control_mode": "impedance"}``),
+        each read back; ``save`` stores them to EEPROM after a backup. -> WriteResult"""
+        from tkcli.ops import set_params
+        from tkcli.ops.params import parse_assignment
+
+        pairs = [parse_assignment(self.model, f"{k}={v}") for k, v in values.items()]
+        return self._do(set_params.plan(self.link, node, pairs, save), set_params.run,
+                        dry_run, check)
+
+    def set_impedance(self, nodes: Nodes, *, kp: float | None = None,
+                      kd: float | None = None, theta_ref: float | None = None,
+                      tau_sat: float | None = None, profile: str | None = None,
+                      save: bool = False, dry_run: bool = False, check: bool = True) -> Any:
+        """Kp, Kd, θ_ref, τ_sat of NODES (a gain profile by name or file first, the values
+        given over it); each read back. -> WriteResult"""
+        from tkcli.ops import impedance
+        from tkcli.ops.profiles import load_gain_profile
+
+        prof = load_gain_profile(profile, self.model) if profile is not None else None
+        values = impedance.gains(self.model, {"kp": kp, "kd": kd, "theta_ref": theta_ref,
+                                              "tau_sat": tau_sat}, prof)
+        plan = impedance.plan(self.link, node_list(nodes), values, save,
+                              prof.name if prof else None)
+        return self._do(plan, impedance.run, dry_run, check)
+
+    def mode(self, nodes: Nodes, mode: str | int | None = None, *, save: bool = False,
+             dry_run: bool = False, check: bool = True) -> Any:
+        """Read (``mode`` None: -> mode.ReadResult) or set the control mode (-> WriteResult)."""
+        from tkcli.ops import mode as job
+
+        if mode is None:
+            return self._do(job.plan_read(self.link, node_list(nodes)), job.run_read,
+                            dry_run, check)
+        value = job.parse_mode(self.model, str(mode))
+        return self._do(job.plan(self.link, node_list(nodes), value, save), job.run,
+                        dry_run, check)
+
+    def save(self, nodes: Nodes, *, dry_run: bool = False, check: bool = True) -> Any:
+        """Store the configuration of NODES to EEPROM (0x1010 'save'), backed up. -> WriteResult"""
+        from tkcli.ops import save as job
+
+        return self._do(job.plan(self.link, node_list(nodes)), job.run, dry_run, check)
+
+
+@contextlib.contextmanager
+def connect(interface: str | None = None, channel: str | None = None,
+            bitrate: int | str | None = None, timeout: float | None = None, *,
+            sim_state: str | Path | None = None,
+            backup_dir: str | Path | None = None,
+            events: Callable[[Event], None] | None = None,
+            environ: Mapping[str, str] | None = None,
+            clock: Clock = MONOTONIC) -> Iterator[Bus]:
+    """Open the bus (``"sim"`` for the virtual actuators) and yield a :class:`Bus`.
+
+    ``environ`` defaults to ``os.environ`` (pass ``{}`` to ignore the environment);
+    ``backup_dir`` defaults to ``$XDG_STATE_HOME/tkcli/backups``; ``events`` receives the
+    progress, warnings and backup notices of every job."""
+    env = dict(os.environ if environ is None else environ)
+    config = _connect.resolve(interface, channel, bitrate, timeout, environ=env,
+                              python_can_config=environ is None)
+    model = load_model(str(paths.config_dir(env) / "models"))
+    state = Path(sim_state) if sim_state is not None else (
+        Path(env["TKCLI_SIM_STATE"]) if env.get("TKCLI_SIM_STATE") else
+        paths.sim_state_file(env))
+    ctx = JobContext(clock=clock, backup_dir=Path(backup_dir) if backup_dir is not None
+                     else paths.backup_dir(env))
+    if events is not None:
+        ctx.events = events
+    with _connect.open_link(config, model, clock=clock, sim_state=state) as link:
+        yield Bus(link, ctx)
+
+
+__all__ = ["Bus", "TkError", "connect", "node_list"]
