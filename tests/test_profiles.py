@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import os
 import string
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import Recorder, Sim
+from conftest import Recorder, Sim, check_schema
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tkcli.device.codec import real32
 from tkcli.device.model import load_model
 from tkcli.errors import ProfileError
 from tkcli.ops import profiles as P
@@ -144,7 +147,8 @@ def test_error_details_in_json(sim: Sim) -> None:
     write(Path.cwd(), "bad.yaml", GOOD_BUS.replace("kp: 30.0", "kp: 900"))
     r = sim("diff", "bad.yaml", "--json")
     assert r.exit_code == 2
-    err = r.json["error"]  # type: ignore[index]
+    check_schema(r.json)
+    err = r.json["error"]
     assert err["type"] == "profile"
     assert (err["file"], err["line"], err["key"]) == ("bad.yaml", 7, "nodes.3.impedance.kp")
 
@@ -155,6 +159,28 @@ def test_missing_file_and_empty_file_exit_2(sim: Sim, recorder: Recorder) -> Non
     write(Path.cwd(), "empty.yaml", "")
     r = sim("apply", "empty.yaml", "--yes")
     assert r.exit_code == 2 and "empty" in r.stderr
+    assert recorder.tool_frames() == []
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda p: p.mkdir(), "is a directory"),
+    (os.mkfifo, "not a regular file"),
+    (lambda p: p.write_bytes(b"format: tkcli-bus\n" + b"#" * (4 * 1024 * 1024)),
+     "larger than 4 MiB"),
+    (lambda p: p.write_bytes(b"format: tkcli-bus\nversion: 1\ncomment: \xff\n"),
+     "not UTF-8"),
+], ids=["directory", "fifo", "too large", "not utf-8"])
+def test_only_regular_text_files_up_to_4_mib_are_read(
+        sim: Sim, recorder: Recorder, make: Callable[[Path], object], words: str) -> None:
+    """DESIGN §7: a FIFO (which would block), a directory, a huge or binary file: exit 2,
+    one line naming the file, nothing sent."""
+    path = Path.cwd() / "odd.yaml"
+    make(path)
+    for args in (("apply", "odd.yaml", "--yes"), ("diff", "odd.yaml")):
+        r = sim(*args)
+        assert r.exit_code == 2, r.stderr
+        assert r.stderr.count("\n") == 1
+        assert "odd.yaml" in r.stderr and words in r.stderr
     assert recorder.tool_frames() == []
 
 
@@ -200,7 +226,8 @@ def test_gain_profile_round_trip(name: str, description: str | None,
     assert (back.name, back.values, back.description) == (name, values, description)
 
 
-NODE_SPEC = st.builds(
+Spec = tuple[int | None, int | None, int | None, int | None, dict[str, float]]
+NODE_SPEC: st.SearchStrategy[Spec] = st.builds(
     lambda serial, baud, mode, hb, imp: (serial, baud, mode, hb, imp),
     st.none() | st.integers(0, 0xFFFFFFFF), st.none() | st.sampled_from([0, 1, 2]),
     st.none() | st.sampled_from(sorted(MODEL.mode_names)),
@@ -211,11 +238,11 @@ NODE_SPEC = st.builds(
           suppress_health_check=[HealthCheck.too_slow])
 @given(nodes=st.dictionaries(st.integers(1, 127), NODE_SPEC, min_size=1, max_size=8),
        comment=st.none() | TEXT)
-def test_bus_file_round_trip(nodes: dict[int, tuple[object, ...]], comment: str | None) -> None:
+def test_bus_file_round_trip(nodes: dict[int, Spec], comment: str | None) -> None:
     """Any valid bus file written by tkcli loads back to the same node specs."""
     specs = {}
     for nid, (serial, baud, mode, hb, imp) in nodes.items():
-        specs[nid] = P.NodeSpec(nid, serial, baud, mode, hb, dict(imp))  # type: ignore[arg-type]
+        specs[nid] = P.NodeSpec(nid, serial, baud, mode, hb, dict(imp))
     bus = P.BusFile("rt.yaml", specs, comment)
     text = P.to_yaml(P.bus_file_document(bus, MODEL))
     back = P.parse_bus_file(text, "rt.yaml", MODEL)
@@ -229,7 +256,7 @@ def test_real32_tidy_is_the_same_float32(value: float) -> None:
     """Dumped REAL32 values are short decimals that encode to the very same float32 bits."""
     import struct
 
-    tidy = P.real32(value)
+    tidy = real32(value)
     assert struct.pack("<f", tidy) == struct.pack("<f", value)
     assert len(repr(tidy)) <= max(len(repr(value)), 16)
 

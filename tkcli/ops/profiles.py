@@ -30,9 +30,9 @@ Every key of a node entry is optional: apply holds only what the file names.
 
 from __future__ import annotations
 
-import math
 import re
-from collections.abc import Iterator
+import stat
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -40,7 +40,6 @@ from typing import Any
 
 import yaml
 
-from tkcli.device.codec import real32
 from tkcli.device.model import DeviceModel, format_bitrate
 from tkcli.errors import ProfileError, UsageError
 
@@ -50,6 +49,7 @@ VERSION = 1
 GAIN_KEYS = ("kp", "kd", "theta_ref", "tau_sat")
 NODE_KEYS = ("serial", "baud", "mode", "heartbeat", "impedance")
 BUILTIN_PACKAGE = "tkcli.profiles"
+MAX_BYTES = 4 * 1024 * 1024  # DESIGN §7: profiles and bus files are read up to 4 MiB
 
 
 @dataclass
@@ -107,6 +107,30 @@ class BusFile:
     source: str
     nodes: dict[int, NodeSpec]
     comment: str | None = None
+
+
+def specs_for(source: BusFile | GainProfile, nodes: Sequence[int] | None) \
+        -> dict[int, NodeSpec]:
+    """What to hold per node, by node ID. ``nodes`` picks a subset of a bus file (each must
+    be in it); a gain profile needs the nodes (the caller resolves ``all`` to the TK
+    actuators found)."""
+    if isinstance(source, GainProfile):
+        if nodes is None:
+            raise UsageError(f"{source.source} is a gain profile ({source.name}): name the "
+                             "nodes with --nodes, e.g. --nodes 1-6 or --nodes all")
+        specs = {}
+        for n in sorted(nodes):
+            spec = NodeSpec(n, impedance=dict(source.values), key_prefix="")
+            spec.lines.update(source.lines)
+            specs[n] = spec
+        return specs
+    if nodes is None:
+        return dict(sorted(source.nodes.items()))
+    missing = [n for n in nodes if n not in source.nodes]
+    if missing:
+        raise UsageError(f"node(s) {', '.join(map(str, missing))} are not in {source.source}; "
+                         f"it lists {', '.join(map(str, sorted(source.nodes)))}")
+    return {n: source.nodes[n] for n in sorted(nodes)}
 
 
 def check_tau_sat(values: dict[str, float], rated_torque_nm: float | None, source: str,
@@ -296,14 +320,31 @@ def builtin_profiles() -> list[str]:
 
 
 def _read(path: Path) -> str:
+    """A regular file of at most MAX_BYTES, as text (a FIFO or a device would block)."""
+    def refused(why: str) -> ProfileError:
+        return ProfileError(f"{path}: {why}", file=str(path), line=None, key=None)
+
     try:
-        return path.read_text(encoding="utf-8")
+        mode = path.stat().st_mode
+        if stat.S_ISDIR(mode):
+            raise refused("is a directory, not a file")
+        if not stat.S_ISREG(mode):
+            raise refused("is not a regular file (a FIFO, socket or device); give a YAML "
+                          "file")
+        with path.open("rb") as fh:
+            data = fh.read(MAX_BYTES + 1)
     except FileNotFoundError:
-        raise ProfileError(f"{path}: no such file", file=str(path), line=None,
-                           key=None) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"{path}: cannot read: {exc}", file=str(path), line=None,
-                           key=None) from None
+        raise refused("no such file") from None
+    except OSError as exc:
+        raise refused(f"cannot read: {exc.strerror or exc}") from None
+    if len(data) > MAX_BYTES:
+        raise refused(f"is larger than {MAX_BYTES // (1024 * 1024)} MiB; a bus file or gain "
+                      "profile is far smaller")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise refused(f"cannot read: not UTF-8 text ({exc.reason} at byte {exc.start})")\
+            from None
 
 
 def load_gain_profile(name_or_path: str, model: DeviceModel) -> GainProfile:

@@ -1,0 +1,50 @@
+"""tkcli apply."""
+
+from __future__ import annotations
+
+import click
+
+from tkcli.cli.runtime import runtime, save_option, write_options
+from tkcli.cli.types import NODES, NodeList
+
+
+@click.command("apply", epilog="""\b
+Examples:
+  tkcli -i sim apply bus.yaml --dry-run        # the plan; reads only, writes nothing
+  tkcli -i sim apply bus.yaml --yes --save     # write differences, verify, save
+  tkcli -i sim apply soft --nodes 1-6 --yes    # a built-in gain profile
+  tkcli -i sim apply ~/.local/state/tkcli/backups/FILE.yaml --save   # restore a backup
+
+\b
+Every node is identified first: a foreign device or an ID two devices share
+refuses the whole apply (exit 9) before the first write; with a gain profile and
+--nodes all, foreign devices are listed as skipped. Then only the differences are
+written (heartbeat, gains, mode), each read back; with --save each node is backed
+up, then saved once. Nodes are done in parallel. A node pinned to another serial
+is skipped (exit 7). apply never changes a bitrate: if a node's baud differs from
+the file it stops before writing anything and points at `tkcli set-baud`. Several
+nodes need --yes off a terminal.""")
+@click.argument("file")
+@click.option("--nodes", type=NODES, default=None, metavar="NODES",
+              help="Apply only to these nodes of the file; for a gain profile, the nodes "
+                   "to apply it to (required; 'all' is every TK actuator found).")
+@save_option
+@write_options
+def apply(file: str, nodes: NodeList | None, save: bool, dry_run: bool, yes: bool) -> None:
+    """Bring the devices to a bus file or gain profile: plan, write, verify, save."""
+    from tkcli.ops import apply as job
+    from tkcli.ops.profiles import BusFile, load_file, specs_for
+    from tkcli.render import apply as render_apply
+
+    rt = runtime()
+    source = load_file(file, rt.model)
+    ids = nodes.as_list() if nodes is not None else None
+    if nodes is None or ids is not None:
+        specs_for(source, ids)  # the node choice fits the file: before the bus is opened
+    many = nodes.many if nodes is not None else \
+        isinstance(source, BusFile) and len(source.nodes) > 1
+    rt.gate(many, yes, dry_run)
+    with rt.link() as link:
+        plan = job.plan(link, source, ids, save)
+        rt.execute(link, "apply", plan, job.run, render_apply, dry_run=dry_run, yes=yes,
+                   question=job.question(plan) if many else None)
