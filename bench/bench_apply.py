@@ -7,10 +7,12 @@ All in one process on the virtual actuators. Every run starts from the same fres
 verified writes, 63 backups and 63 saves. Figures, medians of N runs:
 
 - ``tkcli apply FILE --yes --save`` through ``tkcli.cli.main.run`` (click, sim session,
-  file validation, plan, parallel apply, report): target under 1.5 s.
-- With 1 ms simulated latency on every actuator, the library API
-  (``tkcli.ops.apply``) with the thread pool against the same nodes applied one after
-  another (one worker), interleaved run by run: target at least 3x faster.
+  file validation, identity, plan, apply on the SDO engine, report): target under 1.5 s.
+- With 1 ms simulated latency on every actuator, the library API (``tkcli.ops.apply``:
+  ``plan`` then ``run``, every node's program on the engine at once) against the same plan
+  with each node's write program run alone, one node after another (the plan's pipelined
+  identity and present-value reads are the same in both), interleaved run by run: target
+  at least 3x faster.
 
 bench/bench.py imports this module and calls ``main()`` (which returns the figures).
 """
@@ -71,11 +73,12 @@ def cli_apply(state: Path, bus: Path) -> float:
     return elapsed
 
 
-def lib_apply(state: Path, bus: Path, workers: int, backups: Path) -> float:
-    """Plan + execute through the library API with ``workers`` nodes at a time."""
+def lib_apply(state: Path, bus: Path, parallel: bool, backups: Path) -> float:
+    """Plan + run through the library API: every node at once, or one after another."""
     from tkcli.device.model import load_model
     from tkcli.link import BusConfig, Link
-    from tkcli.ops.apply import execute, make_plan
+    from tkcli.ops import apply, write
+    from tkcli.ops.job import JobContext
     from tkcli.ops.profiles import load_file
     from tkcli.sim.session import max_latency, sim_session
 
@@ -85,23 +88,27 @@ def lib_apply(state: Path, bus: Path, workers: int, backups: Path) -> float:
     with sim_session(state, model) as bench:
         cfg = BusConfig("sim", bench.name, bench.state.bitrate, 0.3, simulated=True,
                         scan_window=0.01 + 2 * max_latency(bench))
-        link = Link(cfg, model)
-        link.open()
-        try:
-            plan = make_plan(link, source, None, save=True)
-            results, _ = execute(link, plan, backup_dir=backups, workers=workers)
-        finally:
-            link.close()
+        with Link(cfg, model) as link:
+            plan = apply.plan(link, source, None, save=True)
+            ctx = JobContext(backup_dir=backups)
+            if parallel:
+                outcomes = apply.run(link, plan, ctx).outcomes
+            else:
+                by_node = write.outcomes_for(plan)
+                write.backups(plan, by_node, ctx)
+                for nw in plan.nodes:
+                    link.run({nw.node_id: write.node_program(model, nw,
+                                                             by_node[nw.node_id])})
+                outcomes = list(by_node.values())
     elapsed = time.perf_counter() - t
-    bad = [r for r in results if r.status != "applied" or not r.saved]
-    if bad:
-        raise SystemExit(f"library apply failed on {len(bad)} node(s): {bad[0]}")
+    bad = [o for o in outcomes if o.status != "applied" or not o.saved]
+    if bad or len(outcomes) != len(NODES):
+        raise SystemExit(f"library apply failed on {len(bad)} node(s): "
+                         f"{bad[0] if bad else len(outcomes)}")
     return elapsed
 
 
 def main(runs: int = 7) -> dict[str, Any]:
-    from tkcli.ops.apply import WORKERS
-
     tmp = Path(tempfile.mkdtemp(prefix="tkcli-bench-apply-"))
     old_env = {k: os.environ.get(k) for k in ("XDG_STATE_HOME", "XDG_CONFIG_HOME")}
     os.environ["XDG_STATE_HOME"] = str(tmp / "state")  # backups land in the temp dir
@@ -119,14 +126,14 @@ def main(runs: int = 7) -> dict[str, Any]:
         lib0 = []
         for _ in range(runs):
             fresh_state(state, 0.0)
-            lib0.append(lib_apply(state, bus, WORKERS, backups))
+            lib0.append(lib_apply(state, bus, True, backups))
 
         par, seq = [], []
         for _ in range(runs):  # interleaved, so machine noise hits both alike
             fresh_state(state, 1.0)
-            par.append(lib_apply(state, bus, WORKERS, backups))
+            par.append(lib_apply(state, bus, True, backups))
             fresh_state(state, 1.0)
-            seq.append(lib_apply(state, bus, 1, backups))
+            seq.append(lib_apply(state, bus, False, backups))
     finally:
         for k, v in old_env.items():
             if v is None:
@@ -140,8 +147,8 @@ def main(runs: int = 7) -> dict[str, Any]:
           f"{runs} runs, medians:")
     print(f"  tkcli apply --yes --save (CLI, in-process)   {m_cli * 1000:7.1f} ms   "
           f"target < {TARGET_S * 1000:.0f} ms   {'OK' if m_cli < TARGET_S else 'MISSED'}")
-    print(f"  library apply, {WORKERS} workers, 0 ms latency     {m_lib0 * 1000:7.1f} ms")
-    print(f"  1 ms latency: parallel ({WORKERS} workers)         {m_par * 1000:7.1f} ms")
+    print(f"  library apply, every node at once, 0 ms      {m_lib0 * 1000:7.1f} ms")
+    print(f"  1 ms latency: every node at once (engine)    {m_par * 1000:7.1f} ms")
     print(f"  1 ms latency: one node after another         {m_seq * 1000:7.1f} ms")
     print(f"  speed-up {ratio:.2f}x   target >= {TARGET_SPEEDUP:.0f}x   "
           f"{'OK' if ratio >= TARGET_SPEEDUP else 'MISSED'}")
