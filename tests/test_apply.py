@@ -122,6 +122,29 @@ def test_dump_refuses_an_output_that_is_not_a_regular_file(sim: Sim, recorder: R
     assert recorder.tool_frames() == []
 
 
+def test_dump_writes_through_a_symlink_keeping_the_mode(sim: Sim) -> None:
+    """-o names a symlink: its target is replaced (the link stays), with the target's mode."""
+    import os
+    import stat
+
+    real = Path("configs") / "arm.yaml"
+    real.parent.mkdir()
+    real.write_text("old\n")
+    real.chmod(0o640)
+    Path("arm.yaml").symlink_to(real)
+    r = sim("dump", "1-2", "-o", "arm.yaml")
+    assert r.exit_code == 0, r.stderr
+    assert "wrote arm.yaml: 2 node(s) (1-2)" in r.stdout
+    assert Path("arm.yaml").is_symlink()
+    assert sorted(yaml.safe_load(real.read_text())["nodes"]) == [1, 2]
+    assert stat.S_IMODE(real.stat().st_mode) == 0o640
+    r = sim("dump", "3", "-o", "new.yaml")
+    assert r.exit_code == 0, r.stderr
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(Path("new.yaml").stat().st_mode) == 0o666 & ~umask
+
+
 def test_diff_tolerates_float32_rounding(sim: Sim) -> None:
     """A file saying kd 0.3 matches a device holding float32(0.3) = 0.30000001..."""
     assert sim("set", "2", "kd=0.3").exit_code == 0

@@ -63,6 +63,7 @@ def plan(link: Link, nodes: Sequence[int] | None, output: Path | None = None) ->
 
 def check_output(path: Path) -> None:
     """Only a regular file is replaced (DESIGN §7); checked before the first frame."""
+    path = path.resolve() if path.is_symlink() else path
     if path.is_dir():
         raise UsageError(f"-o {path} is a directory; give a file name (e.g. {path}/bus.yaml)")
     if path.exists() and not path.is_file():
@@ -113,10 +114,10 @@ def run(link: Link, plan: DumpPlan, ctx: job.JobContext) -> DumpResult:
     text = to_yaml(document)
     written = None
     if plan.output is not None and configs:
-        from tkcli.files import write_atomic
+        from tkcli.files import replace_file
 
         try:
-            write_atomic(plan.output, text)
+            replace_file(plan.output, text)
         except OSError as exc:
             raise UsageError(f"cannot write {plan.output}: {exc.strerror or exc}",
                              hint="nothing was written; choose another -o path") from None
