@@ -32,7 +32,8 @@ def eeprom(sim: Sim, node: int, name: str) -> float:
 
 
 def dump_all(sim: Sim, name: str = "bus.yaml") -> Path:
-    r = sim("dump", "all", "-o", name)
+    """The bench's six actuators, named (``all`` has tests of its own)."""
+    r = sim("dump", "1-6", "-o", name)
     assert r.exit_code == 0, r.stderr
     return Path(name)
 
@@ -103,7 +104,7 @@ def test_dump_of_a_silent_node_among_others_is_partial(sim: Sim) -> None:
     """A named node that does not answer is listed and left out; the file holds the rest."""
     sim.sim("init")
     sim.set(4, "mute=true")
-    r = sim("--timeout", "0.05", "dump", "3-5", "-o", "part.yaml", "--json")
+    r = sim("dump", "3-5", "-o", "part.yaml", "--json")
     assert r.exit_code == 7, r.stderr
     check_schema(r.json)
     assert "node 4" in r.json["error"]["message"]
@@ -153,6 +154,7 @@ def test_diff_tolerates_float32_rounding(sim: Sim) -> None:
     assert "kd: 0.3\n" in sim("dump", "2").stdout
     r = sim("apply", "f.yaml", "--json")
     assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
     assert r.json["nodes"][0]["status"] == "unchanged"  # the same comparison: no write
 
 
@@ -189,7 +191,7 @@ def test_diff_of_an_equal_bus_is_one_document(sim: Sim) -> None:
 def test_unreachable_node_in_diff(sim: Sim) -> None:
     """diff of a file naming a node that is not there: exit 9 naming it; all absent: exit 4."""
     bus_file("x.yaml", {3: "    mode: position\n", 9: "    mode: position\n"})
-    r = sim("--timeout", "0.05", "diff", "x.yaml")
+    r = sim("diff", "x.yaml")
     assert r.exit_code == 9 and "node 9: no answer" in r.stdout
     bus_file("y.yaml", {9: "    mode: position\n"})
     r = sim("--timeout", "0.05", "diff", "y.yaml", "--json")
@@ -407,6 +409,7 @@ def test_plan_says_when_a_drive_is_enabled(sim: Sim) -> None:
     assert "drive ENABLED" in line2 and "drive ENABLED" not in line1
     r = sim("apply", "stiff", "--nodes", "2", "--json")
     assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
     assert r.json["compared"][0]["drive_state"] == "operation_enabled"
     assert "warning: the drive of node 2 is enabled" in r.stderr
 
@@ -419,11 +422,11 @@ def test_silent_node_in_the_file_refuses_the_whole_apply(sim: Sim, recorder: Rec
     bus_file("arm.yaml", {n: gains(33.0) for n in range(1, 7)})
     sim.sim("init")
     sim.set(4, "mute=true")
-    r = sim("--timeout", "0.05", "apply", "arm.yaml", "--yes", "--save")
+    r = sim("apply", "arm.yaml", "--yes", "--save")
     assert r.exit_code == 7, r.stderr
     assert "node 4" in r.stderr and "nothing was written" in r.stderr
     assert recorder.downloads() == []
-    r = sim("--timeout", "0.05", "apply", "arm.yaml", "--nodes", "1-3,5-6", "--yes")
+    r = sim("apply", "arm.yaml", "--nodes", "1-3,5-6", "--yes")
     assert r.exit_code == 0, r.stderr
     assert [ram(sim, n, "kp") for n in range(1, 7)] == [33.0] * 3 + [20.0] + [33.0] * 2
 
@@ -554,6 +557,7 @@ def test_diff_reports_a_foreign_device_as_a_difference(sim: Sim, recorder: Recor
                 if 0x2000 <= int.from_bytes(f[2][1:3], "little") <= 0x2040]
     assert tk_reads == []
     r = sim("diff", "f.yaml", "--json")
+    check_schema(r.json)
     check_schema(r.json["error"]["result"])
     kinds = {n["node_id"]: [d["kind"] for d in n["differences"]]
              for n in r.json["error"]["result"]["nodes"]}

@@ -32,7 +32,6 @@ class ApplyPlan(WritePlan):
     """The write plan of the differences, with what the file said and what already held."""
 
     source: str = ""
-    profile: str | None = None  # the gain profile's name; None for a bus file
     equal: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
     pinned_out: tuple[int, ...] = ()  # skipped: another actuator than the file's pin
 
@@ -105,14 +104,12 @@ def plan(link: Link, source: BusFile | GainProfile, nodes: Sequence[int] | None,
     work = [t for t in targets if t.node_id not in out]
     for t in work:
         _check_rated_torque(source, specs[t.node_id], t)
-    present = compare.read_present(link, work, statusword=True)
-    _refuse_unreadable(present, len(work))
+    present = _readable(compare.read_present(link, work, statusword=True))
     nodes_out: list[NodeWrites] = []
     equal: dict[int, tuple[str, ...]] = {}
     bauds: list[tuple[int, Delta]] = []
     for t in work:
         now = present[t.node_id]
-        assert isinstance(now, Present)
         deltas, same = compare.compare(model, specs[t.node_id], now)
         bauds += [(t.node_id, d) for d in deltas if d.param.name == "baud"]
         writes = tuple(Write(d.param, d.target, d.current) for d in deltas
@@ -126,13 +123,11 @@ def plan(link: Link, source: BusFile | GainProfile, nodes: Sequence[int] | None,
                                 (", backup" if save else "")) for t in work]
     skipped = sorted([*pinned, *(write.skips_of(selection) if selection.all else ())],
                      key=lambda s: s.node_id)
+    profile = source.name if isinstance(source, GainProfile) else None
     return ApplyPlan(
         "apply", link.describe(), link.simulated, model, tuple(nodes_out), save,
-        tuple(skipped), tuple(reads),
-        {"file": source.source, "profile": source.name if isinstance(source, GainProfile)
-         else None},
-        source=source.source, profile=source.name if isinstance(source, GainProfile) else None,
-        equal=equal, pinned_out=tuple(sorted(out)))
+        tuple(skipped), tuple(reads), {"file": source.source, "profile": profile},
+        source=source.source, equal=equal, pinned_out=tuple(sorted(out)))
 
 
 def _check_rated_torque(source: BusFile | GainProfile, spec: NodeSpec, ident: Identity) \
@@ -144,11 +139,12 @@ def _check_rated_torque(source: BusFile | GainProfile, spec: NodeSpec, ident: Id
         spec.check_rated_torque(ident.rated_torque_nm, source.source)
 
 
-def _refuse_unreadable(present: Mapping[int, Present | TkError], total: int) -> None:
+def _readable(present: Mapping[int, Present | TkError]) -> dict[int, Present]:
+    """Every node's present values, or the refusal: all must answer before any write."""
     failed = [(n, p) for n, p in present.items() if isinstance(p, TkError)]
     if not failed:
-        return
-    if total == 1:
+        return {n: p for n, p in present.items() if isinstance(p, Present)}
+    if len(present) == 1:
         raise write.annotate(failed[0][1], NOTHING_WRITTEN)
     raise PartialFailure(
         "could not read " + "; ".join(f"node {n}: {e.message}" for n, e in failed)
