@@ -467,7 +467,7 @@ def test_stop_during_apply_stops_at_a_safe_point(sim: Sim, isolated: Path) -> No
     """The job's stop event (what Ctrl-C sets) while the first write is on the wire: that
     write is confirmed and read back, every later request is not sent; the result says
     how far each node got and is interrupted (exit 130)."""
-    from tkcli import connect
+    from tkcli import bus as connect
     from tkcli.device.model import load_model
     from tkcli.errors import Interrupted
     from tkcli.link import BusConfig

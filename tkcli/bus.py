@@ -98,7 +98,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
         with sim_session(sim_state, model, name=config.channel, clock=clock) as bench:
             cfg = dataclasses.replace(
                 config, channel=bench.name, bitrate=config.bitrate or bench.state.bitrate,
-                scan_window=0.01 + 2 * max_latency(bench))
+                scan_window=0.02 + 2 * max_latency(bench))
             link = Link(cfg, model, clock)
             try:
                 link.open()

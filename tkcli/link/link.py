@@ -386,7 +386,9 @@ class Link:
                         if left <= 0:
                             break
                         cap.since(len(cap.snapshot()), min(left, 0.05))
-                self.clock.sleep(extra)
+                    self.clock.sleep(extra)
+                else:
+                    self._settle(cap, extra)
                 got = cap.snapshot()
         finally:
             for lock in locks:
@@ -397,6 +399,24 @@ class Link:
         for f in got:
             answers.setdefault(f.cob_id - frames.SDO_TX, []).append(f.data)
         return answers
+
+    def _settle(self, cap: Capture, window: float) -> None:
+        """Wait for answers to requests that went to unknown nodes: at least ``window``,
+        then on while answers still arrive (a quiet ``window`` ends it); with no answer at
+        all, up to the SDO timeout (a slow bus or a busy machine is not an empty bus)."""
+        start = self.clock.now()
+        limit = start + 2 * self.config.timeout + window
+        last, count = start, 0
+        while True:
+            now = self.clock.now()
+            got = len(cap.snapshot())
+            if got != count:
+                last, count = now, got
+            quiet = now - last >= window and now - start >= window
+            if (quiet and count) or now - start >= max(window, self.config.timeout) \
+                    and quiet or now >= limit:
+                return
+            cap.since(got, min(window, 0.02))
 
     def scan_window(self, count: int) -> float:
         """How long to wait for probe answers after the last probe went out."""
