@@ -1,140 +1,223 @@
-"""monitor: JointState samples (position, velocity, torque, temperature, mode, fault) in SI.
+"""monitor: JointState samples (position, velocity, torque, temperatures, mode, fault) in SI.
 
-One sample reads every node at once (``Link.read_many``); samples are paced to an absolute
-schedule (start + k / rate), so the rate does not drift with the cost of each read. A
-sample that would start more than one period late is skipped and counted, not crowded in.
+One sample reads every node at once (one SDO engine run, one program per node). Samples
+are paced to an absolute schedule (start + k / rate), so the rate does not drift with the
+cost of each read; a sample that would start more than one period late is skipped and
+counted, not crowded in. The statusword is read with the JointState fields, since it (not
+0x2040, which keeps the most recent code) says whether a fault is active.
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
-from tkcli.device.model import ActuatorModel, DeviceModel
-from tkcli.errors import TkError
-from tkcli.link import Link
+from tkcli.device import cia402
+from tkcli.device.model import ActuatorModel, DeviceModel, Param, Value
+from tkcli.errors import NoResponse, PartialFailure, TkError
+from tkcli.link import Link, sdo
+from tkcli.link.link import decode
+from tkcli.ops import identity, job
+from tkcli.ops.faults import READ_ONLY_TK, upload
+from tkcli.ops.identity import Identity
+from tkcli.ops.read_guard import readable
+from tkcli.ops.stream import Stream
 from tkcli.ops.values import to_si
+from tkcli.ops.write import Skip
 
 SAMPLE_PARAMS = ("position", "velocity", "torque", "winding_temp", "housing_temp",
-                 "control_mode", "last_fault")
-# the JointState field names of the firmware reference, plus the housing temperature
-FIELDS = ("position", "velocity", "torque", "temperature", "housing_temperature", "mode",
-          "fault_code")
-UNITS = {"position": "rad", "velocity": "rad/s", "torque": "Nm", "temperature": "°C",
-         "housing_temperature": "°C"}
-CSV_HEADER = ("t_s", "seq", "node_id", "position_rad", "velocity_rad_s", "torque_nm",
-              "temperature_c", "housing_temperature_c", "mode", "fault_code")
+                 "control_mode", "last_fault", "statusword")
+DEFAULT_RATE = 10.0  # Hz
+WAIT_SLICE = 0.05  # s: the longest sleep before the stop event is looked at again
 
 
-@dataclass
+@dataclass(frozen=True)
 class JointState:
+    """One node in one sample; None where the value could not be read (or scaled)."""
+
     node_id: int
-    position: float | None = None
-    velocity: float | None = None
-    torque: float | None = None
-    temperature: float | None = None  # winding, as in the firmware's JointState
-    housing_temperature: float | None = None
-    mode: int | None = None
-    fault_code: int | None = None
-    error: TkError | None = None
+    position: float | None = None  # rad
+    velocity: float | None = None  # rad/s
+    torque: float | None = None  # Nm
+    winding_temp: float | None = None  # °C
+    housing_temp: float | None = None  # °C
+    control_mode: int | None = None  # 0x2020
+    last_fault: int | None = None  # 0x2040
+    statusword: int | None = None  # 0x6041
+    error: TkError | None = None  # the first read that failed
 
-    def as_dict(self, model: DeviceModel) -> dict[str, Any]:
-        d: dict[str, Any] = {"node_id": self.node_id}
-        if self.error is not None and self.position is None and self.mode is None:
-            d["error"] = self.error.as_dict()
-            return d
-        for f in FIELDS:
-            d[f] = getattr(self, f)
-        d["mode_name"] = None if self.mode is None else model.mode_names.get(self.mode,
-                                                                             "unknown")
-        d["fault_hex"] = None if self.fault_code is None else f"0x{self.fault_code:04X}"
-        return d
+    @property
+    def answered(self) -> bool:
+        return any(v is not None for v in (self.position, self.control_mode, self.statusword,
+                                           self.last_fault, self.winding_temp))
 
-    def csv_row(self, t: float, seq: int) -> list[str]:
-        def c(v: Any) -> str:
-            return "" if v is None else str(v)
+    @property
+    def faulted(self) -> bool | None:
+        if self.statusword is None and self.last_fault is None:
+            return None
+        return cia402.is_faulted(self.statusword, self.last_fault)
 
-        return [f"{t:.4f}", str(seq), str(self.node_id), *[c(getattr(self, f))
-                                                          for f in FIELDS]]
+    @property
+    def fault_code(self) -> int:
+        """The active TK fault; 0 = none."""
+        return (self.last_fault or 0) if self.faulted else 0
 
 
-@dataclass
+@dataclass(frozen=True)
 class Sample:
     seq: int
     t: float  # s since the start of the monitor, when the sample was taken
-    joints: list[JointState] = field(default_factory=list)
+    joints: tuple[JointState, ...]
     skipped: int = 0  # schedule slots skipped before this sample (the bus was too slow)
 
 
-def models_of(link: Link, nodes: Sequence[int]) -> dict[int, ActuatorModel | None]:
-    """The actuator model of each node (for the SI scaling), from 0x1018:2."""
-    ref = link.model.param("product_code")
-    res = link.read_many(list(nodes), [ref])
-    out: dict[int, ActuatorModel | None] = {}
-    for n in nodes:
-        v = res[n][0]
-        out[n] = link.model.model_for(v) if isinstance(v, int) else None
-    return out
+@dataclass(frozen=True)
+class MonitorPlan:
+    bus: str
+    simulated: bool
+    model: DeviceModel = field(repr=False, compare=False)
+    targets: tuple[Identity, ...]
+    unidentified: tuple[Identity, ...]
+    skipped: tuple[Skip, ...]
+    rate: float
+    duration: float | None
+    steps: tuple[job.Step, ...]
 
 
-def read_sample(link: Link, nodes: Sequence[int],
-                models: dict[int, ActuatorModel | None]) -> list[JointState]:
+@dataclass
+class MonitorResult:
+    plan: MonitorPlan
+    samples: int = 0
+    skipped_slots: int = 0
+    answered: set[int] = field(default_factory=set)
+    interrupted: bool = False  # ended by the stop event (Ctrl-C): a monitor's normal end
+    elapsed_s: float = 0.0
+
+    @property
+    def silent(self) -> list[int]:
+        """Nodes asked for that never answered (unidentified ones included)."""
+        ids = [t.node_id for t in self.plan.targets] + \
+            [i.node_id for i in self.plan.unidentified]
+        if not self.samples:
+            return sorted(i.node_id for i in self.plan.unidentified)
+        return sorted(n for n in ids if n not in self.answered)
+
+    def failure(self) -> TkError | None:
+        silent = self.silent
+        if not silent:
+            return None
+        total = len(self.plan.targets) + len(self.plan.unidentified)
+        names = ", ".join(map(str, silent))
+        if len(silent) == total:
+            return NoResponse(f"node(s) {names} never answered", node=silent[0],
+                              hint="`tkcli scan` lists the nodes that answer")
+        return PartialFailure(f"node(s) {names} never answered; the others were sampled",
+                              node=silent[0], failed=silent)
+
+
+def plan(link: Link, nodes: Sequence[int] | None, rate: float = DEFAULT_RATE,
+         duration: float | None = None) -> MonitorPlan:
+    """Identity first (the actuator model gives the SI scaling); the reads of each sample."""
+    selection = identity.select(link, nodes)
+    ok = readable(selection, READ_ONLY_TK)
     model = link.model
-    params = [model.param(n) for n in SAMPLE_PARAMS]
-    raw = link.read_many(list(nodes), params)
-    out = []
-    for n in nodes:
-        js = JointState(n)
-        am = models.get(n)
-        for p, v in zip(params, raw[n]):
-            if isinstance(v, TkError):
-                js.error = js.error or v
-                continue
-            value = to_si(p, v, am)
-            if p.name in ("position", "velocity", "torque"):
-                # without a model the raw CiA 402 units cannot be called SI: leave them out
-                if isinstance(value, float):
-                    setattr(js, p.name, value)
-            elif p.name == "winding_temp" and isinstance(value, (int, float)):
-                js.temperature = round(float(value), 2)
-            elif p.name == "housing_temp" and isinstance(value, (int, float)):
-                js.housing_temperature = round(float(value), 2)
-            elif p.name == "control_mode" and isinstance(value, int):
-                js.mode = value
-            elif p.name == "last_fault" and isinstance(value, int):
-                js.fault_code = value
-        out.append(js)
-    return out
+    objects = ", ".join(model.param(p).object for p in SAMPLE_PARAMS)
+    until = f"for {duration:g} s" if duration is not None else "until stopped (Ctrl-C)"
+    steps = [*identity.identify_steps(nodes)]
+    steps += [job.Step(t.node_id, job.POLL, f"SDO read  node {t.node_id} {objects} every "
+                                            f"{1 / rate:g} s {until}")
+              for t in ok.targets]
+    return MonitorPlan(link.describe(), link.simulated, model, ok.targets, ok.unidentified,
+                       ok.skipped, rate, duration, tuple(steps))
 
 
-def samples(link: Link, nodes: Sequence[int], rate: float, duration: float | None,
-            clock: Callable[[], float] = time.monotonic,
-            sleep: Callable[[float], None] = time.sleep) -> Iterator[Sample]:
-    """Samples at ``rate`` Hz for ``duration`` s (None: until the consumer stops)."""
-    models = models_of(link, nodes)
-    period = 1.0 / rate
-    start = clock()
+def run(link: Link, plan: MonitorPlan, ctx: job.JobContext) -> Stream[Sample, MonitorResult]:
+    """The samples as they are taken; the Result once the duration ends or ``ctx.stop``."""
+    return Stream(_samples(link, plan, ctx))
+
+
+def joint_state(model: DeviceModel, n: int, am: ActuatorModel | None,
+                params: Sequence[Param], raw: list[bytes | TkError] | TkError) -> JointState:
+    values: list[Value | TkError] = []
+    if isinstance(raw, TkError):
+        values = [raw] * len(params)
+    else:
+        values = [r if isinstance(r, TkError) else decode(n, p, r)
+                  for p, r in zip(params, raw)]
+    got: dict[str, float | int | None] = {}
+    error: TkError | None = None
+    for p, v in zip(params, values):
+        if isinstance(v, TkError):
+            error = error or v
+            continue
+        si = to_si(p, v, am)
+        if p.scale is not None:
+            # without a model the raw CiA 402 units cannot be called SI: leave them out
+            got[p.name] = si if isinstance(si, float) else None
+        elif p.name in ("winding_temp", "housing_temp") and isinstance(si, (int, float)):
+            got[p.name] = round(float(si), 2)
+        elif isinstance(si, int):
+            got[p.name] = si
+    return JointState(n, _f(got.get("position")), _f(got.get("velocity")),
+                      _f(got.get("torque")), _f(got.get("winding_temp")),
+                      _f(got.get("housing_temp")), _i(got.get("control_mode")),
+                      _i(got.get("last_fault")), _i(got.get("statusword")), error)
+
+
+def _f(v: float | int | None) -> float | None:
+    return None if v is None else float(v)
+
+
+def _i(v: float | int | None) -> int | None:
+    return v if isinstance(v, int) else None
+
+
+def _samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
+        -> Generator[Sample, None, MonitorResult]:
+    model = link.model
+    clock = ctx.clock
+    result = MonitorResult(plan)
+    params = [model.param(p) for p in SAMPLE_PARAMS]
+    requests = [upload(p) for p in params]
+    models = {t.node_id: t.model for t in plan.targets}
+    period = 1.0 / plan.rate
+    start = clock.now()
     k = 0
-    seq = 0
+
+    def stopping() -> bool:
+        if ctx.stop is not None and ctx.stop.is_set():
+            result.interrupted = True
+        return result.interrupted
+
     skipped = 0
-    while True:
+    while not stopping():
         due = start + k * period
-        if duration is not None and due - start >= duration - 1e-9:
-            return
-        now = clock()
-        if now < due:
-            sleep(due - now)
-        elif now - due >= period:
-            # too late for this slot: move to the next slot in the future, on the schedule
+        if plan.duration is not None and due - start >= plan.duration - 1e-9:
+            break
+        now = clock.now()
+        if now - due >= period:
+            # too late for this slot: on to the next slot in the future, on the schedule
             missed = int((now - due) / period)
             k += missed
             skipped += missed
             continue
-        t = clock() - start
-        joints = read_sample(link, nodes, models)
-        yield Sample(seq, t, joints, skipped)
+        while now < due and not stopping():
+            clock.sleep(min(due - now, WAIT_SLICE))
+            now = clock.now()
+        if result.interrupted:
+            break
+        t = clock.now() - start
+        done = link.run({n: sdo.read_program(requests) for n in models}, ctx.stop)
+        if done.interrupted:
+            result.interrupted = True
+            break
+        joints = tuple(joint_state(model, n, models[n], params, done.results[n])
+                       for n in models)
+        result.answered.update(j.node_id for j in joints if j.answered)
+        result.samples += 1
+        result.skipped_slots += skipped
+        yield Sample(result.samples - 1, t, joints, skipped)
         skipped = 0
-        seq += 1
         k += 1
+    result.elapsed_s = clock.now() - start
+    return result
