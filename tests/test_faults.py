@@ -509,24 +509,21 @@ def test_clear_shared_id_is_refused_naming_both_serials(sim: Sim, recorder: Reco
 # -- Ctrl-C during --clear: through the job's stop event -----------------------------------
 
 
-def _clear_until(sim: Sim, event_text: str) -> tuple[Any, list[str]]:
+def _clear_until(sim: Sim, event_text: str) -> Any:
     """Run the --clear job of node 3 and set its stop event (as Ctrl-C does) the moment it
-    reports ``event_text``; the Result and the events told."""
+    reports ``event_text``; its Result."""
     from tkcli.ops import fault_reset
     from tkcli.ops.job import Event, JobContext
 
     stop = threading.Event()
-    told: list[str] = []
 
     def on_event(e: Event) -> None:
-        told.append(e.text)
         if event_text in e.text:
             stop.set()
 
     with _bus(sim) as link:
         plan = fault_reset.plan(link, [3], timeout=30)
-        result = fault_reset.run(link, plan, JobContext(events=on_event, stop=stop))
-    return result, told
+        return fault_reset.run(link, plan, JobContext(events=on_event, stop=stop))
 
 
 def test_stop_after_the_edge_still_ends_with_0x0000(sim: Sim, recorder: Recorder) -> None:
@@ -534,7 +531,7 @@ def test_stop_after_the_edge_still_ends_with_0x0000(sim: Sim, recorder: Recorder
     still sends its final 0x6040 = 0x0000 and reads it back; the job reports it (130)."""
     sim.set(3, "winding_temp=91")
     recorder.clear()
-    result, told = _clear_until(sim, "0x009B")
+    result = _clear_until(sim, "0x009B")
     assert _controlwords(recorder, 3) == [0x0000, 0x009B, 0x0000]
     assert _ops(recorder.tool_frames(), 3)[-2:] == ["R6040", "R6041"]
     assert result.interrupted
@@ -551,7 +548,7 @@ def test_stop_before_the_edge_sends_no_edge(sim: Sim, recorder: Recorder) -> Non
     """Stopped right after bit 7 went low: no edge is sent, nothing more is written."""
     sim.sim("inject", "3", "over-current")
     recorder.clear()
-    result, _ = _clear_until(sim, "0x6040 = 0x0000")
+    result = _clear_until(sim, "0x6040 = 0x0000")
     assert _controlwords(recorder, 3) == [0x0000]
     o = result.nodes[0]
     assert o.status == "interrupted" and not o.edge_sent
@@ -562,7 +559,7 @@ def test_stop_before_the_edge_sends_no_edge(sim: Sim, recorder: Recorder) -> Non
 
 def test_stop_after_the_job_finished_is_its_normal_result(sim: Sim) -> None:
     sim.sim("inject", "3", "over-current")
-    result, _ = _clear_until(sim, "node 3: cleared")
+    result = _clear_until(sim, "node 3: cleared")
     assert result.nodes[0].status == "cleared"
     assert result.failure() is None
 
