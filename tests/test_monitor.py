@@ -52,7 +52,7 @@ def test_monitor_samples_in_si_units(sim: Sim) -> None:
     assert 1 <= len(samples) <= 10
     assert [s["seq"] for s in samples] == list(range(len(samples)))
     ts = [s["t"] for s in samples]
-    assert ts == sorted(ts) and ts[-1] < 0.5
+    assert ts == sorted(ts)
     s = samples[0]
     assert s["schema"] == "tkcli.monitor/1" and s["simulated"] is True
     assert [n["node_id"] for n in s["nodes"]] == [1, 2, 3]

@@ -183,15 +183,18 @@ class NodeClear:
     def ok(self) -> bool:
         return self.status in (CLEARED, NOT_FAULTED)
 
+    def writes_text(self) -> str:
+        if not self.sent:
+            return "nothing written" if not self.edge_sent else \
+                "0x6040 = 0x009B sent, not confirmed"
+        return "0x6040 writes confirmed: " + ", ".join(f"0x{cw:04X}" for cw in self.sent)
+
     def account(self) -> str:
         """What was done to the node, in words (for the interrupted report)."""
         if self.status == PENDING:
             return "not started, nothing sent"
-        if not self.sent and not self.edge_sent:
-            return f"{self.status.replace('_', ' ')}, nothing written"
-        sent = ", ".join(f"0x{cw:04X}" for cw in self.sent)
         state = cia402.NAMES.get(self.drive_state or "unknown", "?")
-        return f"{self.status.replace('_', ' ')}; 0x6040 writes confirmed: {sent}; now {state}"
+        return f"{self.status.replace('_', ' ')}; {self.writes_text()}; now {state}"
 
 
 @dataclass

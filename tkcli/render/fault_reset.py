@@ -51,7 +51,10 @@ def human(result: ClearResult, out: Out) -> None:
         elif o.status == STILL_PRESENT:
             out.line(f"node {o.node_id}: NOT CLEARED: {o.message}")
         else:
-            out.line(f"node {o.node_id}: {o.status.upper()}: {o.message}; {o.account()}")
+            state_text = f"; now {state}" if o.statusword is not None else ""
+            out.line(f"node {o.node_id}: {o.status.upper()}: {o.message or 'not started'} "
+                     f"({o.writes_text()}"
+                     f"{state_text})")
         hist = o.before.history
         if o.status in (CLEARED, STILL_PRESENT) and hist:
             out.line("  history kept (0x1003, newest first): "
