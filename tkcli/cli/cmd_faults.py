@@ -6,7 +6,6 @@ import click
 
 from tkcli.cli.runtime import Runtime, runtime, write_options
 from tkcli.cli.types import NODES, SECONDS, Finite, NodeList
-from tkcli.errors import UsageError
 
 
 @click.command("faults", epilog="""\b
@@ -81,18 +80,22 @@ def faults(ctx: click.Context, nodes: NodeList, clear: bool, watch: bool,
 def _check(ctx: click.Context, clear: bool, watch: bool, duration: float | None,
            dry_run: bool) -> None:
     """Options that do not go together: exit 2 before the bus is opened."""
+
+    def refuse(text: str) -> None:
+        raise click.UsageError(text, ctx)
+
     given = {name for name in ("poll", "reset_timeout")
              if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT}
     if clear and watch:
-        raise UsageError("--clear and --watch do not combine; clear first, then watch")
+        refuse("--clear and --watch do not combine; clear first, then watch")
     if duration is not None and not watch:
-        raise UsageError("--duration goes with --watch")
+        refuse("--duration goes with --watch")
     if "poll" in given and not watch:
-        raise UsageError("--poll goes with --watch")
+        refuse("--poll goes with --watch")
     if "reset_timeout" in given and not clear:
-        raise UsageError("--reset-timeout goes with --clear")
+        refuse("--reset-timeout goes with --clear")
     if dry_run and not clear:
-        raise UsageError("--dry-run goes with --clear (reading faults sends no write)")
+        refuse("--dry-run goes with --clear (reading faults sends no write)")
 
 
 def _watch(rt: Runtime, nodes: NodeList, duration: float | None, poll: float) -> None:

@@ -41,13 +41,12 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool) 
     import threading
 
     from tkcli.cli.streams import ctrl_c_stops, emit_line, finish
-    from tkcli.errors import UsageError
     from tkcli.ops import monitor as job
     from tkcli.render import monitor as render
 
     rt = runtime()
     if as_csv and rt.json:
-        raise UsageError("--csv and --json do not combine; choose one")
+        raise click.UsageError("--csv and --json do not combine; choose one")
     live_mode = not as_csv and not rt.json and sys.stdout.isatty()
     out = rt.out()
     with rt.link() as link:
