@@ -13,7 +13,8 @@ any write. Per faulted node, one SDO program:
 5. 0x6040 = 0x0000 again, then read back 0x6040 and the final 0x6041.
 
 Once the edge is sent, step 5 goes out even after Ctrl-C (``critical``): a begun reset always
-ends with bit 7 low. No controlword write is ever repeated, and no drive is ever enabled.
+ends with bit 7 low. Ctrl-C before the edge sends no edge (bit 7 is already low). No write
+is ever retried (a failed one ends the node's sequence there), and no drive is enabled.
 """
 
 from __future__ import annotations
