@@ -46,7 +46,7 @@ def tkcli(*args: str) -> None:
 
 def emcy_once(state: Path) -> tuple[float, float]:
     """(frame -> event latency, due -> event) in ms for one EMCY."""
-    from tkcli import connect
+    from tkcli import bus as connect
     from tkcli.device.model import load_model
     from tkcli.ops import fault_watch
     from tkcli.ops.job import JobContext
@@ -76,7 +76,7 @@ def emcy_once(state: Path) -> tuple[float, float]:
 def monitor_once(state: Path, nodes: list[int], rate: float, duration: float) \
         -> tuple[list[float], int, int]:
     """The sample times, the number of samples and of skipped slots of one run."""
-    from tkcli import connect
+    from tkcli import bus as connect
     from tkcli.device.model import load_model
     from tkcli.ops import monitor
     from tkcli.ops.job import JobContext

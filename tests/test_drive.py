@@ -21,7 +21,7 @@ MODEL = load_model(None)
 @contextmanager
 def _bus(sim: Sim) -> Iterator[Any]:
     """The library's link to this test's sim (as `tkcli -i sim -c CHANNEL` opens it)."""
-    from tkcli import connect
+    from tkcli import bus as connect
 
     config = connect.resolve("sim", sim.channel, environ={})
     with connect.open_link(config, MODEL, sim_state=sim.state) as link:

@@ -378,7 +378,7 @@ def test_position_limit_reason_names_the_position(sim: Sim) -> None:
 @contextmanager
 def _bus(sim: Sim) -> Iterator[Any]:
     """The library's link to this test's sim (as `tkcli -i sim -c CHANNEL` opens it)."""
-    from tkcli import connect
+    from tkcli import bus as connect
 
     config = connect.resolve("sim", sim.channel, environ={})
     with connect.open_link(config, MODEL, sim_state=sim.state) as link:
