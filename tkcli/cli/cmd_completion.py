@@ -41,12 +41,9 @@ def completion(shell: str) -> None:
     options and choices, so it stays right after an upgrade. Install it once where your
     shell loads completions (see the examples), or eval it in a running shell.
     """
-    rt = runtime()
-    script = completion_script(shell)
-    if rt.json:
-        from tkcli.render.common import schema
+    from tkcli.render.common import schema
 
-        rt.emit({"schema": schema("completion"), "shell": shell, "complete_var": COMPLETE_VAR,
-                 "script": script})
-        return
-    click.echo(script, nl=not script.endswith("\n"))
+    script = completion_script(shell)
+    doc = {"schema": schema("completion"), "shell": shell, "complete_var": COMPLETE_VAR,
+           "script": script}
+    runtime().report(doc, lambda out: out.line(script.removesuffix("\n")))

@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING
 
 import click
 
+from tkcli.cli.cmd_sim_serve import sim_serve, tk_bitrate
 from tkcli.cli.runtime import json_option, runtime
-from tkcli.device.nodes import parse_nodes
+from tkcli.cli.types import NODE, NODES, RATE, Finite, NodeList, NodesType
+from tkcli.errors import TkError
+from tkcli.sim.knobs import help_text as knob_help
 
+if TYPE_CHECKING:
+    from tkcli.device.model import Fault
+    from tkcli.sim.control import Setting
+    from tkcli.sim.state import BenchState
 
 @click.group(epilog="""\b
 Examples:
@@ -29,24 +36,40 @@ def sim() -> None:
     """
 
 
+sim.add_command(sim_serve)
+
+
 @contextlib.contextmanager
-def _bench(write: bool = True) -> Iterator[Any]:
+def _bench(write: bool = True) -> Iterator[BenchState]:
+    """The bench of the state file, caught up to now, under the file's lock."""
     from tkcli.sim import store
+    from tkcli.sim.control import catch_up
 
     rt = runtime()
     path = rt.sim_state_path
     with store.locked(path):
         bench = store.load(path, rt.model)
-        _catch_up(rt, bench)
+        catch_up(rt.model, bench)
         yield bench
         if write:
             store.save(path, bench)
 
 
-def _catch_up(rt: Any, bench: Any) -> None:
-    from tkcli.sim.control import catch_up
+def _settings(ctx: click.Context, param: click.Parameter,
+              value: tuple[str, ...]) -> list[Setting]:
+    from tkcli.sim.control import parse_setting
 
-    catch_up(rt.model, bench)
+    try:
+        return [parse_setting(runtime().model, item) for item in value]
+    except TkError as exc:
+        raise click.BadParameter(exc.message, ctx, param) from None
+
+
+def _fault(ctx: click.Context, param: click.Parameter, value: str) -> Fault:
+    try:
+        return runtime().model.fault_by_name(value)
+    except TkError as exc:
+        raise click.BadParameter(exc.message, ctx, param) from None
 
 
 @sim.command("init", epilog="""\b
@@ -55,131 +78,93 @@ Examples:
   tkcli sim init --bitrate 500k
   tkcli sim init --factory 8
   tkcli sim init --generic 20 --duplicate 3""")
-@click.option("--nodes", default="1-6", show_default=True, metavar="NODES",
-              help="Node IDs of the simulated actuators.")
-@click.option("--bitrate", default="1M", show_default=True, metavar="RATE",
-              help="Bitrate of the bench: 250k, 500k or 1M.")
+@click.option("--nodes", type=NodesType(allow_all=False), default="1-6", show_default=True,
+              metavar="NODES", help="Node IDs of the simulated actuators.")
+@click.option("--bitrate", type=RATE, default="1M", show_default=True, metavar="RATE",
+              callback=tk_bitrate, help="Bitrate of the bench: 250k, 500k or 1M.")
 @click.option("--factory", type=click.IntRange(1, 127), metavar="N",
               help="A factory batch: N actuators all at node ID 1 (instead of --nodes).")
-@click.option("--generic", multiple=True, metavar="ID",
+@click.option("--generic", type=NODE, multiple=True, metavar="ID",
               help="Add a generic CiA 301 device (not a TK actuator) at ID.")
-@click.option("--duplicate", multiple=True, metavar="ID",
+@click.option("--duplicate", type=NODE, multiple=True, metavar="ID",
               help="Add a second actuator at an ID that is already used.")
 @click.option("--clock", type=click.Choice(["session", "wall"]), default="session",
               show_default=True,
               help="session: simulated time runs only while a tool talks to the bench "
                    "(deterministic scripts); wall: it follows the wall clock.")
 @json_option
-def sim_init(nodes: str, bitrate: str, factory: int | None, generic: tuple[str, ...],
-             duplicate: tuple[str, ...], clock: str) -> None:
+def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[int, ...],
+             duplicate: tuple[int, ...], clock: str) -> None:
     """Start a fresh bench (replaces the state file)."""
-    from tkcli.device.model import parse_bitrate
-    from tkcli.device.nodes import parse_node, parse_nodes
-    from tkcli.errors import UsageError
+    from tkcli.render import sim as render_sim
     from tkcli.sim import store
-    from tkcli.sim.control import init_bench
+    from tkcli.sim.control import init_bench, now
 
     rt = runtime()
-    ids = parse_nodes(nodes, allow_all=False) or []
-    rate = parse_bitrate(bitrate)
-    if rate not in rt.model.baud_table.values():
-        raise UsageError(f"--bitrate {bitrate}: the TK actuator supports 250k, 500k, 1M")
-    gen = [parse_node(g) for g in generic]
-    dup = [parse_node(d) for d in duplicate]
-    bench = init_bench(rt.model, ids, rate, factory, gen, dup, clock)
+    bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, list(generic),
+                       list(duplicate), clock)
     path = rt.sim_state_path
     with store.locked(path):
         store.save(path, bench)
-    doc = {"state_file": str(path), "bitrate": rate,
-           "actuators": [_act_doc(a) for a in bench.actuators]}
-    rt.report(doc, lambda out: out.line(
-        f"sim bench: {len(bench.actuators)} simulated device(s) at "
-        f"{', '.join(str(a.node_id) for a in bench.actuators)}; {path}"))
-
-
-def _act_doc(a: Any) -> dict[str, Any]:
-    return {
-        "node_id": a.node_id, "pending_node_id": int(a.ram.get("node_id", a.node_id)),
-        "saved_node_id": int(a.eeprom.get("node_id", a.node_id)),
-        "serial": a.serial, "kind": a.kind, "model": a.model, "baud": a.baud,
-        "powered": a.powered, "nmt": a.nmt, "drive_state": a.drive_state,
-        "fault": a.fault, "fault_hex": f"0x{a.fault:04X}", "history": a.history,
-        "winding_temp": round(a.winding_temp, 2), "housing_temp": round(a.housing_temp, 2),
-        "supply_voltage": a.supply_voltage, "position": round(a.position, 5),
-        "latency_ms": a.latency_ms, "mute": a.mute, "garble": a.garble,
-        "ram": a.ram, "eeprom": a.eeprom,
-    }
+    t = now(bench)
+    rt.report(render_sim.bench_document("init", rt.model, path, bench, t),
+              lambda out: render_sim.init_human(path, bench, out))
 
 
 @sim.command("status", epilog="""\b
-Example:
+Examples:
+  tkcli sim status
   tkcli sim status --json""")
 @json_option
 def sim_status() -> None:
-    """Show every simulated device, hidden state included."""
-    
+    """Show every simulated device, hidden state and switches included.
+
+    Read-only: the state file is not rewritten. The knobs column lists what `tkcli sim
+    set` changed from a fresh actuator's state, spelled as `sim set` takes it.
+    """
+    from tkcli.render import sim as render_sim
+
     rt = runtime()
+    path = rt.sim_state_path
     with _bench(write=False) as bench:
-        acts = list(bench.actuators)
-        rate = bench.bitrate
-    doc = {"state_file": str(rt.sim_state_path), "bitrate": rate,
-           "actuators": [_act_doc(a) for a in acts]}
-
-    def human(out: Any) -> None:
-        from tkcli.device.model import format_bitrate
-
-        out.line(f"sim bench at {format_bitrate(rate)}bit/s ({rt.sim_state_path}); "
-                   "SIMULATED actuators")
-        rows = []
-        for a in acts:
-            pending = int(a.ram.get("node_id", a.node_id))
-            nid = f"{a.node_id}" + (f" (->{pending})" if pending != a.node_id else "")
-            knobs = []
-            if a.mute:
-                knobs.append("mute" if a.mute is True else "mute on reset")
-            if a.garble:
-                knobs.append("garble")
-            if a.latency_ms:
-                knobs.append(f"latency {a.latency_ms:g} ms")
-            if not a.powered:
-                knobs.append("off")
-            rows.append([nid, a.serial, a.model, format_bitrate(rt.model.baud_table.get(a.baud)),
-                         a.nmt, a.drive_state, "none" if not a.fault else f"0x{a.fault:04X}",
-                         f"{a.winding_temp:.1f}", f"{a.supply_voltage:g}", " ".join(knobs)])
-        out.table(["node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
-               "supply V", "knobs"], rows)
-
-    rt.report(doc, human)
+        t = bench.sim_time
+    rt.report(render_sim.bench_document("status", rt.model, path, bench, t),
+              lambda out: render_sim.status_human(rt.model, path, bench, t, out))
 
 
-@sim.command("set", epilog="""\b
+SET_HELP = f"""Change hidden state: temperatures, supply, fault causes, bus behaviour, switches.
+
+NODES (3, 1-6, 1,3,5-7 or all) selects by active node ID: every actuator at that ID.
+All values are checked first; when one is wrong nothing changes. A cause set here
+(winding_temp=91, supply_voltage=30, overcurrent=true, encoder_ok=false, position=4)
+latches its fault at once, as the drive would.
+
+{knob_help()}
+"""
+
+
+@sim.command("set", help=SET_HELP, epilog="""\b
 Examples:
   tkcli sim set 3 winding_temp=91
   tkcli sim set 2 enabled=true
   tkcli sim set 4 latency_ms=5 mute=on-reset
+  tkcli sim set 3 refuse_next_save=true      # the next save aborts 0x06060000
   tkcli sim set all supply_voltage=30""")
-@click.argument("nodes")
-@click.argument("assignments", nargs=-1, required=True, metavar="KEY=VALUE...")
+@click.argument("nodes", type=NODES)
+@click.argument("settings", nargs=-1, required=True, metavar="KEY=VALUE...",
+                callback=_settings)
 @json_option
-def sim_set(nodes: str, assignments: tuple[str, ...]) -> None:
-    """Change hidden state: winding_temp, supply_voltage, latency_ms, mute, enabled, ...
-
-    Keys: winding_temp, housing_temp, ambient_temp, supply_voltage, position,
-    latency_ms, mute (true|false|on-reset), garble, enabled, encoder_ok, overcurrent,
-    powered, has_history_object, and the saved parameters (node_id, baud, kp, kd,
-    theta_ref, tau_sat, control_mode, heartbeat).
-    """
-    from tkcli.sim.control import select, set_values
+def sim_set(nodes: NodeList, settings: list[Setting]) -> None:
+    from tkcli.render import sim as render_sim
+    from tkcli.sim.control import apply_settings, select
 
     rt = runtime()
-    spec = parse_nodes(nodes)
     with _bench() as bench:
-        targets = select(bench, spec)
-        applied = set_values(rt.model, targets, list(assignments), bench.sim_time)
-        ids = [a.node_id for a in targets]
-    doc = {"nodes": ids, "set": applied}
-    rt.report(doc, lambda out: out.line(f"sim: {' '.join(applied)} on node(s) "
-                                    f"{', '.join(map(str, ids))}"))
+        targets = select(bench, nodes.as_list())
+        apply_settings(rt.model, targets, settings, bench.sim_time)
+    path = rt.sim_state_path
+    rt.report(render_sim.set_document(path, targets, settings),
+              lambda out: render_sim.set_human(targets, settings, out))
 
 
 @sim.command("inject", epilog="""\b
@@ -187,57 +172,41 @@ Examples:
   tkcli sim inject 3 over-temperature
   tkcli sim inject 1-6 0x5000
   tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs""")
-@click.argument("nodes")
-@click.argument("fault")
-@click.option("--after", type=click.FloatRange(0, 3600), default=0.0, metavar="S",
-              help="Latch the fault S seconds from now (so a running tool sees the EMCY).")
+@click.argument("nodes", type=NODES)
+@click.argument("fault", callback=_fault)
+@click.option("--after", type=Finite(0, 3600, unit="s"), default=0.0, metavar="S",
+              help="Latch the fault S seconds of simulated time from now (so a running "
+                   "tool sees the EMCY).")
 @json_option
-def sim_inject(nodes: str, fault: str, after: float) -> None:
+def sim_inject(nodes: NodeList, fault: Fault, after: float) -> None:
     """Latch a fault: over-temperature, over-voltage, under-voltage, over-current,
     encoder, fieldbus-timeout, position-limit, or a code like 0x1000."""
+    from tkcli.render import sim as render_sim
     from tkcli.sim.control import inject, select
 
     rt = runtime()
-    spec = parse_nodes(nodes)
-    f = rt.model.fault_by_name(fault)
     with _bench() as bench:
-        targets = select(bench, spec)
-        if after > 0:
-            for a in targets:
-                a.pending_faults.append([bench.sim_time + after, f.code])
-        else:
-            inject(rt.model, targets, f.code)
-        ids = [a.node_id for a in targets]
-    doc = {"nodes": ids, "fault": f.code, "fault_hex": f.hex, "name": f.name, "after_s": after}
-    rt.report(doc, lambda out: out.line(f"sim: {f.hex} {f.name} "
-                                    f"{'latched' if not after else f'due in {after:g} s'} "
-                                    f"on node(s) {', '.join(map(str, ids))}"))
+        targets = select(bench, nodes.as_list())
+        inject(rt.model, bench, targets, fault, after)
+    rt.report(render_sim.inject_document(rt.sim_state_path, targets, fault, after),
+              lambda out: render_sim.inject_human(targets, fault, after, out))
 
 
 @sim.command("power-cycle", epilog="""\b
 Example:
   tkcli sim power-cycle 3""")
-@click.argument("nodes")
+@click.argument("nodes", type=NODES)
 @json_option
-def sim_power_cycle(nodes: str) -> None:
+def sim_power_cycle(nodes: NodeList) -> None:
     """Switch actuators off and on: RAM reloads from EEPROM, saved node ID/bitrate apply."""
+    from tkcli.render import sim as render_sim
     from tkcli.sim.control import power_cycle, select
 
     rt = runtime()
-    spec = parse_nodes(nodes)
     with _bench() as bench:
-        targets = select(bench, spec)
-        before = [a.node_id for a in targets]
-        power_cycle(rt.model, bench, targets)
-        after = [a.node_id for a in targets]
-    doc = {"nodes": [{"was": b, "now": a} for b, a in zip(before, after)]}
-
-    def human(out: Any) -> None:
-        for b, a in zip(before, after):
-            out.line(f"sim: node {b} power-cycled" + (f", now at node ID {a}" if a != b
-                                                       else ""))
-
-    rt.report(doc, human)
+        moves = power_cycle(rt.model, bench, select(bench, nodes.as_list()))
+    rt.report(render_sim.power_cycle_document(rt.sim_state_path, moves),
+              lambda out: render_sim.power_cycle_human(moves, out))
 
 
 @sim.command("reset", epilog="""\b
@@ -246,103 +215,32 @@ Example:
 @json_option
 def sim_reset() -> None:
     """Back to the default bench: 6 actuators at IDs 1-6, 1 Mbit/s, factory settings."""
+    from tkcli.render import sim as render_sim
     from tkcli.sim import store
-    from tkcli.sim.control import init_bench
+    from tkcli.sim.control import default_bench, now
 
     rt = runtime()
     path = rt.sim_state_path
-    bench = init_bench(rt.model, list(range(1, 7)), 1_000_000, None, [], [])
+    bench = default_bench(rt.model)
     with store.locked(path):
         store.save(path, bench)
-    rt.report({"state_file": str(path), "actuators": len(bench.actuators)},
-            lambda out: out.line(f"sim: reset to 6 actuators at IDs 1-6; {path}"))
+    t = now(bench)
+    rt.report(render_sim.bench_document("reset", rt.model, path, bench, t),
+              lambda out: render_sim.reset_human(path, bench, out))
 
 
 @sim.command("advance", epilog="""\b
 Example:
   tkcli sim advance 300     # five minutes pass: windings cool""")
-@click.argument("seconds", type=click.FloatRange(0, 86400 * 365))
+@click.argument("seconds", type=Finite(0, 86400 * 365, unit="s"))
 @json_option
 def sim_advance(seconds: float) -> None:
     """Move the simulated clock forward (physics, cooling, timeouts) without waiting."""
-    rt = runtime()
+    from tkcli.render import sim as render_sim
     from tkcli.sim.control import advance
 
+    rt = runtime()
     with _bench() as bench:
         advance(rt.model, bench, seconds)
-    rt.report({"advanced_s": seconds}, lambda out: out.line(f"sim: clock advanced {seconds:g} s"))
-
-
-@sim.command("serve", epilog="""\b
-Examples:
-  tkcli sim serve &                   # serving 6 simulated actuators on ws://127.0.0.1:54701/
-  tkcli sim serve --port 0            # any free port (printed)
-  tkcli -i remote -c ws://127.0.0.1:54701/ scan
-  python -m can.logger -i remote -c ws://127.0.0.1:54701/
-  tkcli sim inject 3 over-current     # seen by the remote clients at once""")
-@click.option("--port", type=click.IntRange(0, 65535), default=54701, show_default=True,
-              metavar="N", help="TCP port; 0 picks a free one (printed on start).")
-@click.option("--host", default="127.0.0.1", show_default=True, metavar="ADDR",
-              help="Address to listen on. Anything but 127.0.0.1 needs --allow-remote-host.")
-@click.option("--allow-remote-host", is_flag=True,
-              help="Allow --host other than 127.0.0.1: anyone who reaches the port can "
-                   "drive the virtual actuators (no authentication).")
-@click.option("--bitrate", metavar="RATE",
-              help="Serve the nodes at this bitrate (default: the bench's, from sim init "
-                   "--bitrate); nodes at another bitrate stay silent, as on a real bus.")
-@json_option
-def sim_serve(port: int, host: str, allow_remote_host: bool, bitrate: str | None) -> None:
-    """Share the virtual actuators with other processes over python-can-remote.
-
-    Runs the bench of the state file on a python-can-remote server (pip install
-    "tkcli[sim]") until Ctrl-C or SIGTERM, then saves it and exits 0. Other processes
-    reach the actuators with -i remote -c ws://127.0.0.1:N/, python-can's own tools
-    included. The state file stays shared: tkcli sim set/inject/advance from other
-    processes take effect in the running server within about 50 ms, and the server
-    writes its state back as it changes. While it runs, simulated time runs.
-
-    Do not use -i sim on the same state file meanwhile: that runs a second copy of
-    the actuators.
-    """
-    import signal
-    import threading
-
-    from tkcli.device.model import format_bitrate, parse_bitrate
-    from tkcli.sim.serve import SimServer, check_host
-
-    rt = runtime()
-    bind = check_host(host, allow_remote_host)
-    rate = None
-    if bitrate is not None:
-        rate = parse_bitrate(bitrate)
-        if rate not in rt.model.baud_table.values():
-            from tkcli.errors import UsageError
-
-            raise UsageError(f"--bitrate {bitrate}: the TK actuator supports 250k, 500k, 1M")
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    server = SimServer(rt.sim_state_path, rt.model, host=bind, port=port, bitrate=rate)
-    try:
-        url = server.start()
-        try:
-            doc = {"url": url, "host": bind, "port": server.port, "bitrate": server.bitrate,
-                   "channel": server.channel, "actuators": server.actuator_count,
-                   "state_file": str(rt.sim_state_path)}
-            rt.report(doc, lambda out: out.line(
-                f"serving {server.actuator_count} simulated actuators on {url}"))
-            if not rt.json:
-                click.echo(f"sim serve: bench at {format_bitrate(server.bitrate)}bit/s, state "
-                           f"file {rt.sim_state_path}; try: tkcli -i remote -c {url} scan; "
-                           "Ctrl-C stops", err=True)
-            if bind != "127.0.0.1":
-                click.echo(f"warning: listening on {bind}: other machines can reach the "
-                           "virtual actuators", err=True)
-            server.run(stop)
-        finally:
-            server.stop()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    if not rt.json:
-        click.echo(f"sim serve: stopped; state saved to {rt.sim_state_path}", err=True)
+    rt.report(render_sim.advance_document(rt.sim_state_path, seconds, bench.sim_time),
+              lambda out: render_sim.advance_human(seconds, out))

@@ -23,10 +23,16 @@ NMT_STATE_BYTE = {"pre-operational": 0x7F, "operational": 0x05, "stopped": 0x04}
 TICK = 0.01  # s between physics/heartbeat checks when nothing else is due
 
 
+def wall_time() -> float:
+    """Seconds since the epoch: a "wall" bench follows them across processes (unlike a
+    Clock, whose readings mean something only within one process)."""
+    return time.time()
+
+
 def bench_clock(bench: BenchState, clock: Clock = MONOTONIC) -> Callable[[], float]:
     """Simulated time: the wall clock, or (session clock) time that runs while we run."""
     if bench.clock == "wall":
-        return lambda: time.time() + bench.clock_offset
+        return lambda: wall_time() + bench.clock_offset
     base, start = bench.sim_time, clock.now()
     return lambda: base + (clock.now() - start)
 
@@ -98,6 +104,22 @@ class Bench:
             for act in self.actuators:
                 self._advance(act, now)
             self.state.sim_time = now
+
+    def replace(self, state: BenchState) -> None:
+        """Run ``state`` instead (another process changed the state file): new actuators
+        at their active IDs; a fault that latched there sends its EMCY, as a real drive
+        does. The simulated-time function given at construction must already follow
+        ``state``'s time."""
+        with self.lock:
+            old_faults = {a.state.uid: a.state.fault for a in self.actuators}
+            self.state = state
+            self._t.clear()
+            self.actuators = [SimActuator(a, self.model, self._od, self._sender(a),
+                                          self.clock) for a in state.actuators]
+            for act in self.actuators:
+                code = act.state.fault
+                if code and old_faults.get(act.state.uid) != code:
+                    act.emcy(code)
 
     def _advance(self, act: SimActuator, now: float) -> None:
         t0 = self._t.get(act.state.uid, self.state.sim_time or now)

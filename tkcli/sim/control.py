@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import time
+import math
 from dataclasses import dataclass
-from typing import Any
 
-from tkcli.device.model import DeviceModel
+from tkcli.device.model import DeviceModel, Fault
 from tkcli.errors import UsageError
 from tkcli.sim import drive
 from tkcli.sim.actuator import power_cycle_state
+from tkcli.sim.bench import wall_time
+from tkcli.sim.knobs import FALSE_WORDS, KNOBS, SAVED, TRUE_WORDS
 from tkcli.sim.state import (
     FACTORY_NODE_ID,
     ActuatorState,
@@ -17,6 +18,11 @@ from tkcli.sim.state import (
     new_actuator,
     new_bench,
 )
+
+DEFAULT_NODES = list(range(1, 7))
+DEFAULT_BITRATE = 1_000_000
+
+Setting = tuple[str, float | bool | str]  # a validated `key=value` of `sim set`
 
 
 def init_bench(model: DeviceModel, nodes: list[int], bitrate: int, factory: int | None,
@@ -28,8 +34,13 @@ def init_bench(model: DeviceModel, nodes: list[int], bitrate: int, factory: int 
     for nid in duplicate:
         bench.actuators.append(new_actuator(model, len(bench.actuators), nid, baud))
     bench.clock = clock
-    bench.sim_time = time.time() if clock == "wall" else 0.0
+    bench.sim_time = wall_time() if clock == "wall" else 0.0
     return bench
+
+
+def default_bench(model: DeviceModel) -> BenchState:
+    """What ``sim reset`` brings back: 6 actuators at IDs 1-6, 1 Mbit/s, factory settings."""
+    return init_bench(model, DEFAULT_NODES, DEFAULT_BITRATE, None, [], [])
 
 
 def select(bench: BenchState, nodes: list[int] | None) -> list[ActuatorState]:
@@ -41,17 +52,20 @@ def select(bench: BenchState, nodes: list[int] | None) -> list[ActuatorState]:
     if missing:
         have = sorted({a.node_id for a in bench.actuators})
         raise UsageError(f"no simulated actuator at node ID {', '.join(map(str, missing))}; "
-                         f"the bench has {', '.join(map(str, have))}")
+                         f"the bench has {', '.join(map(str, have)) or 'none'}")
     return chosen
 
 
-def _bool(key: str, text: str) -> bool:
+def _bool(key: str, text: str, words: tuple[str, ...]) -> bool | str:
     t = text.strip().lower()
-    if t in ("1", "true", "yes", "on"):
+    if t in words:
+        return t
+    if t in TRUE_WORDS:
         return True
-    if t in ("0", "false", "no", "off"):
+    if t in FALSE_WORDS:
         return False
-    raise UsageError(f"{key}={text!r}: use true or false")
+    allowed = ", ".join(("true", "false", *words))
+    raise UsageError(f"{key}={text!r}: allowed: {allowed}")
 
 
 def _float(key: str, text: str, lo: float, hi: float) -> float:
@@ -59,79 +73,38 @@ def _float(key: str, text: str, lo: float, hi: float) -> float:
         v = float(text)
     except ValueError:
         raise UsageError(f"{key}={text!r} is not a number; allowed: {lo:g} to {hi:g}") from None
+    if not math.isfinite(v):
+        raise UsageError(f"{key}={text} is not a finite number; allowed: {lo:g} to {hi:g}")
     if not lo <= v <= hi:
         raise UsageError(f"{key}={text} is out of range; allowed: {lo:g} to {hi:g}")
     return v
 
 
-@dataclass(frozen=True)
-class Knob:
-    kind: str
-    lo: float = 0.0
-    hi: float = 0.0
-    help: str = ""
+def parse_setting(model: DeviceModel, item: str) -> Setting:
+    """One ``key=value`` of ``sim set``, validated (UsageError naming what is allowed)."""
+    key, sep, text = item.partition("=")
+    key = key.strip().lower().replace("-", "_")
+    if not sep:
+        raise UsageError(f"{item!r} is not key=value")
+    knob = KNOBS.get(key)
+    if knob is not None:
+        if knob.kind == "float":
+            return key, _float(key, text, knob.lo, knob.hi)
+        return key, _bool(key, text, knob.words)
+    if key in SAVED:
+        value = model.parse_value(model.param(key), text)
+        if not isinstance(value, (int, float)):
+            raise UsageError(f"{key}={text!r} is not a number")
+        return key, float(value)
+    known = ", ".join(sorted([*KNOBS, *SAVED]))
+    raise UsageError(f"unknown sim key {key!r}; known: {known}")
 
 
-KNOBS: dict[str, Knob] = {
-    "winding_temp": Knob("float", -40, 200, "motor winding temperature, °C"),
-    "housing_temp": Knob("float", -40, 200, "housing temperature, °C"),
-    "ambient_temp": Knob("float", -40, 80, "ambient temperature the joint cools to, °C"),
-    "supply_voltage": Knob("float", 0, 100, "supply voltage, V"),
-    "position": Knob("float", -10, 10, "joint position, rad"),
-    "load_torque": Knob("float", -200, 200, "external torque on the output, Nm "
-                        "(an enabled joint holds it and its winding heats)"),
-    "latency_ms": Knob("float", 0, 1000, "delay before each SDO answer, ms"),
-    "mute": Knob("mute", help="true: sends nothing; on-reset: goes silent at the next reset"),
-    "garble": Knob("bool", help="answers with an invalid SDO command byte"),
-    "enabled": Knob("bool", help="drive in Operation Enabled (as if a controller enabled it)"),
-    "encoder_ok": Knob("bool", help="false: encoder communication lost"),
-    "overcurrent": Knob("bool", help="true: phase current above the rated peak"),
-    "powered": Knob("bool", help="false: switched off (silent)"),
-    "has_history_object": Knob("bool", help="false: firmware without 0x1003"),
-    "refuse_next_save": Knob("save", help="true: the next 0x1010 'save' fails (abort "
-                                          "0x06060000); silent: it stores, its answer is lost"),
-    "ignore_next_write": Knob("bool", help="the next write is confirmed but not taken"),
-    "drop_next_nmt": Knob("bool", help="the next NMT command to the node is lost"),
-    "malformed": Knob("malformed", help="true: every SDO answer is a 2-byte frame; next: "
-                                        "only the next one"),
-    "reboot_mid_transfer": Knob("bool", help="the next segmented SDO transfer: the node "
-                                             "reboots after its first frame"),
-}
-
-
-def set_values(model: DeviceModel, targets: list[ActuatorState], assignments: list[str],
-               now: float) -> list[str]:
-    """Apply ``key=value`` to each target; returns the applied pairs (validated first)."""
-    parsed: list[tuple[str, Any]] = []
-    for item in assignments:
-        key, sep, text = item.partition("=")
-        key = key.strip().lower().replace("-", "_")
-        if not sep:
-            raise UsageError(f"{item!r} is not key=value")
-        if key in KNOBS:
-            k = KNOBS[key]
-            if k.kind == "float":
-                parsed.append((key, _float(key, text, k.lo, k.hi)))
-            elif k.kind == "mute":
-                parsed.append((key, "on-reset" if text.strip().lower() == "on-reset"
-                               else _bool(key, text)))
-            elif k.kind == "save":
-                parsed.append((key, "silent" if text.strip().lower() == "silent"
-                               else _bool(key, text)))
-            elif k.kind == "malformed":
-                parsed.append((key, "next" if text.strip().lower() == "next"
-                               else _bool(key, text)))
-            else:
-                parsed.append((key, _bool(key, text)))
-        elif key in ("node_id", "baud", "kp", "kd", "theta_ref", "tau_sat", "control_mode",
-                     "heartbeat"):
-            parsed.append((key, float(model.parse_value(model.param(key), text))))  # type: ignore[arg-type]
-        else:
-            known = sorted([*KNOBS, "node_id", "baud", "kp", "kd", "theta_ref", "tau_sat",
-                            "control_mode", "heartbeat"])
-            raise UsageError(f"unknown sim key {key!r}; known: {', '.join(known)}")
+def apply_settings(model: DeviceModel, targets: list[ActuatorState],
+                   settings: list[Setting], now: float) -> None:
+    """Apply validated settings; a fault whose cause they create latches at once."""
     for a in targets:
-        for key, value in parsed:
+        for key, value in settings:
             if key == "enabled":
                 if value and a.drive_state != "fault":
                     drive.enable_drive(a)
@@ -141,29 +114,49 @@ def set_values(model: DeviceModel, targets: list[ActuatorState], assignments: li
             elif key in KNOBS:
                 setattr(a, key, value)
             else:
-                a.ram[key] = value
-                a.eeprom[key] = value
+                number = float(value)
+                a.ram[key] = number
+                a.eeprom[key] = number
                 if key == "node_id":
-                    a.node_id = int(value)
+                    a.node_id = int(number)
                 if key == "baud":
-                    a.baud = int(value)
-    return [f"{k}={v}" for k, v in parsed]
+                    a.baud = int(number)
+        drive.latch_causes(a, model)
 
 
-def inject(model: DeviceModel, targets: list[ActuatorState], code: int) -> None:
+def inject(model: DeviceModel, bench: BenchState, targets: list[ActuatorState], fault: Fault,
+           after: float = 0.0) -> None:
+    """Latch ``fault`` now, or ``after`` seconds of simulated time from now."""
     for a in targets:
-        drive.latch(a, model, code)
+        if after > 0:
+            a.pending_faults.append([bench.sim_time + after, fault.code])
+        else:
+            drive.latch(a, model, fault.code)
 
 
-def power_cycle(model: DeviceModel, bench: BenchState, targets: list[ActuatorState]) -> None:
+@dataclass(frozen=True)
+class Move:
+    """A power-cycled actuator: its node ID before and after (a saved new ID applies)."""
+
+    serial: int
+    before: int
+    after: int
+
+
+def power_cycle(model: DeviceModel, bench: BenchState, targets: list[ActuatorState]) \
+        -> list[Move]:
+    moves = []
     for a in targets:
+        before = a.node_id
         power_cycle_state(a, model)
         a.last_command = bench.sim_time
+        moves.append(Move(a.serial, before, a.node_id))
+    return moves
 
 
 def now(bench: BenchState) -> float:
     """Simulated time now, outside a running bench."""
-    return time.time() + bench.clock_offset if bench.clock == "wall" else bench.sim_time
+    return wall_time() + bench.clock_offset if bench.clock == "wall" else bench.sim_time
 
 
 def catch_up(model: DeviceModel, bench: BenchState, until: float | None = None) -> None:

@@ -181,6 +181,14 @@ def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[
         if a.nmt == "operational" and t1 - a.last_command > watchdog \
                 and latch(a, model, FIELDBUS_TIMEOUT):
             new.append(FIELDBUS_TIMEOUT)
+    return new + latch_causes(a, model)
+
+
+def latch_causes(a: ActuatorState, model: DeviceModel) -> list[int]:
+    """Latch the fault of a cause that is present (the first, unless already in FAULT)."""
+    if not a.powered or a.kind != "tk":
+        return []
+    new: list[int] = []
     for code in active_causes(a, model):
         if a.drive_state != "fault" and latch(a, model, code):
             new.append(code)

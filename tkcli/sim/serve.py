@@ -22,17 +22,16 @@ import fcntl
 import json
 import os
 import threading
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import SERVED_SIM_CHANNEL, DeviceModel, sim_channel
 from tkcli.errors import BusError, UsageError
 from tkcli.files import write_atomic
 from tkcli.sim import store
-from tkcli.sim.actuator import SimActuator
 from tkcli.sim.bench import Bench, bench_clock
 from tkcli.sim.state import BenchState, new_bench
 
@@ -57,11 +56,12 @@ def check_host(host: str, allow_remote: bool) -> str:
 class _Clock:
     """The bench's clock, re-based when the state file's time moves (``sim advance``)."""
 
-    def __init__(self, state: BenchState) -> None:
-        self._fn = bench_clock(state)
+    def __init__(self, state: BenchState, clock: Clock) -> None:
+        self._clock = clock
+        self._fn = bench_clock(state, clock)
 
     def rebase(self, state: BenchState) -> None:
-        self._fn = bench_clock(state)
+        self._fn = bench_clock(state, self._clock)
 
     def __call__(self) -> float:
         return self._fn()
@@ -221,9 +221,11 @@ class SimServer:
 
     def __init__(self, path: Path, model: DeviceModel, *, host: str = LOCAL_HOST,
                  port: int = DEFAULT_PORT, bitrate: int | None = None,
-                 name: str | None = None, poll: float = POLL) -> None:
+                 name: str | None = None, poll: float = POLL, clock: Clock = MONOTONIC) \
+            -> None:
         self.path = path
         self.model = model
+        self.clock = clock
         self.host = host
         self.port = port
         self.poll = poll
@@ -264,8 +266,9 @@ class SimServer:
                            hint='pip install "tkcli[sim]" (or python-can-remote)') from None
         with store.locked(self.path):
             state = self._read_state()
-            self._clock = _Clock(state)
-            self.bench = Bench(state, self.model, name=self.name, sim_time=self._clock)
+            self._clock = _Clock(state, self.clock)
+            self.bench = Bench(state, self.model, name=self.name, clock=self.clock,
+                               sim_time=self._clock)
             self.bitrate = self._requested_bitrate or state.bitrate
             self._write_locked(force=True)
         self.bench.start()
@@ -357,26 +360,9 @@ class SimServer:
             bench.catch_up()
             ours = bench.state.to_dict()
             state = BenchState.from_dict(merge(self._base, ours, theirs))
-            self._replace(bench, state)
+            self._clock.rebase(state)
+            bench.replace(state)
         self.reloads += 1
-
-    def _replace(self, bench: Bench, state: BenchState) -> None:
-        """Swap the bench's actuators for ``state``'s (caller holds ``bench.lock``).
-
-        Bench has no public way to swap its state, so this rebuilds what it derives from
-        it: the SimActuators (LocalNodes at the active IDs) and the per-joint time marks.
-        """
-        assert self._clock is not None
-        old_faults = {a.state.uid: a.state.fault for a in bench.actuators}
-        self._clock.rebase(state)
-        bench.state = state
-        bench._t.clear()
-        bench.actuators = [SimActuator(a, bench.model, bench._od, bench._sender(a),
-                                       self._clock) for a in state.actuators]
-        for act in bench.actuators:
-            code = act.state.fault
-            if code and old_faults.get(act.state.uid) != code:
-                act.emcy(code)  # as the real drive does when a fault latches
 
     def _write_locked(self, force: bool = False) -> None:
         bench = self.bench
@@ -384,7 +370,7 @@ class SimServer:
         with bench.lock:
             bench.catch_up()
             doc = bench.state.to_dict()
-        now = time.monotonic()
+        now = self.clock.now()
         changed = _settled(doc) != _settled(self._base) if self._base else True
         if not (force or changed or (doc != self._base and now - self._last_write > IDLE_SAVE)):
             return
@@ -397,15 +383,3 @@ class SimServer:
         self._last_write = now
         self.writes += 1
 
-
-def serve(path: Path, model: DeviceModel, *, host: str, port: int, bitrate: int | None,
-          stop: threading.Event, on_ready: Callable[[SimServer], None]) -> SimServer:
-    """Run a server until ``stop`` is set; ``on_ready`` is called once it listens."""
-    server = SimServer(path, model, host=host, port=port, bitrate=bitrate)
-    server.start()
-    try:
-        on_ready(server)
-        server.run(stop)
-    finally:
-        server.stop()
-    return server

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from tkcli.device.cia402 import STATES
 from tkcli.device.model import DeviceModel
 
 FORMAT = "tkcli-sim-state"
@@ -97,15 +100,128 @@ class BenchState:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> BenchState:
-        if d.get("format") != FORMAT or d.get("version") != VERSION:
+        """The bench of a state file; ValueError naming the key of anything that is not
+        a possible value (a wrong type, NaN, a code out of range)."""
+        if not isinstance(d, dict) or d.get("format") != FORMAT or d.get("version") != VERSION:
             raise ValueError(f"not a {FORMAT} v{VERSION} file")
+        acts = d.get("actuators", [])
+        if not isinstance(acts, list):
+            raise ValueError("actuators: not a list")
         names = {f.name for f in dataclasses.fields(ActuatorState)}
-        acts = [ActuatorState(**{k: v for k, v in a.items() if k in names})
-                for a in d.get("actuators", [])]
-        return cls(bitrate=int(d.get("bitrate", DEFAULT_BITRATE)),
-                   clock=str(d.get("clock", "session")),
-                   clock_offset=float(d.get("clock_offset", 0.0)),
-                   sim_time=float(d.get("sim_time", 0.0)), actuators=acts)
+        actuators = []
+        for i, a in enumerate(acts):
+            if not isinstance(a, dict):
+                raise ValueError(f"actuators[{i}]: not an object")
+            values = {k: _checked(f"actuators[{i}].{k}", k, v)
+                      for k, v in a.items() if k in names}
+            for key in ("uid", "serial"):
+                if key not in values:
+                    raise ValueError(f"actuators[{i}].{key}: missing")
+            actuator = ActuatorState(**values)
+            for part in ("ram", "eeprom"):
+                missing = [k for k in EEPROM_KEYS if k not in getattr(actuator, part)]
+                if missing:
+                    raise ValueError(f"actuators[{i}].{part}: missing {', '.join(missing)}")
+            actuators.append(actuator)
+        top = {k: _checked(k, k, d[k]) for k in ("bitrate", "clock", "clock_offset", "sim_time")
+               if k in d}
+        return cls(actuators=actuators, **top)
+
+
+# what a state file may hold: per key, a check that returns the value as the bench uses it
+def _integer(lo: int, hi: int) -> Callable[[str, Any], int]:
+    def check(where: str, v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"{where}: {v!r} is not an integer")
+        if not lo <= v <= hi:
+            raise ValueError(f"{where}: {v} is out of range; allowed: {lo} to {hi}")
+        return v
+    return check
+
+
+def _number(where: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{where}: {v!r} is not a finite number")
+    return float(v)
+
+
+def _flag(*words: str) -> Callable[[str, Any], bool | str]:
+    def check(where: str, v: Any) -> bool | str:
+        if isinstance(v, bool) or v in words:
+            return v  # type: ignore[no-any-return]
+        allowed = ", ".join(("true", "false", *map(repr, words)))
+        raise ValueError(f"{where}: {v!r} is not one of {allowed}")
+    return check
+
+
+def _text(where: str, v: Any) -> str:
+    if not isinstance(v, str):
+        raise ValueError(f"{where}: {v!r} is not a string")
+    return v
+
+
+def _one_of(*allowed: str) -> Callable[[str, Any], str]:
+    def check(where: str, v: Any) -> str:
+        if v not in allowed:
+            raise ValueError(f"{where}: {v!r} is not one of {', '.join(allowed)}")
+        return str(v)
+    return check
+
+
+def _values(where: str, v: Any) -> dict[str, float]:
+    if not isinstance(v, dict):
+        raise ValueError(f"{where}: not an object")
+    return {str(k): _number(f"{where}.{k}", x) for k, x in v.items()}
+
+
+def _codes(where: str, v: Any) -> list[int]:
+    if not isinstance(v, list):
+        raise ValueError(f"{where}: not a list")
+    code = _integer(0, 0xFFFFFFFF)
+    return [code(f"{where}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _pending(where: str, v: Any) -> list[list[float]]:
+    if not isinstance(v, list):
+        raise ValueError(f"{where}: not a list")
+    code = _integer(0, 0xFFFF)
+    out: list[list[float]] = []
+    for i, item in enumerate(v):
+        if not isinstance(item, list) or len(item) != 2:
+            raise ValueError(f"{where}[{i}]: not a [due time, fault code] pair")
+        out.append([_number(f"{where}[{i}][0]", item[0]), code(f"{where}[{i}][1]", item[1])])
+    return out
+
+
+NMT_STATES = ("pre-operational", "operational", "stopped")
+_U32 = _integer(0, 0xFFFFFFFF)
+_CHECKS: dict[str, Callable[[str, Any], Any]] = {
+    "uid": _integer(0, 1_000_000), "serial": _U32, "vendor_id": _U32, "product_code": _U32,
+    "revision": _U32, "firmware": _U32, "kind": _one_of("tk", "generic"), "model": _text,
+    "device_name": _text, "hardware_version": _text, "node_id": _integer(1, 127),
+    "baud": _integer(0, 255), "eeprom": _values, "ram": _values, "nmt": _one_of(*NMT_STATES),
+    "drive_state": _one_of(*STATES), "controlword": _integer(0, 0xFFFF),
+    "fault": _integer(0, 0xFFFF), "history": _codes, "error_register": _integer(0, 0xFF),
+    "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
+    "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
+    "latency_ms": _number,
+    # top level
+    "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
+    "clock_offset": _number, "sim_time": _number,
+}
+_BOOLS = {"powered", "restore_pending", "encoder_ok", "overcurrent", "garble",
+          "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer"}
+
+
+def _checked(where: str, key: str, v: Any) -> Any:
+    check = _CHECKS.get(key)
+    if check is not None:
+        return check(where, v)
+    if key in _BOOLS:
+        if not isinstance(v, bool):
+            raise ValueError(f"{where}: {v!r} is not true or false")
+        return v
+    return _number(where, v)  # the physical quantities
 
 
 def factory_eeprom(model: DeviceModel, rated_torque: float, node_id: int, baud: int) \

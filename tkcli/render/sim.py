@@ -1,0 +1,233 @@
+"""tkcli sim ...: the documents (``tkcli.sim-<sub>/1``) and human forms of the sim commands.
+
+They describe the state file's bench, not a bus: every document says ``simulated`` and
+names its ``state_file``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from tkcli.device import codec
+from tkcli.device.cia402 import NAMES as DRIVE_STATE_NAMES
+from tkcli.device.model import DeviceModel, Fault, format_bitrate, format_firmware
+from tkcli.render.common import fault_doc, fault_or_none, fault_text, schema
+from tkcli.render.output import Out
+from tkcli.sim.knobs import KNOBS, PHYSICS
+
+if TYPE_CHECKING:
+    from tkcli.sim.control import Move, Setting
+    from tkcli.sim.serve import SimServer
+    from tkcli.sim.state import ActuatorState, BenchState
+
+
+def sim_head(sub: str, path: Path) -> dict[str, Any]:
+    return {"schema": schema(f"sim-{sub}"), "simulated": True, "state_file": str(path)}
+
+
+def _hex(value: int, width: int) -> str:
+    return f"0x{value:0{width}X}"
+
+
+def _typed(model: DeviceModel, values: dict[str, float]) -> dict[str, int | float]:
+    """RAM or EEPROM values in their object's type (the file keeps them as numbers)."""
+    out: dict[str, int | float] = {}
+    for key, value in values.items():
+        p = model.params.get(key)
+        out[key] = value if p is None or codec.is_float(p.dtype) else int(value)
+    return out
+
+
+def _defaults() -> dict[str, Any]:
+    from tkcli.sim.state import ActuatorState
+
+    return {f.name: f.default for f in dataclasses.fields(ActuatorState)
+            if f.default is not dataclasses.MISSING}
+
+
+def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, Any]:
+    """Everything about one simulated device, hidden state included."""
+    rate = model.baud_table.get(a.baud)
+    doc: dict[str, Any] = {
+        "node_id": a.node_id,
+        "pending_node_id": int(a.ram.get("node_id", a.node_id)),
+        "saved_node_id": int(a.eeprom.get("node_id", a.node_id)),
+        "serial": a.serial, "kind": a.kind, "model": a.model,
+        "vendor_id": a.vendor_id, "vendor_id_hex": _hex(a.vendor_id, 8),
+        "product_code": a.product_code, "product_code_hex": _hex(a.product_code, 8),
+        "revision": a.revision, "revision_hex": _hex(a.revision, 8),
+        "firmware_version": format_firmware(a.firmware) if a.firmware else None,
+        "firmware_hex": _hex(a.firmware, 8) if a.firmware else None,
+        "powered": a.powered, "baud": a.baud, "bitrate": rate,
+        "nmt_state": a.nmt,
+        "drive_state": a.drive_state, "drive_state_name": DRIVE_STATE_NAMES[a.drive_state],
+        "faulted": a.drive_state == "fault",
+        "fault": fault_or_none(model, a.fault),
+        "error_register": a.error_register, "error_register_hex": _hex(a.error_register, 2),
+        "history": [fault_doc(model.fault(code & 0xFFFF)) for code in a.history],
+        "pending_faults": [{"due_in_s": round(max(0.0, due - now), 6),
+                            "fault": fault_doc(model.fault(int(code)))}
+                           for due, code in a.pending_faults],
+        "winding_temp_c": round(a.winding_temp, 2),
+        "housing_temp_c": round(a.housing_temp, 2),
+        "ambient_temp_c": round(a.ambient_temp, 2),
+        "supply_voltage_v": round(a.supply_voltage, 3),
+        "position_rad": round(a.position, 6),
+        "velocity_rad_s": round(a.velocity, 6),
+        "torque_nm": round(a.torque, 4),
+        "load_torque_nm": round(a.load_torque, 4),
+    }
+    # the knobs of `sim set` under their own names (the physical ones are above, with units)
+    for key, knob in KNOBS.items():
+        if knob.group != PHYSICS and key != "enabled" and key not in doc:
+            doc[key] = getattr(a, key)
+    doc.update(restore_pending=a.restore_pending, ram=_typed(model, a.ram),
+               eeprom=_typed(model, a.eeprom))
+    return doc
+
+
+def bench_document(sub: str, model: DeviceModel, path: Path, bench: BenchState,
+                   now: float) -> dict[str, Any]:
+    """sim init, sim status, sim reset: the whole bench."""
+    doc = sim_head(sub, path)
+    doc.update(bitrate=bench.bitrate, clock=bench.clock, sim_time_s=round(now, 6),
+               actuators=[actuator_doc(model, a, now) for a in bench.actuators])
+    return doc
+
+
+def _ids(targets: list[ActuatorState]) -> str:
+    return ", ".join(str(n) for n in sorted({a.node_id for a in targets}))
+
+
+def init_human(path: Path, bench: BenchState, out: Out) -> None:
+    out.line(f"sim bench: {len(bench.actuators)} simulated device(s) at "
+             f"{_ids(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
+
+
+def reset_human(path: Path, bench: BenchState, out: Out) -> None:
+    out.line(f"sim: reset to {len(bench.actuators)} actuators at IDs "
+             f"{_ids(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
+
+
+def knobs_text(a: ActuatorState, now: float) -> str:
+    """What is not as a fresh actuator has it, as ``sim set`` spells it."""
+    defaults = _defaults()
+    words = []
+    for key, knob in KNOBS.items():
+        if knob.column or key == "enabled":
+            continue
+        value = getattr(a, key)
+        if value != defaults.get(key):
+            text = str(value).lower() if isinstance(value, bool) else f"{value:g}" \
+                if isinstance(value, float) else str(value)
+            words.append(f"{key}={text}")
+    for due, code in a.pending_faults:
+        words.append(f"0x{int(code):04X} due in {max(0.0, due - now):g} s")
+    return " ".join(words)
+
+
+def status_human(model: DeviceModel, path: Path, bench: BenchState, now: float,
+                 out: Out) -> None:
+    out.line(f"sim bench at {format_bitrate(bench.bitrate)}bit/s ({path}); "
+             "SIMULATED actuators")
+    rows = []
+    for a in bench.actuators:
+        pending = int(a.ram.get("node_id", a.node_id))
+        nid = f"{a.node_id}" + (f" (->{pending})" if pending != a.node_id else "")
+        fault = "none" if not a.fault else fault_text(model, a.fault)
+        rows.append([nid, a.serial, a.model, format_bitrate(model.baud_table.get(a.baud)),
+                     a.nmt if a.powered else "off", a.drive_state, fault,
+                     f"{a.winding_temp:.1f}", f"{a.supply_voltage:g}", f"{a.position:.3f}",
+                     knobs_text(a, now)])
+    out.table(["node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
+               "supply V", "position rad", "knobs"], rows)
+
+
+def _target_docs(targets: list[ActuatorState]) -> list[dict[str, Any]]:
+    return [{"node_id": a.node_id, "serial": a.serial} for a in targets]
+
+
+def set_document(path: Path, targets: list[ActuatorState], settings: list[Setting]) \
+        -> dict[str, Any]:
+    doc = sim_head("set", path)
+    doc.update(nodes=_target_docs(targets), set=dict(settings))
+    return doc
+
+
+def _setting_text(key: str, value: float | bool | str) -> str:
+    if isinstance(value, bool):
+        return f"{key}={str(value).lower()}"
+    if isinstance(value, float):
+        return f"{key}={value:g}"
+    return f"{key}={value}"
+
+
+def set_human(targets: list[ActuatorState], settings: list[Setting], out: Out) -> None:
+    out.line(f"sim: {' '.join(_setting_text(k, v) for k, v in settings)} on node(s) "
+             f"{_ids(targets)}")
+
+
+def inject_document(path: Path, targets: list[ActuatorState], fault: Fault,
+                    after: float) -> dict[str, Any]:
+    doc = sim_head("inject", path)
+    doc.update(nodes=_target_docs(targets), fault=fault_doc(fault), after_s=after,
+               latched=after <= 0)
+    return doc
+
+
+def inject_human(targets: list[ActuatorState], fault: Fault, after: float, out: Out) -> None:
+    name = fault.name if fault.known else "unknown fault"
+    when = "latched" if after <= 0 else f"due in {after:g} s (simulated time)"
+    out.line(f"sim: {fault.hex} {name} {when} on node(s) {_ids(targets)}")
+
+
+def power_cycle_document(path: Path, moves: list[Move]) -> dict[str, Any]:
+    doc = sim_head("power-cycle", path)
+    doc["nodes"] = [{"node_id": m.after, "previous_node_id": m.before, "serial": m.serial}
+                    for m in moves]
+    return doc
+
+
+def power_cycle_human(moves: list[Move], out: Out) -> None:
+    for m in moves:
+        out.line(f"sim: node {m.before} power-cycled"
+                 + (f", now at node ID {m.after}" if m.after != m.before else ""))
+
+
+def advance_document(path: Path, seconds: float, now: float) -> dict[str, Any]:
+    doc = sim_head("advance", path)
+    doc.update(advanced_s=seconds, sim_time_s=round(now, 6))
+    return doc
+
+
+def advance_human(seconds: float, out: Out) -> None:
+    out.line(f"sim: clock advanced {seconds:g} s")
+
+
+def serve_document(server: SimServer, path: Path) -> dict[str, Any]:
+    doc = sim_head("serve", path)
+    doc.update(url=server.url, host=server.host, port=server.port, bitrate=server.bitrate,
+               channel=server.channel, actuator_count=server.actuator_count)
+    return doc
+
+
+def serve_human(server: SimServer, path: Path, out: Out) -> None:
+    """The first line (the URL, for scripts that start a server) on stdout, notes on stderr."""
+    out.line(f"serving {server.actuator_count} simulated actuators on {server.url}")
+    out.note(f"sim serve: bench at {format_bitrate(server.bitrate)}bit/s, state file {path}; "
+             f"try: tkcli -i remote -c {server.url} scan; Ctrl-C stops")
+
+
+def serve_warnings(server: SimServer, out: Out) -> None:
+    """Said with --json too (on stderr)."""
+    from tkcli.sim.serve import LOCAL_HOST
+
+    if server.host != LOCAL_HOST:
+        out.note(f"warning: listening on {server.host}: other machines can reach the "
+                 "virtual actuators")
+
+
+def serve_stopped(path: Path, out: Out) -> None:
+    out.note(f"sim serve: stopped; state saved to {path}")
