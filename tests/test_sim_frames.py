@@ -1,69 +1,156 @@
-"""The virtual actuator on the wire: exact frames for NMT, heartbeat, SDO aborts, EEPROM."""
+"""The virtual actuator on the wire: exact frames for NMT, heartbeat, SDO aborts, EEPROM,
+and every switch of `tkcli sim set` (the frames it causes, the state it leaves).
+
+The bench runs on a clock that moves only when a test advances it, and the wire is read
+without a listener thread: python-can's virtual bus queues a frame for every other bus as
+it is sent, so once the bench has handled something, its answer is already queued. No test
+measures or sleeps for wall-clock time.
+"""
 
 from __future__ import annotations
 
-import itertools
-import queue
+import contextlib
+import math
 import struct
-import time
+import threading
 from collections.abc import Iterator
-from pathlib import Path
+from dataclasses import dataclass
 
 import can
 import pytest
+from conftest import SAVE_BYTES, Sim
 
 from tkcli.device.model import load_model
-from tkcli.sim import store
-from tkcli.sim.bench import Bench
+from tkcli.sim.knobs import KNOBS
 from tkcli.sim.session import sim_session, unique_channel
+
+MODEL = load_model()
+LOAD_BYTES = bytes([0x23, 0x11, 0x10, 0x01]) + b"load"
+CONFIRM_SAVE = bytes([0x60, 0x10, 0x10, 0x01, 0, 0, 0, 0])
+REAL_TIME_BOUND = 5.0  # s: how long to wait for a frame that must come (never measured)
+# times exact in binary, so the bench's 10 ms ticks fall every 2 steps (1/64 s) exactly
+START = 1024.0
+STEP = 1 / 128
+
+
+class ManualClock:
+    """A tkcli.clock.Clock whose time moves only in :meth:`advance`.
+
+    ``advance`` returns once the bench's ticker has run at the new time (it hands the
+    ticker's condition over and waits until the ticker waits again)."""
+
+    def __init__(self, start: float = START) -> None:
+        self.t = start
+        self._meta = threading.Condition()
+        self._waits = 0
+        self._conds: list[threading.Condition] = []
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(0.0, seconds)
+
+    def wait(self, cond: threading.Condition, seconds: float) -> None:
+        with self._meta:
+            if cond not in self._conds:
+                self._conds.append(cond)
+            self._waits += 1
+            self._meta.notify_all()
+        cond.wait(1.0)  # woken by advance(); the timeout only guards against a lost wake-up
+
+    def advance(self, seconds: float, step: float = STEP) -> None:
+        """Let ``seconds`` pass in steps (the ticker runs at each)."""
+        steps = max(1, math.ceil(round(seconds / step, 9)))
+        for _ in range(steps):
+            self._step(seconds / steps)
+
+    def _step(self, dt: float) -> None:
+        with self._meta:
+            assert self._meta.wait_for(lambda: self._conds, REAL_TIME_BOUND), "no ticker"
+        cond = self._conds[0]
+        with cond:  # the ticker is inside cond.wait: it sees the new time when it wakes
+            before = self._waits
+            self.t += dt
+            cond.notify_all()
+        with self._meta:
+            assert self._meta.wait_for(lambda: self._waits > before, REAL_TIME_BOUND)
 
 
 class Wire:
-    """A raw CAN master on the simulated bus: send frames, wait for exact answers."""
+    """A raw CAN master on the simulated bus: send frames, read what is queued."""
 
     def __init__(self, channel: str, rate: int = 1_000_000) -> None:
         self.bus = can.Bus(interface="virtual", channel=f"{channel}@{rate}")
-        self.rx: queue.Queue[can.Message] = queue.Queue()
-        self.notifier = can.Notifier(self.bus, [self.rx.put], timeout=0.01)
 
     def send(self, cob_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
 
-    def expect(self, cob_id: int, timeout: float = 0.5) -> bytes | None:
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                msg = self.rx.get(timeout=left)
-            except queue.Empty:
-                return None
+    def frames(self) -> list[tuple[int, bytes]]:
+        """Everything queued for us so far (nothing is waited for)."""
+        out = []
+        while (msg := self.bus.recv(0)) is not None:
+            out.append((msg.arbitration_id, bytes(msg.data)))
+        return out
+
+    def expect(self, cob_id: int) -> bytes | None:
+        """The next frame of ``cob_id`` (frames of other IDs before it are dropped)."""
+        while (msg := self.bus.recv(REAL_TIME_BOUND)) is not None:
             if msg.arbitration_id == cob_id:
                 return bytes(msg.data)
         return None
 
     def sdo(self, node: int, request: bytes) -> bytes | None:
-        self.drain()
+        self.frames()
         self.send(0x600 + node, request)
         return self.expect(0x580 + node)
 
-    def drain(self) -> None:
-        while not self.rx.empty():
-            self.rx.get_nowait()
+    def settle(self, ping: int) -> list[tuple[int, bytes]]:
+        """Everything the bench sent in answer to what we sent so far: node ``ping``
+        answers an upload only after the bench handled our earlier frames (one receive
+        thread, in order)."""
+        self.send(0x600 + ping, upload(0x1000, 0))
+        seen = []
+        while (msg := self.bus.recv(REAL_TIME_BOUND)) is not None:
+            frame = (msg.arbitration_id, bytes(msg.data))
+            if frame[0] == 0x580 + ping and frame[1][1:3] == b"\x00\x10":
+                return seen
+            seen.append(frame)
+        raise AssertionError(f"node {ping} did not answer")
+
+    def silent(self, node: int, request: bytes, ping: int = 1) -> bool:
+        """True when ``node`` does not answer ``request`` (no SDO answer after it)."""
+        self.frames()
+        self.send(0x600 + node, request)
+        return all(cob != 0x580 + node for cob, _ in self.settle(ping))
 
     def close(self) -> None:
-        self.notifier.stop()
         self.bus.shutdown()
 
 
-@pytest.fixture
-def bench(tmp_path: Path) -> Iterator[tuple[Bench, Wire]]:
-    path = tmp_path / "state.json"
+@dataclass
+class Rig:
+    wire: Wire
+    clock: ManualClock
+
+
+@contextlib.contextmanager
+def running(sim: Sim) -> Iterator[Rig]:
+    """The bench of the test's state file running on a manual clock; saved afterwards."""
+    clock = ManualClock()
     name = unique_channel()
-    with sim_session(path, load_model(), name=name) as b:
+    with sim_session(sim.state, MODEL, name=name, clock=clock):
         wire = Wire(name)
         try:
-            yield b, wire
+            yield Rig(wire, clock)
         finally:
             wire.close()
+
+
+@pytest.fixture
+def rig(sim: Sim) -> Iterator[Rig]:
+    with running(sim) as r:
+        yield r
 
 
 def upload(index: int, sub: int) -> bytes:
@@ -75,47 +162,90 @@ def download(index: int, sub: int, fmt: str, value: object) -> bytes:
     return struct.pack("<BHB", 0x23 | ((4 - len(data)) << 2), index, sub) + data.ljust(4, b"\0")
 
 
+def confirm(index: int, sub: int) -> bytes:
+    return struct.pack("<BHB4x", 0x60, index, sub)
+
+
 def abort(index: int, sub: int, code: int) -> bytes:
     return struct.pack("<BHBI", 0x80, index, sub, code)
 
 
-def test_reset_node_sends_boot_up_then_preop_heartbeat(bench: tuple[Bench, Wire]) -> None:
+def value_f32(answer: bytes | None) -> float:
+    assert answer is not None and answer[0] == 0x43, answer
+    return float(struct.unpack_from("<f", answer, 4)[0])
+
+
+def value_int(answer: bytes | None, fmt: str = "<I") -> int:
+    assert answer is not None and answer[0] & 0xF3 == 0x43, answer
+    return int(struct.unpack_from(fmt, answer, 4)[0])
+
+
+def heartbeats(rig: Rig, node: int, seconds: float) -> list[tuple[float, bytes]]:
+    """(manual time, state byte) of each heartbeat of ``node`` while ``seconds`` pass."""
+    rig.wire.frames()
+    seen = []
+    for _ in range(round(seconds / STEP)):
+        rig.clock.advance(STEP)
+        seen += [(rig.clock.now(), d) for cob, d in rig.wire.frames() if cob == 0x700 + node]
+    return seen
+
+
+# -- NMT and heartbeat -----------------------------------------------------------------------
+
+
+def test_reset_node_sends_boot_up_then_preop_heartbeat(rig: Rig) -> None:
     """NMT reset node: boot-up 0x700+id [00], then heartbeats with 7F (pre-operational)."""
-    _, wire = bench
-    assert wire.sdo(3, download(0x1017, 0, "<H", 20)) == bytes([0x60, 0x17, 0x10, 0, 0, 0, 0, 0])
-    wire.drain()
+    wire = rig.wire
+    assert wire.sdo(3, download(0x1017, 0, "<H", 20)) == confirm(0x1017, 0)
     wire.send(0x000, bytes([0x81, 3]))
-    assert wire.expect(0x703) == b"\x00"
+    assert (0x703, b"\x00") in wire.settle(ping=1)
     # reset node reloads EEPROM: the unsaved 20 ms heartbeat is back at the saved 1000 ms
-    hb = wire.expect(0x703, timeout=1.5)
-    assert hb == b"\x7f"
+    beats = heartbeats(rig, 3, 1.1)
+    assert [d for _, d in beats] == [b"\x7f"]
+    assert beats[0][0] - START == 1.0
 
 
-def test_heartbeat_period_follows_0x1017(bench: tuple[Bench, Wire]) -> None:
-    """With 0x1017 = 20 ms the node sends heartbeats about every 20 ms."""
-    _, wire = bench
-    wire.sdo(2, download(0x1017, 0, "<H", 20))
-    wire.drain()
-    stamps = []
-    deadline = time.monotonic() + 0.25
-    while time.monotonic() < deadline:
-        if wire.expect(0x702, timeout=0.1) == b"\x7f":
-            stamps.append(time.monotonic())
-    gaps = [b2 - a for a, b2 in itertools.pairwise(stamps)]
-    assert len(gaps) >= 5
-    assert 0.010 <= sorted(gaps)[len(gaps) // 2] <= 0.035
+def test_heartbeat_period_follows_0x1017(rig: Rig) -> None:
+    """With 0x1017 = 125 ms the node sends a heartbeat every 125 ms of simulated time,
+    the first one period after the change."""
+    rig.wire.sdo(2, download(0x1017, 0, "<H", 125))
+    beats = heartbeats(rig, 2, 1.0)
+    assert [t - START for t, _ in beats] == [2 / 128 + k * 0.125 for k in range(1, 8)]
+    assert {d for _, d in beats} == {b"\x7f"}
 
 
-def test_nmt_start_stop_and_no_sdo_in_stopped(bench: tuple[Bench, Wire]) -> None:
+def test_nmt_start_stop_and_no_sdo_in_stopped(rig: Rig) -> None:
     """STOPPED answers no SDO; its heartbeat says 04; start brings SDO back (05)."""
-    _, wire = bench
-    wire.sdo(4, download(0x1017, 0, "<H", 20))
+    wire = rig.wire
+    wire.sdo(4, download(0x1017, 0, "<H", 125))
     wire.send(0x000, bytes([0x02, 4]))
-    assert wire.expect(0x704, timeout=0.2) == b"\x04"
-    assert wire.sdo(4, upload(0x1000, 0)) is None
+    assert [d for _, d in heartbeats(rig, 4, 0.3)] == [b"\x04", b"\x04"]
+    assert wire.silent(4, upload(0x1000, 0))
     wire.send(0x000, bytes([0x01, 4]))
-    assert wire.expect(0x704, timeout=0.2) == b"\x05"
+    assert [d for _, d in heartbeats(rig, 4, 0.3)] == [b"\x05", b"\x05"]
     assert wire.sdo(4, upload(0x1000, 0)) == bytes([0x43, 0, 0x10, 0, 0x92, 0x01, 0x02, 0])
+
+
+def test_broadcast_reset_boots_every_node(rig: Rig) -> None:
+    """NMT reset to node 0 resets all six; six boot-ups arrive."""
+    rig.wire.send(0x000, bytes([0x81, 0]))
+    booted = {cob - 0x700 for cob, d in rig.wire.settle(ping=1)
+              if 0x701 <= cob <= 0x77F and d == b"\x00"}
+    assert booted == {1, 2, 3, 4, 5, 6}
+
+
+def test_node_id_takes_effect_at_reset_communication(rig: Rig) -> None:
+    """A written 0x2001 is pending; after reset communication the node boots at the new ID."""
+    wire = rig.wire
+    assert wire.sdo(6, download(0x2001, 0, "<B", 40)) == confirm(0x2001, 0)
+    assert wire.sdo(6, upload(0x1000, 0)) is not None  # still at 6
+    wire.send(0x000, bytes([0x82, 6]))
+    assert (0x728, b"\x00") in wire.settle(ping=1)
+    assert wire.silent(6, upload(0x1000, 0))
+    assert wire.sdo(40, upload(0x2001, 0)) == bytes([0x4F, 0x01, 0x20, 0, 40, 0, 0, 0])
+
+
+# -- SDO -------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(("request_", "answer"), [
@@ -136,104 +266,340 @@ def test_nmt_start_stop_and_no_sdo_in_stopped(bench: tuple[Bench, Wire]) -> None
     # wrong length for a U8
     (struct.pack("<BHB", 0x2B, 0x2001, 0) + b"\x05\x00\x00\x00", abort(0x2001, 0, 0x06070010)),
 ])
-def test_abort_codes(bench: tuple[Bench, Wire], request_: bytes, answer: bytes) -> None:
+def test_abort_codes(rig: Rig, request_: bytes, answer: bytes) -> None:
     """Each refused request gets the CiA 301 abort code it deserves."""
-    _, wire = bench
-    assert wire.sdo(3, request_) == answer
+    assert rig.wire.sdo(3, request_) == answer
 
 
-def test_tau_sat_limited_to_the_model(bench: tuple[Bench, Wire]) -> None:
+def test_tau_sat_limited_to_the_model(rig: Rig) -> None:
     """A TK-A40 (node 4) refuses tau_sat 60 Nm; a TK-A80 (node 1) takes it."""
-    _, wire = bench
-    assert wire.sdo(4, download(0x2013, 0, "<f", 60.0)) == abort(0x2013, 0, 0x06090031)
-    assert wire.sdo(1, download(0x2013, 0, "<f", 60.0))[:1] == b"\x60"  # type: ignore[index]
+    assert rig.wire.sdo(4, download(0x2013, 0, "<f", 60.0)) == abort(0x2013, 0, 0x06090031)
+    assert rig.wire.sdo(1, download(0x2013, 0, "<f", 60.0)) == confirm(0x2013, 0)
 
 
-def test_store_parameters_survive_reset_node(bench: tuple[Bench, Wire]) -> None:
+def test_store_parameters_survive_reset_node(rig: Rig) -> None:
     """Write kp, store with 'save' (73 61 76 65), reset node: kp is kept."""
-    _, wire = bench
-    assert wire.sdo(2, download(0x2010, 0, "<f", 35.0))[:1] == b"\x60"  # type: ignore[index]
-    save = bytes([0x23, 0x10, 0x10, 0x01]) + b"save"
-    assert wire.sdo(2, save) == bytes([0x60, 0x10, 0x10, 0x01, 0, 0, 0, 0])
+    wire = rig.wire
+    assert wire.sdo(2, download(0x2010, 0, "<f", 35.0)) == confirm(0x2010, 0)
+    assert wire.sdo(2, SAVE_BYTES) == CONFIRM_SAVE
     wire.send(0x000, bytes([0x81, 2]))
-    assert wire.expect(0x702) == b"\x00"
+    assert (0x702, b"\x00") in wire.settle(ping=1)
     assert wire.sdo(2, upload(0x2010, 0)) == bytes([0x43, 0x10, 0x20, 0]) + struct.pack("<f", 35)
 
 
-def test_unsaved_value_is_lost_on_reset_node(bench: tuple[Bench, Wire]) -> None:
+def test_unsaved_value_is_lost_on_reset_node(rig: Rig) -> None:
     """Without 'save', reset node reloads the EEPROM value (20.0)."""
-    _, wire = bench
+    wire = rig.wire
     wire.sdo(2, download(0x2010, 0, "<f", 35.0))
     wire.send(0x000, bytes([0x81, 2]))
-    assert wire.expect(0x702) == b"\x00"
-    assert wire.sdo(2, upload(0x2010, 0))[4:] == struct.pack("<f", 20.0)  # type: ignore[index]
+    assert (0x702, b"\x00") in wire.settle(ping=1)
+    assert value_f32(wire.sdo(2, upload(0x2010, 0))) == 20.0
 
 
-def test_restore_defaults_takes_effect_at_the_next_reset(bench: tuple[Bench, Wire]) -> None:
+def test_restore_defaults_takes_effect_at_the_next_reset(rig: Rig) -> None:
     """'load' (6C 6F 61 64) then reset: factory gains; node ID and bitrate are kept."""
-    _, wire = bench
+    wire = rig.wire
     wire.sdo(5, download(0x2010, 0, "<f", 99.0))
-    wire.sdo(5, bytes([0x23, 0x10, 0x10, 0x01]) + b"save")
-    assert wire.sdo(5, bytes([0x23, 0x11, 0x10, 0x01]) + b"load")[:1] == b"\x60"  # type: ignore[index]
-    assert wire.sdo(5, upload(0x2010, 0))[4:] == struct.pack("<f", 99.0)  # type: ignore[index]
+    wire.sdo(5, SAVE_BYTES)
+    assert wire.sdo(5, LOAD_BYTES) == confirm(0x1011, 1)
+    assert value_f32(wire.sdo(5, upload(0x2010, 0))) == 99.0
     wire.send(0x000, bytes([0x81, 5]))
-    assert wire.expect(0x705) == b"\x00"
-    assert wire.sdo(5, upload(0x2010, 0))[4:] == struct.pack("<f", 20.0)  # type: ignore[index]
+    assert (0x705, b"\x00") in wire.settle(ping=1)
+    assert value_f32(wire.sdo(5, upload(0x2010, 0))) == 20.0
 
 
-def test_store_capability_reads_1(bench: tuple[Bench, Wire]) -> None:
+def test_store_capability_reads_1(rig: Rig) -> None:
     """0x1010:1 reads as the capability word (saves on command), not as the signature."""
-    _, wire = bench
-    wire.sdo(1, bytes([0x23, 0x10, 0x10, 0x01]) + b"save")
-    assert wire.sdo(1, upload(0x1010, 1)) == bytes([0x43, 0x10, 0x10, 0x01, 1, 0, 0, 0])
+    rig.wire.sdo(1, SAVE_BYTES)
+    assert rig.wire.sdo(1, upload(0x1010, 1)) == bytes([0x43, 0x10, 0x10, 0x01, 1, 0, 0, 0])
 
 
-def test_node_id_takes_effect_at_reset_communication(bench: tuple[Bench, Wire]) -> None:
-    """A written 0x2001 is pending; after reset communication the node boots at the new ID."""
-    _, wire = bench
-    assert wire.sdo(6, download(0x2001, 0, "<B", 40))[:1] == b"\x60"  # type: ignore[index]
-    assert wire.sdo(6, upload(0x1000, 0)) is not None  # still at 6
-    wire.drain()
-    wire.send(0x000, bytes([0x82, 6]))
-    assert wire.expect(0x728) == b"\x00"
-    assert wire.sdo(6, upload(0x1000, 0), ) is None
-    assert wire.sdo(40, upload(0x2001, 0)) == bytes([0x4F, 0x01, 0x20, 0, 40, 0, 0, 0])
-
-
-def test_segmented_upload_of_the_device_name(bench: tuple[Bench, Wire]) -> None:
+def test_segmented_upload_of_the_device_name(rig: Rig) -> None:
     """0x1008 (longer than 4 bytes) comes as a segmented upload."""
-    _, wire = bench
+    wire = rig.wire
     first = wire.sdo(1, upload(0x1008, 0))
     assert first is not None and first[0] == 0x41
-    size = struct.unpack_from("<I", first, 4)[0]
-    wire.send(0x601, bytes([0x60, 0, 0, 0, 0, 0, 0, 0]))
-    seg = wire.expect(0x581)
+    assert struct.unpack_from("<I", first, 4)[0] == len("TK-A80 actuator")
+    seg = wire.sdo(1, bytes([0x60, 0, 0, 0, 0, 0, 0, 0]))
     assert seg is not None and seg[0] & 0xE0 == 0
-    assert size == len("TK-A80 actuator")
+    assert seg[1:8] == b"TK-A80 "
 
 
-def test_broadcast_reset_boots_every_node(bench: tuple[Bench, Wire]) -> None:
-    """NMT reset to node 0 resets all six; six boot-ups arrive."""
-    _, wire = bench
-    wire.drain()
-    wire.send(0x000, bytes([0x81, 0]))
-    booted = {n for n in range(1, 7) if wire.expect(0x700 + n, timeout=0.3) == b"\x00"}
-    assert booted == {1, 2, 3, 4, 5, 6}
+# -- every switch of `tkcli sim set` ----------------------------------------------------------
 
 
-def test_latency_delays_answers(tmp_path: Path) -> None:
-    """latency_ms delays each SDO answer by about that much."""
-    model = load_model()
-    path = tmp_path / "s.json"
-    bench_state = store.load(path, model)
-    bench_state.actuators[0].latency_ms = 30
-    store.save(path, bench_state)
-    name = unique_channel()
-    with sim_session(path, model, name=name):
-        wire = Wire(name)
-        try:
-            t = time.monotonic()
-            assert wire.sdo(1, upload(0x1000, 0)) is not None
-            assert 0.025 <= time.monotonic() - t <= 0.2
-        finally:
-            wire.close()
+def test_every_knob_has_a_test() -> None:
+    """Each key of `sim set` (tkcli.sim.knobs.KNOBS) has its test_knob_<key> here."""
+    missing = [k for k in KNOBS if f"test_knob_{k}" not in globals()]
+    assert missing == []
+
+
+def test_knob_refuse_next_save(sim: Sim) -> None:
+    """refuse_next_save=true: the next save aborts 0x06060000 and stores nothing; the one
+    after it stores (the switch cleared itself)."""
+    sim.set(3, "refuse_next_save=true")
+    assert sim.node(3)["refuse_next_save"] is True
+    with running(sim) as rig:
+        assert rig.wire.sdo(3, download(0x2010, 0, "<f", 35.0)) == confirm(0x2010, 0)
+        assert rig.wire.sdo(3, SAVE_BYTES) == abort(0x1010, 1, 0x06060000)
+    a = sim.node(3)
+    assert a["refuse_next_save"] is False
+    assert a["ram"]["kp"] == 35.0 and a["eeprom"]["kp"] == 20.0
+    with running(sim) as rig:
+        assert rig.wire.sdo(3, SAVE_BYTES) == CONFIRM_SAVE
+    assert sim.node(3)["eeprom"]["kp"] == 35.0
+
+
+def test_knob_refuse_next_save_silent(sim: Sim) -> None:
+    """refuse_next_save=silent: the save is stored but its answer never comes; once."""
+    sim.set(3, "refuse_next_save=silent")
+    with running(sim) as rig:
+        rig.wire.sdo(3, download(0x2010, 0, "<f", 35.0))
+        assert rig.wire.silent(3, SAVE_BYTES)
+        assert rig.wire.sdo(3, SAVE_BYTES) == CONFIRM_SAVE
+    a = sim.node(3)
+    assert a["eeprom"]["kp"] == 35.0 and a["refuse_next_save"] is False
+
+
+def test_knob_ignore_next_write(sim: Sim) -> None:
+    """ignore_next_write=true: the write is confirmed, the read-back shows the old value;
+    the next write is taken."""
+    sim.set(3, "ignore_next_write=true")
+    with running(sim) as rig:
+        assert rig.wire.sdo(3, download(0x2010, 0, "<f", 35.0)) == confirm(0x2010, 0)
+        assert value_f32(rig.wire.sdo(3, upload(0x2010, 0))) == 20.0
+        assert rig.wire.sdo(3, download(0x2010, 0, "<f", 36.0)) == confirm(0x2010, 0)
+        assert value_f32(rig.wire.sdo(3, upload(0x2010, 0))) == 36.0
+    a = sim.node(3)
+    assert a["ram"]["kp"] == 36.0 and a["ignore_next_write"] is False
+
+
+def test_knob_drop_next_nmt(sim: Sim) -> None:
+    """drop_next_nmt=true: the next NMT command (here a broadcast reset) does not reach
+    node 3, the others boot; the one after it reaches node 3."""
+    sim.set(3, "drop_next_nmt=true")
+    with running(sim) as rig:
+        rig.wire.send(0x000, bytes([0x82, 0]))
+        booted = {cob - 0x700 for cob, d in rig.wire.settle(ping=1) if d == b"\x00"
+                  and 0x701 <= cob <= 0x77F}
+        assert booted == {1, 2, 4, 5, 6}
+        rig.wire.send(0x000, bytes([0x81, 3]))
+        assert (0x703, b"\x00") in rig.wire.settle(ping=1)
+    assert sim.node(3)["drop_next_nmt"] is False
+
+
+def test_knob_malformed(sim: Sim) -> None:
+    """malformed=true: every SDO answer is 2 bytes, until switched off."""
+    sim.set(3, "malformed=true")
+    with running(sim) as rig:
+        for _ in range(2):
+            assert rig.wire.sdo(3, upload(0x1000, 0)) == bytes([0x43, 0x00])
+    assert sim.node(3)["malformed"] is True
+    sim.set(3, "malformed=false")
+    with running(sim) as rig:
+        assert rig.wire.sdo(3, upload(0x1000, 0)) == bytes([0x43, 0, 0x10, 0, 0x92, 1, 2, 0])
+
+
+def test_knob_malformed_next(sim: Sim) -> None:
+    """malformed=next: only the next SDO answer is 2 bytes."""
+    sim.set(3, "malformed=next")
+    with running(sim) as rig:
+        assert rig.wire.sdo(3, upload(0x1000, 0)) == bytes([0x43, 0x00])
+        assert rig.wire.sdo(3, upload(0x1000, 0)) == bytes([0x43, 0, 0x10, 0, 0x92, 1, 2, 0])
+    assert sim.node(3)["malformed"] is False
+
+
+def test_knob_reboot_mid_transfer(sim: Sim) -> None:
+    """reboot_mid_transfer=true: in a segmented upload the node boots (00) instead of
+    answering the first segment, with RAM reloaded from EEPROM; the next transfer works."""
+    sim.set(1, "reboot_mid_transfer=true")
+    with running(sim) as rig:
+        wire = rig.wire
+        wire.sdo(1, download(0x2010, 0, "<f", 35.0))
+        first = wire.sdo(1, upload(0x1008, 0))
+        assert first is not None and first[0] == 0x41
+        wire.send(0x601, bytes([0x60, 0, 0, 0, 0, 0, 0, 0]))
+        after = wire.settle(ping=2)
+        assert (0x701, b"\x00") in after
+        assert all(cob != 0x581 for cob, _ in after)
+        assert value_f32(wire.sdo(1, upload(0x2010, 0))) == 20.0  # RAM from EEPROM
+        assert wire.sdo(1, upload(0x1008, 0)) == first
+        seg = wire.sdo(1, bytes([0x60, 0, 0, 0, 0, 0, 0, 0]))
+        assert seg is not None and seg[1:8] == b"TK-A80 "
+    a = sim.node(1)
+    assert a["reboot_mid_transfer"] is False and a["ram"]["kp"] == 20.0
+
+
+def test_knob_overcurrent(sim: Sim) -> None:
+    """overcurrent=true latches 0x3000 at once; a fault reset cannot clear it while the
+    cause is there; without the cause it clears, with EMCY 0000."""
+    sim.set(3, "overcurrent=true")
+    a = sim.node(3)
+    assert a["faulted"] and a["fault"]["hex"] == "0x3000" and a["overcurrent"] is True
+    with running(sim) as rig:
+        wire = rig.wire
+        assert value_int(wire.sdo(3, upload(0x2040, 0)), "<H") == 0x3000
+        wire.sdo(3, download(0x6040, 0, "<H", 0x00))
+        wire.sdo(3, download(0x6040, 0, "<H", 0x80))
+        assert value_int(wire.sdo(3, upload(0x6041, 0)), "<H") & 0x4F == 0x08  # FAULT
+    sim.set(3, "overcurrent=false")
+    with running(sim) as rig:
+        wire = rig.wire
+        wire.sdo(3, download(0x6040, 0, "<H", 0x00))
+        wire.frames()
+        wire.send(0x603, download(0x6040, 0, "<H", 0x80))
+        sent = wire.settle(ping=1)
+        assert (0x83, bytes(8)) in sent  # EMCY: error reset
+    assert not sim.node(3)["faulted"]
+
+
+def test_knob_encoder_ok(sim: Sim) -> None:
+    """encoder_ok=false latches 0x4000; a power-cycle finds it again while it is lost."""
+    sim.set(4, "encoder_ok=false")
+    assert sim.node(4)["fault"]["hex"] == "0x4000"
+    assert sim.sim("power-cycle", "4").exit_code == 0
+    a = sim.node(4)
+    assert a["faulted"] and [h["hex"] for h in a["history"]] == ["0x4000", "0x4000"]
+    with running(sim) as rig:
+        assert value_int(rig.wire.sdo(4, upload(0x2040, 0)), "<H") == 0x4000
+    sim.set(4, "encoder_ok=true")
+    assert sim.sim("power-cycle", "4").exit_code == 0
+    assert not sim.node(4)["faulted"]
+
+
+def test_knob_enabled(sim: Sim) -> None:
+    """enabled=true: the statusword says Operation Enabled; false: Switch On Disabled."""
+    sim.set(2, "enabled=true")
+    assert sim.node(2)["drive_state"] == "operation_enabled"
+    with running(sim) as rig:
+        assert value_int(rig.wire.sdo(2, upload(0x6041, 0)), "<H") & 0x6F == 0x27
+    sim.set(2, "enabled=false")
+    with running(sim) as rig:
+        assert value_int(rig.wire.sdo(2, upload(0x6041, 0)), "<H") & 0x4F == 0x40
+
+
+def test_knob_powered(sim: Sim) -> None:
+    """powered=false: no heartbeat, no SDO answer; powered=true: back."""
+    sim.set(5, "powered=false")
+    with running(sim) as rig:
+        assert rig.wire.silent(5, upload(0x1000, 0))
+        assert heartbeats(rig, 5, 1.1) == []
+    assert sim.node(5)["powered"] is False
+    sim.set(5, "powered=true")
+    with running(sim) as rig:
+        assert rig.wire.sdo(5, upload(0x1000, 0)) is not None
+
+
+def test_knob_latency_ms(sim: Sim) -> None:
+    """latency_ms=30: the answer comes 30 ms of simulated time after the request."""
+    sim.set(1, "latency_ms=30")
+    with running(sim) as rig:
+        wire = rig.wire
+        wire.frames()
+        wire.send(0x601, upload(0x1000, 0))
+        assert all(cob != 0x581 for cob, _ in wire.settle(ping=2))  # queued at t0
+        rig.clock.advance(0.029, step=0.029)
+        assert all(cob != 0x581 for cob, _ in wire.frames())
+        rig.clock.advance(0.002, step=0.002)
+        assert (0x581, bytes([0x43, 0, 0x10, 0, 0x92, 1, 2, 0])) in wire.frames()
+    assert sim.node(1)["latency_ms"] == 30
+
+
+def test_knob_mute(sim: Sim) -> None:
+    """mute=true: the node sends nothing (no SDO answer, no heartbeat)."""
+    sim.set(2, "mute=true")
+    with running(sim) as rig:
+        assert rig.wire.silent(2, upload(0x1000, 0))
+        assert heartbeats(rig, 2, 1.1) == []
+    assert sim.node(2)["mute"] is True
+
+
+def test_knob_mute_on_reset(sim: Sim) -> None:
+    """mute=on-reset: answers until its next reset, then silent (no boot-up even)."""
+    sim.set(2, "mute=on-reset")
+    with running(sim) as rig:
+        assert rig.wire.sdo(2, upload(0x1000, 0)) is not None
+        rig.wire.send(0x000, bytes([0x81, 2]))
+        assert all(cob != 0x702 for cob, _ in rig.wire.settle(ping=1))
+        assert rig.wire.silent(2, upload(0x1000, 0))
+    assert sim.node(2)["mute"] is True
+
+
+def test_knob_garble(sim: Sim) -> None:
+    """garble=true: SDO answers carry an invalid command byte (0xE0)."""
+    sim.set(3, "garble=true")
+    with running(sim) as rig:
+        answer = rig.wire.sdo(3, upload(0x1000, 0))
+    assert answer is not None and answer[0] == 0xE0 and answer[1:] == bytes([0, 0x10, 0, 0x92,
+                                                                              1, 2, 0])
+    assert sim.node(3)["garble"] is True
+
+
+def test_knob_has_history_object(sim: Sim) -> None:
+    """has_history_object=false: 0x1003 does not exist (abort 0x06020000)."""
+    sim.set(3, "has_history_object=false")
+    with running(sim) as rig:
+        assert rig.wire.sdo(3, upload(0x1003, 0)) == abort(0x1003, 0, 0x06020000)
+        assert value_int(rig.wire.sdo(4, upload(0x1003, 0)), "<B") == 0
+    assert sim.node(3)["has_history_object"] is False
+
+
+def test_knob_winding_temp(sim: Sim) -> None:
+    """winding_temp=91: 0x2030 reads 91.0 and over-temperature (0x1000) latches at once."""
+    sim.set(3, "winding_temp=91")
+    a = sim.node(3)
+    assert a["winding_temp_c"] == 91.0 and a["fault"]["hex"] == "0x1000"
+    with running(sim) as rig:
+        assert value_f32(rig.wire.sdo(3, upload(0x2030, 0))) == pytest.approx(91.0)
+
+
+def test_knob_housing_temp(sim: Sim) -> None:
+    """housing_temp=40: 0x2031 reads 40.0; no fault."""
+    sim.set(3, "housing_temp=40")
+    with running(sim) as rig:
+        assert value_f32(rig.wire.sdo(3, upload(0x2031, 0))) == pytest.approx(40.0)
+    assert not sim.node(3)["faulted"]
+
+
+def test_knob_ambient_temp(sim: Sim) -> None:
+    """ambient_temp=10: an idle joint cools toward it as simulated time passes."""
+    sim.set(3, "ambient_temp=10", "winding_temp=60")
+    with running(sim) as rig:
+        rig.clock.advance(2000, step=100)
+        winding = value_f32(rig.wire.sdo(3, upload(0x2030, 0)))
+    assert 10.0 <= winding < 11.0
+    assert sim.node(3)["ambient_temp_c"] == 10.0
+
+
+def test_knob_supply_voltage(sim: Sim) -> None:
+    """supply_voltage=30: 0x2032 reads 30.0 and under-voltage (0x2001) latches."""
+    sim.set(3, "supply_voltage=30")
+    with running(sim) as rig:
+        assert value_f32(rig.wire.sdo(3, upload(0x2032, 0))) == pytest.approx(30.0)
+        assert value_int(rig.wire.sdo(3, upload(0x2040, 0)), "<H") == 0x2001
+    assert sim.node(3)["supply_voltage_v"] == 30.0
+
+
+def test_knob_position(sim: Sim) -> None:
+    """position=1: 0x6064 reads it in counts; position=4 (beyond ±π) latches 0x6000."""
+    sim.set(1, "position=1")
+    with running(sim) as rig:
+        counts = value_int(rig.wire.sdo(1, upload(0x6064, 0)), "<i")
+    tk = MODEL.model_for(0x0000A080)
+    assert tk is not None and counts == tk.position_from_si(1.0)
+    sim.set(1, "position=4")
+    assert sim.node(1)["fault"]["hex"] == "0x6000"
+
+
+def test_knob_load_torque(sim: Sim) -> None:
+    """load_torque: an enabled joint in impedance mode holding 20 Nm with Kp 100 Nm/rad
+    settles about 0.2 rad away from theta_ref."""
+    sim.set(3, "control_mode=impedance", "kp=100", "kd=5", "load_torque=20")
+    sim.set(3, "enabled=true")
+    with running(sim) as rig:
+        rig.clock.advance(3, step=0.05)
+        counts = value_int(rig.wire.sdo(3, upload(0x6064, 0)), "<i")
+    tk = MODEL.model_for(0x0000A080)
+    assert tk is not None
+    assert counts == pytest.approx(tk.position_from_si(0.2), rel=0.02)
+    assert sim.node(3)["load_torque_nm"] == 20.0

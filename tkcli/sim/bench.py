@@ -122,7 +122,12 @@ class Bench:
                     act.emcy(code)
 
     def _advance(self, act: SimActuator, now: float) -> None:
-        t0 = self._t.get(act.state.uid, self.state.sim_time or now)
+        t0 = self._t.get(act.state.uid)
+        if t0 is None:
+            # a session clock starts at 0.0, which is a time like any other (on a wall
+            # clock 0.0 means a file that never ran)
+            s = self.state
+            t0 = s.sim_time if s.sim_time or s.clock == "session" else now
         if now > t0:
             for code in drive.advance(act.state, self.model, t0, now):
                 act.emcy(code)

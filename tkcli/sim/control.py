@@ -150,6 +150,7 @@ def power_cycle(model: DeviceModel, bench: BenchState, targets: list[ActuatorSta
         before = a.node_id
         power_cycle_state(a, model)
         a.last_command = bench.sim_time
+        drive.latch_causes(a, model)  # a cause that remains is found again at power-on
         moves.append(Move(a.serial, before, a.node_id))
     return moves
 
