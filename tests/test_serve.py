@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import re
 import select
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -17,9 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import invoke
-
-from tkcli.cli.main import available_commands
+from conftest import Recorder, check_schema, invoke
 
 pytest.importorskip("can_remote")
 
@@ -75,8 +75,9 @@ def server(isolated: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Server]:
         proc.communicate(timeout=20)
 
 
-def _eventually(check: Any, timeout: float = 5.0) -> Any:
-    """Poll another process's view until it agrees (the server syncs every 50 ms)."""
+def _eventually(check: Any, timeout: float = 30.0) -> Any:
+    """Poll another process's view until it agrees (the server syncs every 50 ms); the
+    bound only keeps a broken server from hanging the test."""
     deadline = time.monotonic() + timeout
     while True:
         value = check()
@@ -85,33 +86,36 @@ def _eventually(check: Any, timeout: float = 5.0) -> Any:
         time.sleep(0.05)
 
 
-def test_remote_scan_inject_and_fault_across_processes(server: Server) -> None:
-    """Scan over the server from one process, inject from another, see the fault remotely."""
-    doc = _json(_tkcli("-i", "remote", "-c", server.url, "scan", "--json"))
+def test_remote_scan_sees_the_served_bench(server: Server) -> None:
+    """`scan` over the server finds the six actuators and says they are simulated."""
+    proc = _tkcli("-i", "remote", "-c", server.url, "scan", "--json")
+    doc = _json(proc)
+    check_schema(doc)
     assert [n["node_id"] for n in doc["nodes"]] == [1, 2, 3, 4, 5, 6]
-    assert all(n["last_fault"] == 0 for n in doc["nodes"])
+    assert all(n["fault"] is None for n in doc["nodes"])
     # nobody mistakes the served sim for hardware
     assert doc["simulated"] is True and "simulated actuators" in doc["bus"]
     human = _tkcli("-i", "remote", "-c", server.url, "scan")
     assert "SIMULATED" in human.stdout.splitlines()[0]
 
+
+def test_injected_fault_reaches_remote_clients(server: Server) -> None:
+    """`tkcli sim inject` from a third process: a remote `faults` decodes it (exit 8), the
+    other nodes stay healthy; SIGTERM stops the server (exit 0) with the fault saved."""
     inj = _tkcli("sim", "inject", "3", "over-current")
     assert inj.returncode == 0, inj.stderr
 
-    def last_fault() -> bool:
-        d = _json(_tkcli("-i", "remote", "-c", server.url, "get", "3", "last_fault",
-                         "--json"))
-        return bool(d["params"]["last_fault"]["value"] == 0x3000)
+    def faulted() -> subprocess.CompletedProcess[str] | None:
+        p = _tkcli("-i", "remote", "-c", server.url, "faults", "3", "--json")
+        return p if p.returncode == 8 else None
 
-    assert _eventually(last_fault)
-    other = _json(_tkcli("-i", "remote", "-c", server.url, "get", "2", "last_fault", "--json"))
-    assert other["params"]["last_fault"]["value"] == 0
-
-    if "faults" in available_commands():
-        faults = _tkcli("-i", "remote", "-c", server.url, "faults", "3", "--json")
-        assert faults.returncode == 8, faults.stderr  # fault active
-        assert "0x3000" in faults.stdout
-        assert json.loads(faults.stdout)
+    proc = _eventually(faulted)
+    assert proc is not None, "the remote client never saw the injected fault"
+    assert "0x3000" in proc.stdout
+    check_schema(json.loads(proc.stdout))
+    healthy = _tkcli("-i", "remote", "-c", server.url, "faults", "2", "--json")
+    assert healthy.returncode == 0, healthy.stderr
+    check_schema(json.loads(healthy.stdout))
 
     code, err = server.stop(signal.SIGTERM)
     assert code == 0, err
@@ -121,22 +125,15 @@ def test_remote_scan_inject_and_fault_across_processes(server: Server) -> None:
     assert node3["fault"] == 0x3000
 
 
-@pytest.mark.skipif("faults" not in available_commands(), reason="faults command missing")
-def test_faults_json_sees_injected_fault(server: Server) -> None:
-    """`tkcli -i remote ... faults 3 --json` decodes a fault injected by `tkcli sim`."""
-    assert _tkcli("sim", "inject", "3", "over-current").returncode == 0
-
-    def seen() -> str:
-        p = _tkcli("-i", "remote", "-c", server.url, "faults", "3", "--json")
-        return p.stdout if "0x3000" in p.stdout else ""
-
-    assert _eventually(seen)
-
-
 def test_remote_write_reaches_the_state_file(server: Server) -> None:
-    """A remote client's write shows in `tkcli sim status` of a third process; SIGINT exits 0."""
-    w = _tkcli("-i", "remote", "-c", server.url, "sdo", "write", "3", "kp", "33.5", "--yes")
-    assert w.returncode == 0, w.stderr
+    """A remote client's set-impedance shows in `tkcli sim status` of a third process;
+    its document says simulated; SIGINT stops the server with exit 0."""
+    w = _tkcli("-i", "remote", "-c", server.url, "set-impedance", "3", "--kp", "33.5",
+               "--json")
+    doc = _json(w)
+    check_schema(doc)
+    assert doc["simulated"] is True and "simulated actuators" in doc["bus"]
+    assert doc["nodes"][0]["status"] == "applied"
 
     def kp() -> bool:
         d = _json(_tkcli("sim", "status", "--json"))
@@ -144,8 +141,8 @@ def test_remote_write_reaches_the_state_file(server: Server) -> None:
         return bool(a3["ram"]["kp"] == 33.5)
 
     assert _eventually(kp)
-    code, _ = server.stop(signal.SIGINT)
-    assert code == 0
+    code, err = server.stop(signal.SIGINT)
+    assert code == 0, err
 
 
 def test_python_can_logger_sees_the_traffic(server: Server) -> None:
@@ -158,14 +155,48 @@ def test_python_can_logger_sees_the_traffic(server: Server) -> None:
         ready, _, _ = select.select([logger.stdout], [], [], 30)
         assert ready
         assert "Connected to RemoteBus" in logger.stdout.readline()
-        g = _tkcli("-i", "remote", "-c", server.url, "get", "3", "kp")
+        g = _tkcli("-i", "remote", "-c", server.url, "mode", "3")
         assert g.returncode == 0, g.stderr
-        assert g.stdout.strip() == "20.0"
+        assert g.stdout.strip() == "position"
     finally:
         logger.send_signal(signal.SIGINT)
         out, _ = logger.communicate(timeout=20)
     assert re.search(r"ID:\s+603\s", out)  # our SDO request
     assert re.search(r"ID:\s+583\s", out)  # the actuator's answer
+
+
+def test_serve_json_is_one_document(isolated: Path) -> None:
+    """`sim serve --json` prints one tkcli.sim-serve/1 document once it listens, nothing
+    more on stdout when it stops."""
+    state = isolated / "state" / "tkcli" / "sim-state.json"
+    proc = subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(state),
+                             "sim", "serve", "--port", "0", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and proc.stderr is not None
+        out = proc.stdout
+        lines: queue.Queue[str] = queue.Queue()
+        reader = threading.Thread(target=lambda: [lines.put(ln) for ln in out], daemon=True)
+        reader.start()
+        text = ""
+        while not text.endswith("}\n"):
+            text += lines.get(timeout=30)  # a bound against a hang, not a measurement
+        doc = json.loads(text)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+        reader.join(timeout=20)
+        rest = "".join(lines.get() for _ in range(lines.qsize()))
+        err = proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert rest == ""
+    check_schema(doc)
+    assert doc["schema"] == "tkcli.sim-serve/1" and doc["actuator_count"] == 6
+    assert doc["url"] == f"ws://127.0.0.1:{doc['port']}/" and doc["host"] == "127.0.0.1"
+    assert doc["bitrate"] == 1_000_000 and doc["state_file"] == str(state)
 
 
 def test_refuses_a_host_other_than_localhost() -> None:
@@ -181,9 +212,8 @@ def test_refuses_other_host_json() -> None:
     """The refusal is a JSON error document with --json."""
     r = invoke("sim", "serve", "--host", "192.168.1.10", "--json")
     assert r.exit_code == 2
-    doc = r.json
-    assert isinstance(doc, dict)
-    assert doc["error"]["type"] == "usage"
+    check_schema(r.json)
+    assert r.json["error"]["type"] == "usage"
 
 
 def test_port_in_use_is_a_bus_error() -> None:
@@ -198,12 +228,18 @@ def test_port_in_use_is_a_bus_error() -> None:
 
 def test_remote_without_server_exits_3() -> None:
     """A remote URL where no server listens is exit 3 (bus unavailable), not a traceback."""
-    r = invoke("-i", "remote", "-c", f"ws://127.0.0.1:{_free_port()}/", "scan", "--json")
-    assert r.exit_code == 3
-    doc = r.json
-    assert isinstance(doc, dict)
-    assert doc["error"]["type"] == "bus"
+    r = invoke("-i", "remote", "-c", f"ws://127.0.0.1:{_free_port()}/", "mode", "3", "--json")
+    assert r.exit_code == 3, r.stderr
+    check_schema(r.json)
+    assert r.json["error"]["type"] == "bus"
     assert "Traceback" not in r.stderr
+
+
+def test_unsupported_bitrate_is_usage_error() -> None:
+    """--bitrate outside the TK table (250k, 500k, 1M) is exit 2 before anything listens."""
+    r = invoke("sim", "serve", "--port", "0", "--bitrate", "125k")
+    assert r.exit_code == 2
+    assert "250k" in r.stderr and "see 'tkcli sim serve -h'" in r.stderr
 
 
 def test_merge_keeps_both_sides() -> None:
@@ -237,7 +273,6 @@ def test_merge_takes_a_replaced_bench_whole() -> None:
     assert merge(base, ours, theirs) == theirs
 
 
-@pytest.mark.skipif("monitor" not in available_commands(), reason="monitor command missing")
 def test_server_gone_mid_stream_exits_3(server: Server) -> None:
     """A client streaming when the server dies ends with exit 3 and one error line."""
     client = subprocess.Popen([sys.executable, "-m", "tkcli", "-i", "remote", "-c",
@@ -246,7 +281,10 @@ def test_server_gone_mid_stream_exits_3(server: Server) -> None:
     try:
         assert client.stdout is not None
         ready, _, _ = select.select([client.stdout], [], [], 30)
-        assert ready and json.loads(client.stdout.readline())["nodes"][0]["node_id"] == 3
+        assert ready
+        sample = json.loads(client.stdout.readline())
+        check_schema(sample)
+        assert sample["nodes"][0]["node_id"] == 3
         server.proc.kill()
         server.proc.wait(timeout=20)
         _, err = client.communicate(timeout=20)
@@ -259,14 +297,32 @@ def test_server_gone_mid_stream_exits_3(server: Server) -> None:
     assert err.startswith("error: ")
 
 
+# -- a server in this process: the state-file sync ---------------------------------------------
+
+
+class FrozenClock:
+    """A tkcli.clock.Clock that stands still: the served bench's time does not drift, so
+    what the sync writes depends only on what the test does."""
+
+    def now(self) -> float:
+        return 1000.0
+
+    def sleep(self, seconds: float) -> None:
+        pass
+
+    def wait(self, cond: threading.Condition, seconds: float) -> None:
+        cond.wait(max(seconds, 0.01))
+
+
 @pytest.fixture
 def live(isolated: Path) -> Iterator[Any]:
     """A SimServer in this process (port 0), for the state-file sync without subprocesses."""
-    from tkcli.cli.runtime import Runtime
+    from tkcli.device.model import load_model
     from tkcli.sim.serve import SimServer
 
     path = isolated / "state" / "tkcli" / "sim-state.json"
-    srv = SimServer(path, Runtime().model, port=0, name=f"serve-test-{os.getpid()}")
+    srv = SimServer(path, load_model(), port=0, name=f"serve-test-{os.getpid()}",
+                    clock=FrozenClock())
     srv.start()
     try:
         yield srv
@@ -284,7 +340,7 @@ def test_sync_takes_in_other_processes_changes(live: Any) -> None:
     live.sync()
     a3 = _act(live, 3)
     assert a3.ram["kp"] == 40.0
-    assert a3.winding_temp == pytest.approx(70.0, abs=0.5)
+    assert a3.winding_temp == 70.0
     assert _act(live, 2).ram["kp"] == 20.0
     doc = json.loads(live.path.read_text())
     assert next(a for a in doc["actuators"] if a["node_id"] == 3)["ram"]["kp"] == 40.0
@@ -309,24 +365,20 @@ def test_sim_advance_elsewhere_moves_the_live_clock(live: Any) -> None:
     before = live.bench.clock()
     assert invoke("sim", "advance", "300").exit_code == 0
     live.sync()
-    assert live.bench.clock() >= before + 300
+    assert live.bench.clock() == pytest.approx(before + 300)
 
 
 def test_injected_fault_sends_emcy_on_the_served_bus(live: Any) -> None:
-    """A fault injected through the state file latches with an EMCY, as on a real drive."""
-    from conftest import Recorder
-
+    """A fault injected through the state file latches with an EMCY, as on a real drive:
+    the sync that takes it in sends it."""
     rec = Recorder(live.name)
     try:
         assert invoke("sim", "inject", "3", "over-current").exit_code == 0
         live.sync()
-        deadline = time.monotonic() + 5
-        while not any(f[1] == 0x83 for f in rec.frames) and time.monotonic() < deadline:
-            time.sleep(0.01)
         emcy = [f for f in rec.frames if f[1] == 0x83]
     finally:
         rec.close()
-    assert emcy and emcy[0][2][:2] == bytes([0x00, 0x30])
+    assert [f[2][:3] for f in emcy] == [bytes([0x00, 0x30, 0x03])]
     assert _act(live, 3).fault == 0x3000
 
 
@@ -339,34 +391,26 @@ def test_idle_server_does_not_rewrite_the_file(live: Any) -> None:
     assert live.writes == writes
 
 
-def test_unsupported_bitrate_is_usage_error() -> None:
-    """--bitrate outside the TK table (250k, 500k, 1M) is exit 2 before anything listens."""
-    r = invoke("sim", "serve", "--port", "0", "--bitrate", "125k")
-    assert r.exit_code == 2
-    assert "250k" in r.stderr
-
-
 def test_remote_client_hears_only_nodes_at_its_bitrate(live: Any) -> None:
     """-b picks the served bitrate: at 1M the nodes answer, at 500k they are silent (exit 4)."""
-    ok = invoke("-i", "remote", "-c", live.url, "-b", "1M", "get", "3", "kp")
+    ok = invoke("-i", "remote", "-c", live.url, "-b", "1M", "mode", "3")
     assert ok.exit_code == 0, ok.stderr
-    assert ok.stdout.strip() == "20.0"
+    assert ok.stdout.strip() == "position"
     silent = invoke("-i", "remote", "-c", live.url, "-b", "500k", "--timeout", "0.05",
-                    "get", "3", "kp")
+                    "mode", "3")
     assert silent.exit_code == 4
-    default = invoke("-i", "remote", "-c", live.url, "get", "3", "kp")
+    default = invoke("-i", "remote", "-c", live.url, "mode", "3")
     assert default.exit_code == 0
 
 
-@pytest.mark.skipif("set-baud" not in available_commands(), reason="set-baud missing")
 def test_set_baud_all_through_the_server(live: Any) -> None:
     """`set-baud all 500k` over -i remote reopens at 500k and verifies, as with an adapter."""
     r = invoke("-i", "remote", "-c", live.url, "set-baud", "all", "500k", "--yes")
     assert r.exit_code == 0, r.stderr
-    moved = invoke("-i", "remote", "-c", live.url, "-b", "500k", "get", "3", "baud")
+    moved = invoke("-i", "remote", "-c", live.url, "-b", "500k", "mode", "3")
     assert moved.exit_code == 0, moved.stderr
     old = invoke("-i", "remote", "-c", live.url, "-b", "1M", "--timeout", "0.05",
-                 "get", "3", "kp")
+                 "mode", "3")
     assert old.exit_code == 4
 
 
@@ -374,10 +418,13 @@ def test_busy_lock_skips_a_round_instead_of_blocking(live: Any) -> None:
     """While another process holds the state lock, the serving loop skips, never blocks."""
     from tkcli.sim import store
 
+    results: list[bool] = []
     with store.locked(live.path):
-        t0 = time.monotonic()
-        assert live.sync(wait=False) is False
-        assert time.monotonic() - t0 < 0.5
+        t = threading.Thread(target=lambda: results.append(live.sync(wait=False)))
+        t.start()
+        t.join(30)  # a bound against a hang, not a measurement
+        assert not t.is_alive(), "sync(wait=False) blocked on the lock"
+    assert results == [False]
     assert live.sync(wait=False) is True
 
 
