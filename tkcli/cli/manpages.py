@@ -1,22 +1,30 @@
 """Man pages generated from the click tree: tkcli(1) and one page per command.
 
 Run ``python -m tkcli.cli.manpages`` (default output: the repository's ``man/``) after
-changing any help text; tests/test_manpages.py fails while the committed pages are stale.
-The output depends only on the click tree and the package version (no dates), so a
-regeneration without changes is byte-identical.
+changing any help text, schema file or exit-code table; ``python -m tkcli.cli.manpages
+--check DIR`` says which pages in DIR are stale (tests/test_manpages.py runs it on man/).
+The output depends only on the click tree, the JSON Schema files in ``tkcli/schemas``,
+the tables here and the package version (no dates), so a regeneration without changes is
+byte-identical.
+
+Each command page has a JSON OUTPUT section (the schema name and the top-level keys of
+the command's schema file, with their descriptions) and an EXIT STATUS section (the
+codes of ``EXIT_STATUS`` below, with their meaning from ``tkcli.errors.EXIT_CODES``).
 """
 
 from __future__ import annotations
 
 import inspect
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import click
 
 from tkcli import __version__
+from tkcli import schemas as schema_files
 from tkcli.errors import EXIT_CODES
 
 MANUAL = "tkcli manual"
@@ -79,6 +87,47 @@ FILES: list[tuple[str, str]] = [
     ("$XDG_CONFIG_HOME/tkcli/models/*.json",
      "Additional actuator models (rated torque, SI scaling) for your hardware."),
 ]
+
+
+# The exit codes each command can return (DESIGN §6): the one table of them. A command
+# (its words after `tkcli`) missing here fails tests/test_manpages.py.
+_READ = (0, 1, 2, 3, 4, 5, 7, 9, 130)
+_WRITE = (0, 1, 2, 3, 4, 5, 6, 7, 9, 130)
+_SIM = (0, 1, 2, 130)
+EXIT_STATUS: dict[str, tuple[int, ...]] = {
+    "scan": _READ,
+    "info": _READ,
+    "get": _READ,
+    "set": _WRITE,
+    "set-node-id": (0, 1, 2, 3, 4, 5, 6, 9, 130),
+    "set-baud": _WRITE,
+    "set-impedance": _WRITE,
+    "mode": _WRITE,
+    "save": (0, 1, 2, 3, 4, 5, 7, 9, 130),
+    "restore-defaults": _WRITE,
+    "faults": (0, 1, 2, 3, 4, 5, 7, 8, 9, 130),
+    "status": (0, 1, 2, 3, 4, 5, 7, 130),
+    "monitor": (0, 1, 2, 3, 4, 5, 7, 130),
+    "dump": _READ,
+    "diff": _READ,
+    "apply": _WRITE,
+    "sdo read": (0, 1, 2, 3, 4, 5, 9, 130),
+    "sdo write": (0, 1, 2, 3, 4, 5, 6, 9, 130),
+    "nmt": (0, 1, 2, 3, 4, 7, 9, 130),
+    "sim init": _SIM,
+    "sim status": _SIM,
+    "sim set": _SIM,
+    "sim inject": _SIM,
+    "sim power-cycle": _SIM,
+    "sim reset": _SIM,
+    "sim advance": _SIM,
+    "sim serve": (0, 1, 2, 3),  # Ctrl-C or SIGTERM is its normal stop: exit 0
+    "completion": (0, 1, 2),
+}
+
+# Documents a command prints besides the one its page is named after (schema file names);
+# tkcli.plan/1 (--dry-run) and tkcli.error/1 (failure) are said on every page they apply to.
+EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {}
 
 
 @dataclass(frozen=True)
@@ -185,6 +234,148 @@ def _subcommands(page: Page, children: list[Page]) -> list[str]:
     return out
 
 
+# -- JSON OUTPUT and EXIT STATUS --------------------------------------------------------------
+
+def _resolve(ref: str, base: str) -> tuple[dict[str, Any], str]:
+    """The schema a ``$ref`` points at (``file.json#/$defs/x`` or ``#/$defs/x``)."""
+    file, _, pointer = ref.partition("#")
+    name = file[:-len(".json")] if file else base
+    node: Any = schema_files.load(name)
+    for part in pointer.strip("/").split("/") if pointer.strip("/") else []:
+        node = node[part]
+    return node, name
+
+
+Described = tuple[int, str]  # (rank: 0 its own description ... 4 only a type, the text)
+
+
+def _describe(schema: dict[str, Any], base: str) -> Described:
+    """What the page says about one key: its description, else its definition's, else
+    its constant, its values or its type."""
+    if "description" in schema:
+        return 0, str(schema["description"])
+    if "$ref" in schema:
+        target, name = _resolve(schema["$ref"], base)
+        rank, text = _describe(target, name)
+        return max(rank, 1), text
+    for part in schema.get("allOf", []):
+        rank, text = _describe(part, base)
+        if text:
+            return max(rank, 1), text
+    if "const" in schema:
+        return 2, "always " + str(schema["const"]).replace("True", "true")
+    if "enum" in schema:
+        return 3, "one of " + ", ".join(str(v) for v in schema["enum"])
+    kind = schema.get("type")
+    items = schema.get("items", {})
+    if kind == "array" and isinstance(items, dict) and "$ref" in items:
+        return 4, f"a list of {items['$ref'].rsplit('/', 1)[-1]}"
+    return 4, " or ".join(kind) if isinstance(kind, list) else str(kind or "")
+
+
+def _keys(schema: dict[str, Any], base: str) -> dict[str, tuple[Described, bool]]:
+    """Top-level key -> (its description, always present), through $ref, allOf, oneOf and
+    anyOf (a key of only some branches is optional); the best description wins."""
+    out: dict[str, tuple[Described, bool]] = {}
+
+    def add(key: str, described: Described, required: bool) -> None:
+        if key in out:
+            old, was = out[key]
+            out[key] = (min(old, described, key=lambda d: d[0]), was or required)
+        else:
+            out[key] = (described, required)
+
+    if "$ref" in schema:
+        target, name = _resolve(schema["$ref"], base)
+        for k, (d, req) in _keys(target, name).items():
+            add(k, d, req)
+    for part in schema.get("allOf", []):
+        for k, (d, req) in _keys(part, base).items():
+            add(k, d, req)
+    alternatives = [*schema.get("oneOf", []), *schema.get("anyOf", [])]
+    branches = [_keys(b, base) for b in alternatives]
+    # a branch may require a key that the enclosing schema defines
+    needs = [{k for k, (_, req) in keys.items() if req} | set(b.get("required", []))
+             for b, keys in zip(alternatives, branches)]
+    for branch in branches:
+        for k, (d, _) in branch.items():
+            add(k, d, all(k in n for n in needs))
+    for k in set.intersection(*needs) - set(out) if needs else ():
+        out[k] = ((4, ""), True)
+    required = set(schema.get("required", []))
+    for k, sub in schema.get("properties", {}).items():
+        add(k, _describe(sub, base), k in required)
+    for k in required & set(out):
+        out[k] = (out[k][0], True)
+    return out
+
+
+def json_keys(name: str) -> list[tuple[str, str, bool]]:
+    """(key, description, always present) of a schema file's documents, in file order."""
+    return [(k, d[1], req) for k, (d, req) in _keys(schema_files.load(name), name).items()]
+
+
+def schema_of(page: Page) -> list[str]:
+    """The schema files of the documents a command prints (none for a group)."""
+    if isinstance(page.command, click.Group) or len(page.path) == 1:
+        return []
+    known = set(schema_files.names())
+    own = [n for n in ("-".join(page.path[1:]), page.path[1]) if n in known][:1]
+    return own + [n for n in EXTRA_SCHEMAS.get(" ".join(page.path[1:]), ()) if n in known]
+
+
+def _json_section(page: Page) -> list[str]:
+    names = schema_of(page)
+    if not names:
+        return []
+    out = [".SH JSON OUTPUT"]
+    for name in names:
+        tag = schema_files.load(name).get("properties", {}).get("schema", {}).get("const")
+        out += [".PP", f"With \\fB\\-\\-json\\fR: one document of schema \\fB{esc(str(tag))}\\fR "
+                f"(\\fI{esc(name)}.json\\fR in the package's \\fItkcli/schemas\\fR); its "
+                "top\\-level keys:"]
+        for key, text, always in json_keys(name):
+            out += [".TP", f"\\fB{esc(key)}\\fR" + ("" if always else " (optional)"),
+                    line(text)]
+    dry = any(isinstance(p, click.Option) and p.name == "dry_run"
+              for p in page.command.get_params(page.ctx))
+    tail = "With \\fB\\-\\-dry\\-run\\fR the document is the plan, schema " \
+           "\\fBtkcli.plan/1\\fR. " if dry else ""
+    out += [".PP", tail + "On failure it is \\fBtkcli.error/1\\fR: {\\(dqerror\\(dq: "
+            "{type, message, hint, node, exit_code, ...}}, with the exit status below."]
+    return out
+
+
+def _root_json_section() -> list[str]:
+    """tkcli(1): the contract every document keeps, and the two documents of every command."""
+    out = [".SH JSON OUTPUT", ".PP",
+           "With \\fB\\-\\-json\\fR every command prints one JSON document (a stream: one "
+           "per line) whose \\fBschema\\fR key names its JSON Schema, "
+           "\\fBtkcli.\\fR\\fIcommand\\fR\\fB/\\fR\\fImajor\\fR; the schema files ship in the "
+           "package (\\fItkcli/schemas/\\fR\\fIcommand\\fR\\fI.json\\fR) and each command's page "
+           "lists its keys. One key means one thing in every document. A breaking change "
+           "bumps the major number."]
+    for name, when in (("error", "On failure (any non\\-zero exit status)"),
+                       ("plan", "With \\fB\\-\\-dry\\-run\\fR")):
+        out += [".PP", f"{when}: \\fBtkcli.{name}/1\\fR, with the keys:"]
+        for key, text, always in json_keys(name):
+            out += [".TP", f"\\fB{esc(key)}\\fR" + ("" if always else " (optional)"),
+                    line(text)]
+    return out
+
+
+def _exit_section(page: Page) -> list[str]:
+    codes = EXIT_STATUS.get(" ".join(page.path[1:]))
+    if codes is None or isinstance(page.command, click.Group):
+        return []
+    meaning = dict(EXIT_CODES)
+    out = [".SH EXIT STATUS"]
+    for code in codes:
+        text = meaning[code]
+        out += [".TP", f"\\fB{code}\\fR", line(text[:1].upper() + text[1:] + ".")]
+    return out
+
+
 def render(page: Page, children: list[Page], all_pages: list[Page]) -> str:
     cmd = page.command
     root = len(page.path) == 1
@@ -204,7 +395,10 @@ def render(page: Page, children: list[Page], all_pages: list[Page]) -> str:
     if opts:
         out += [".SH OPTIONS" if not root else ".SH GLOBAL OPTIONS", *opts]
     examples, notes = _examples(cmd.epilog or "")
+    if not root:
+        out += _json_section(page) + _exit_section(page)
     if root:
+        out += _root_json_section()
         out += [".SH EXIT STATUS"]
         for code, meaning in EXIT_CODES:
             out += [".TP", f"\\fB{code}\\fR", line(meaning[:1].upper() + meaning[1:] + ".")]
@@ -239,10 +433,13 @@ def _short(cmd: click.Command, name: str, parent: click.Command | None) -> str:
     return cmd.get_short_help_str(limit=200)
 
 
-def walk() -> list[Page]:
-    """Every command of the tree, depth first; LazyGroup imports each module on the way."""
+def walk(root: click.Command | None = None, commands: Iterable[str] | None = None) \
+        -> list[Page]:
+    """Every command of the tree (default: tkcli's), depth first; LazyGroup imports each
+    module on the way. ``commands`` limits the top-level commands visited."""
     from tkcli.cli.main import cli
 
+    only = None if commands is None else set(commands)
     pages: list[Page] = []
 
     def visit(cmd: click.Command, path: tuple[str, ...], parent_ctx: click.Context | None,
@@ -253,17 +450,21 @@ def walk() -> list[Page]:
         pages.append(Page(path, cmd, ctx, short))
         if isinstance(cmd, click.Group):
             for name in cmd.list_commands(ctx):
+                if len(path) == 1 and only is not None and name not in only:
+                    continue
                 sub = cmd.get_command(ctx, name)
                 if sub is not None and not sub.hidden:
                     visit(sub, (*path, name), ctx, cmd)
 
-    visit(cli, ("tkcli",), None, None)
+    top = root or cli
+    visit(top, (top.name or "tkcli",) if root is not None else ("tkcli",), None, None)
     return pages
 
 
-def generate() -> dict[str, str]:
-    """File name -> roff text of every page."""
-    pages = walk()
+def generate(root: click.Command | None = None,
+             commands: Iterable[str] | None = None) -> dict[str, str]:
+    """File name -> roff text of every page (of ``walk(root, commands)``)."""
+    pages = walk(root, commands)
     out = {}
     for page in pages:
         children = [p for p in pages if p.path[:-1] == page.path]
@@ -271,12 +472,13 @@ def generate() -> dict[str, str]:
     return out
 
 
-def write(outdir: Path) -> list[Path]:
-    """Write every page into ``outdir`` and delete pages of commands that are gone."""
+def write(outdir: Path, pages: dict[str, str] | None = None) -> list[Path]:
+    """Write every page (default: ``generate()``) into ``outdir`` and delete pages of
+    commands that are gone."""
     from tkcli.files import write_atomic
 
     outdir.mkdir(parents=True, exist_ok=True)
-    pages = generate()
+    pages = generate() if pages is None else pages
     for old in outdir.glob("tkcli*.1"):
         if old.name not in pages:
             old.unlink()
@@ -289,20 +491,50 @@ def write(outdir: Path) -> list[Path]:
     return written
 
 
+def stale(outdir: Path, pages: dict[str, str] | None = None) -> list[str]:
+    """What is wrong with the pages in ``outdir`` against ``pages`` (default:
+    ``generate()``): missing, of a command that is gone, out of date. Empty when current."""
+    pages = generate() if pages is None else pages
+    have = {p.name: p.read_text(encoding="utf-8") for p in sorted(outdir.glob("tkcli*.1"))}
+    problems = []
+    missing = sorted(set(pages) - set(have))
+    extra = sorted(set(have) - set(pages))
+    changed = sorted(n for n in set(pages) & set(have) if pages[n] != have[n])
+    if missing:
+        problems.append(f"missing: {', '.join(missing)}")
+    if extra:
+        problems.append(f"no such command any more: {', '.join(extra)}")
+    if changed:
+        problems.append(f"out of date: {', '.join(changed)}")
+    return problems
+
+
 def default_dir() -> Path:
     """The repository's man/ (beside the package in a source checkout)."""
     return Path(__file__).resolve().parents[2] / "man"
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
+    args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] in ("-h", "--help"):
-        print(f"usage: {REGENERATE} [OUTDIR]   (default: {default_dir()})")
+        print(f"usage: {REGENERATE} [--check] [OUTDIR]   (default: {default_dir()})\n"
+              "  --check: write nothing; exit 1 and say why when the pages are stale")
         return 0
+    check = bool(args) and args[0] == "--check"
+    if check:
+        args.pop(0)
     if not args and not (default_dir().parent / "pyproject.toml").exists():
-        print(f"usage: {REGENERATE} OUTDIR   (not in a source checkout)", file=sys.stderr)
+        print(f"usage: {REGENERATE} [--check] OUTDIR   (not in a source checkout)",
+              file=sys.stderr)
         return 2
     outdir = Path(args[0]) if args else default_dir()
+    if check:
+        problems = stale(outdir)
+        for problem in problems:
+            print(f"{outdir}: {problem}", file=sys.stderr)
+        if problems:
+            print(f"regenerate with {REGENERATE} {outdir}", file=sys.stderr)
+        return 1 if problems else 0
     paths = write(outdir)
     print(f"{len(paths)} man pages in {outdir}")
     return 0
