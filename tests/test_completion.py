@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import invoke
+from conftest import check_schema, invoke
 
 
 def _complete(shell: str, words: str, cword: int | str) -> list[str]:
@@ -36,15 +36,26 @@ def test_script_for_each_shell(shell: str) -> None:
     assert r.stderr == ""
 
 
-def test_script_json() -> None:
-    """--json wraps the script in one document."""
-    r = invoke("completion", "fish", "--json")
+@pytest.mark.parametrize("shell", ["bash", "zsh", "fish"])
+def test_script_json(shell: str) -> None:
+    """--json (after or before the command) wraps the same script in one
+    tkcli.completion/1 document."""
+    r = invoke("completion", shell, "--json")
     assert r.exit_code == 0
     doc = r.json
-    assert isinstance(doc, dict)
-    assert doc["shell"] == "fish"
+    check_schema(doc)
+    assert doc["schema"] == "tkcli.completion/1"
+    assert doc["shell"] == shell
     assert doc["complete_var"] == "_TKCLI_COMPLETE"
-    assert "_TKCLI_COMPLETE" in doc["script"]
+    assert doc["script"].rstrip("\n") == invoke("completion", shell).stdout.rstrip("\n")
+    assert invoke("--json", "completion", shell).json == doc
+
+
+def test_unknown_shell_json_is_an_error_document() -> None:
+    r = invoke("completion", "tcsh", "--json")
+    assert r.exit_code == 2
+    check_schema(r.json)
+    assert r.json["error"]["type"] == "usage"
 
 
 def test_unknown_shell_is_usage_error() -> None:
@@ -69,10 +80,18 @@ def test_bash_completes_after_global_options() -> None:
 
 
 def test_completes_subcommands_of_a_lazy_group() -> None:
-    """The sim group (loaded on demand) completes its subcommands."""
+    """The sim group (loaded on demand) completes its subcommands, serve included."""
     words = _complete("bash", "tkcli sim in", 2)
     assert "plain,init" in words
     assert "plain,inject" in words
+    assert _complete("bash", "tkcli sim se", 2) == ["plain,serve", "plain,set"]
+
+
+def test_completes_options_of_a_subcommand() -> None:
+    """Options complete too: `tkcli sim serve --`."""
+    words = _complete("bash", "tkcli sim serve --", 3)
+    for opt in ("--port", "--host", "--allow-remote-host", "--bitrate", "--json"):
+        assert f"plain,{opt}" in words
 
 
 def test_zsh_completes_choices_with_descriptions() -> None:

@@ -120,9 +120,6 @@ def test_builtin_profile_by_name(installed: Installed) -> None:
             "print(sorted(p.name for p in r.files('tkcli.profiles').iterdir()))")
     names = _ok(_run([str(installed.python), "-c", code], installed.env, installed.home))
     assert "soft.yaml" in names
-    probe = installed.tkcli("set-impedance", "-h")
-    if probe.returncode != 0:
-        pytest.skip("set-impedance is not in this build yet; soft.yaml is shipped")
     r = installed.tkcli("-i", "sim", "set-impedance", "3", "--profile", "soft", "--yes")
     assert r.returncode == 0, r.stderr
     kp = _ok(installed.tkcli("-i", "sim", "get", "3", "kp")).strip()
@@ -141,6 +138,29 @@ def test_man_pages_in_the_wheel(installed: Installed) -> None:
             "print(r.files('tkcli.man').joinpath('tkcli.1').read_text()[:200])")
     out = _ok(_run([str(installed.python), "-c", code], installed.env, installed.home))
     assert ".TH" in out
+
+
+def test_schemas_in_the_wheel(installed: Installed) -> None:
+    """Every JSON Schema file of tkcli/schemas ships, and the installed package finds and
+    validates with them."""
+    with zipfile.ZipFile(installed.wheel) as zf:
+        names = set(zf.namelist())
+    shipped = {p.name for p in (ROOT / "tkcli" / "schemas").glob("*.json")}
+    assert shipped and {f"tkcli/schemas/{n}" for n in shipped} <= names
+    code = ("from tkcli import schemas; print(','.join(schemas.names())); "
+            "schemas.load('common')")
+    out = _ok(_run([str(installed.python), "-c", code], installed.env, installed.home))
+    assert set(out.strip().split(",")) == {n[:-5] for n in shipped} - {"common"}
+
+
+def test_sim_status_after_install(installed: Installed) -> None:
+    """The sim commands work from the installed entry point: a bench, its status document."""
+    _ok(installed.tkcli("sim", "init", "--nodes", "1-3"))
+    import json
+
+    doc = json.loads(_ok(installed.tkcli("sim", "status", "--json")))
+    assert doc["schema"] == "tkcli.sim-status/1"
+    assert [a["node_id"] for a in doc["actuators"]] == [1, 2, 3]
 
 
 def test_sim_extra_brings_python_can_remote(installed: Installed) -> None:
