@@ -1,16 +1,23 @@
-"""Property tests of the argument parsers: NODES, bitrates, objects, parameter values."""
+"""Property tests of the parsers: NODES, bitrates, objects, parameter values, sim settings,
+number options, the sim state file."""
 
 from __future__ import annotations
 
+import json
 import math
 
+import click
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from tkcli.cli.types import Finite
 from tkcli.device.model import format_bitrate, load_model, parse_bitrate, parse_object_text
 from tkcli.device.nodes import format_nodes, parse_nodes
 from tkcli.errors import UsageError
+from tkcli.sim.control import parse_setting
+from tkcli.sim.knobs import KNOBS, SAVED
+from tkcli.sim.state import BenchState, new_bench
 
 MODEL = load_model()
 
@@ -68,3 +75,60 @@ def test_baud_index_refused(text: str) -> None:
     """Anything else names what is allowed."""
     with pytest.raises(UsageError, match="allowed: 250k"):
         MODEL.baud_index(text)
+
+
+# -- sim set, the number options, the sim state file -----------------------------------------
+
+
+@given(st.sampled_from(sorted(KNOBS) + list(SAVED)), st.text(max_size=12))
+def test_sim_setting_parser_never_crashes(key: str, text: str) -> None:
+    """Any `sim set key=text` is a validated setting or a UsageError, nothing else."""
+    try:
+        name, value = parse_setting(MODEL, f"{key}={text}")
+    except UsageError:
+        return
+    assert name == key
+    assert isinstance(value, (bool, str)) or math.isfinite(value)
+
+
+@given(st.sampled_from([k for k, v in KNOBS.items() if v.kind == "float"]),
+       st.floats(allow_nan=True, allow_infinity=True))
+def test_float_knobs_in_range_or_refused(key: str, value: float) -> None:
+    """A number knob takes exactly the finite values of its range."""
+    knob = KNOBS[key]
+    if math.isfinite(value) and knob.lo <= value <= knob.hi:
+        assert parse_setting(MODEL, f"{key}={value!r}") == (key, value)
+    else:
+        with pytest.raises(UsageError, match=f"allowed: {knob.lo:g} to {knob.hi:g}"):
+            parse_setting(MODEL, f"{key}={value!r}")
+
+
+@given(st.sampled_from([k for k, v in KNOBS.items() if v.kind == "bool"]),
+       st.sampled_from(["true", "FALSE", "on", "off", "1", "0", "yes", "no"]))
+def test_bool_knob_spellings(key: str, text: str) -> None:
+    _, value = parse_setting(MODEL, f"{key}={text}")
+    assert value is (text.lower() in ("true", "on", "1", "yes"))
+
+
+@given(st.floats(allow_nan=True, allow_infinity=True))
+def test_finite_option_type_refuses_nan_and_inf(value: float) -> None:
+    """The number type of options (sim advance, --after, --timeout) takes exactly the
+    finite values of its range: click's FloatRange would let NaN through."""
+    kind = Finite(0, 3600, unit="s")
+    if math.isfinite(value) and 0 <= value <= 3600:
+        assert kind.convert(repr(value), None, None) == value
+    else:
+        with pytest.raises(click.BadParameter, match="allowed: 0 to 3600 s"):
+            kind.convert(repr(value), None, None)
+
+
+@given(st.floats(-40, 200), st.sampled_from([True, False, "on-reset"]),
+       st.sampled_from([True, False, "silent"]), st.integers(0, 0xFFFF))
+def test_sim_state_round_trip(temp: float, mute: bool | str, save: bool | str,
+                              fault: int) -> None:
+    """A bench written to its file reads back the same."""
+    bench = new_bench(MODEL, [1, 2])
+    a = bench.actuators[1]
+    a.winding_temp, a.mute, a.refuse_next_save, a.fault = temp, mute, save, fault
+    again = BenchState.from_dict(json.loads(json.dumps(bench.to_dict())))
+    assert again == bench
