@@ -116,7 +116,6 @@ def test_missing_node_json_error_document(sim: Sim) -> None:
     r = invoke("-i", "sim", "-c", sim.channel, "--timeout", "0.05", "get", "9", "kp", "--json")
     assert r.exit_code == 4
     doc = r.json
-    assert isinstance(doc, dict)
     err = doc["error"]
     assert err["type"] == "no_response" and err["node"] == 9 and err["exit_code"] == 4
     assert err["hint"]
@@ -135,7 +134,6 @@ def test_device_range_abort_exits_5(sim: Sim) -> None:
     r = sim("sdo", "write", "4", "0x2013", "60", "--json")
     assert r.exit_code == 5
     doc = r.json
-    assert isinstance(doc, dict)
     assert doc["error"]["abort_code"] == 0x06090031
     assert doc["error"]["abort_code_hex"] == "0x06090031"
 
@@ -164,32 +162,23 @@ def test_no_interface_configured_exits_3_naming_sim() -> None:
     assert "-i sim" in r.stderr
 
 
-def test_env_var_selects_the_interface(sim: Sim, monkeypatch: object) -> None:
+def test_env_var_selects_the_interface(sim: Sim, monkeypatch: pytest.MonkeyPatch) -> None:
     """TKCLI_INTERFACE and TKCLI_CHANNEL stand in for -i and -c."""
-    import pytest
-
-    assert isinstance(monkeypatch, pytest.MonkeyPatch)
     monkeypatch.setenv("TKCLI_INTERFACE", "sim")
     monkeypatch.setenv("TKCLI_CHANNEL", sim.channel)
     r = invoke("get", "3", "kp")
     assert r.exit_code == 0 and r.stdout == "20.0\n"
 
 
-def test_option_beats_env_var(sim: Sim, monkeypatch: object) -> None:
+def test_option_beats_env_var(sim: Sim, monkeypatch: pytest.MonkeyPatch) -> None:
     """-i on the command line wins over TKCLI_INTERFACE."""
-    import pytest
-
-    assert isinstance(monkeypatch, pytest.MonkeyPatch)
     monkeypatch.setenv("TKCLI_INTERFACE", "nosuchinterface")
     r = invoke("-i", "sim", "-c", sim.channel, "get", "3", "kp")
     assert r.exit_code == 0
 
 
-def test_python_can_config_is_the_last_resort(sim: Sim, monkeypatch: object) -> None:
+def test_python_can_config_is_the_last_resort(sim: Sim, monkeypatch: pytest.MonkeyPatch) -> None:
     """CAN_INTERFACE (python-can's own configuration) is used when nothing else is set."""
-    import pytest
-
-    assert isinstance(monkeypatch, pytest.MonkeyPatch)
     monkeypatch.setenv("CAN_INTERFACE", "nosuchinterface")
     r = invoke("scan")
     assert r.exit_code == 3
