@@ -246,7 +246,7 @@ def test_advance_moves_simulated_time(sim: Sim) -> None:
 
 def test_init_human_line(sim: Sim) -> None:
     r = sim.sim("init", "--nodes", "1-3", "--bitrate", "500k")
-    assert r.stdout == f"sim bench: 3 simulated device(s) at 1, 2, 3, 500kbit/s; {sim.state}\n"
+    assert r.stdout == f"sim bench: 3 simulated device(s) at node IDs 1-3, 500kbit/s; {sim.state}\n"
     assert sim.nodes()[0]["bitrate"] == 500_000
 
 

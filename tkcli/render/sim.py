@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 from tkcli.device import codec
 from tkcli.device.cia402 import NAMES as DRIVE_STATE_NAMES
 from tkcli.device.model import DeviceModel, Fault, format_bitrate, format_firmware
+from tkcli.device.nodes import format_nodes
 from tkcli.render.common import fault_doc, fault_or_none, fault_text, schema
 from tkcli.render.output import Out
 from tkcli.sim.knobs import KNOBS, PHYSICS
@@ -98,16 +99,16 @@ def bench_document(sub: str, model: DeviceModel, path: Path, bench: BenchState,
 
 
 def _ids(targets: list[ActuatorState]) -> str:
-    return ", ".join(str(n) for n in sorted({a.node_id for a in targets}))
+    return format_nodes([a.node_id for a in targets])
 
 
 def init_human(path: Path, bench: BenchState, out: Out) -> None:
-    out.line(f"sim bench: {len(bench.actuators)} simulated device(s) at "
+    out.line(f"sim bench: {len(bench.actuators)} simulated device(s) at node IDs "
              f"{_ids(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
 
 
 def reset_human(path: Path, bench: BenchState, out: Out) -> None:
-    out.line(f"sim: reset to {len(bench.actuators)} actuators at IDs "
+    out.line(f"sim: reset to {len(bench.actuators)} actuators at node IDs "
              f"{_ids(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
 
 
