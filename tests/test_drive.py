@@ -84,7 +84,7 @@ def test_latch_sets_objects_and_history(sim: Sim) -> None:
     assert _read(sim, 3, 0x1003, 0, "u8") == 2
     assert _read(sim, 3, 0x1003, 1, "u32") == 0x4000
     assert _read(sim, 3, 0x1003, 2, "u32") == 0x2000
-    assert sim.node(3)["history"] == [0x4000, 0x2000]
+    assert [f["code"] for f in sim.node(3)["history"]] == [0x4000, 0x2000]
 
 
 def test_emcy_on_latch_and_on_reset(sim: Sim, recorder: Recorder) -> None:
@@ -137,7 +137,7 @@ def test_torque_free_joint_stays_cool(sim: Sim) -> None:
     sim.sim("advance", "600")
     assert sim("faults", "3").exit_code == 0
     assert _state(sim) == "operation_enabled"
-    assert sim.node(3)["winding_temp"] < 30
+    assert sim.node(3)["winding_temp_c"] < 30
 
 
 def test_position_limit_from_physics(sim: Sim) -> None:
@@ -160,7 +160,7 @@ def test_fieldbus_timeout_needs_enabled_and_operational(sim: Sim) -> None:
     """OPERATIONAL but disabled: no watchdog; enabled too: 0x5000 after > 500 ms."""
     with _bus(sim) as link:
         link.nmt(3, "start")
-    assert sim.node(3)["nmt"] == "operational"
+    assert sim.node(3)["nmt_state"] == "operational"
     sim.sim("advance", "1")
     assert sim("faults", "3").exit_code == 0
     sim.set(3, "enabled=true")
