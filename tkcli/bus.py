@@ -70,7 +70,7 @@ def python_can_interface() -> str | None:
     named = None
     for source in (load_environment_config, load_file_config):
         try:
-            cfg = source()  # type: ignore[operator]
+            cfg = source()
         except Exception as exc:  # an unreadable ~/.canrc
             raise BusError(f"python-can's configuration cannot be read: {exc}",
                            hint="fix CAN_INTERFACE / ~/.canrc, give -i, or use -i sim") \

@@ -26,7 +26,6 @@ if TYPE_CHECKING:
     from tkcli.render.output import Out
 
 P = TypeVar("P")
-R = TypeVar("R")
 
 
 class Renderer(Protocol):
@@ -39,6 +38,9 @@ class Renderer(Protocol):
 
 class HasFailure(Protocol):
     def failure(self) -> TkError | None: ...
+
+
+R = TypeVar("R", bound=HasFailure)
 
 
 @dataclass

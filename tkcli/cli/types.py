@@ -7,11 +7,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from tkcli.errors import TkError
+
+if TYPE_CHECKING:  # click >= 8.2 makes ParamType generic; older click cannot subscript it
+    _Int = click.ParamType[int]
+    _Float = click.ParamType[float]
+    _Nodes = click.ParamType["NodeList"]
+    _Any = click.ParamType[Any]
+else:
+    _Int = _Float = _Nodes = _Any = click.ParamType
 
 
 @dataclass(frozen=True)
@@ -39,7 +47,7 @@ class NodeList:
         return f"node {self.text}" if len(self.ids) == 1 else f"nodes {self.text}"
 
 
-class NodeType(click.ParamType):
+class NodeType(_Int):
     """NODE: a node ID, 1-127 (or a narrower range)."""
 
     name = "node"
@@ -61,7 +69,7 @@ class NodeType(click.ParamType):
             self.fail(exc.message, param, ctx)
 
 
-class NodesType(click.ParamType):
+class NodesType(_Nodes):
     """NODES: ``3``, ``1-6``, ``1,3,5-7`` or ``all``."""
 
     name = "nodes"
@@ -82,7 +90,7 @@ class NodesType(click.ParamType):
         return NodeList(None if ids is None else tuple(ids), str(value).strip())
 
 
-class RateType(click.ParamType):
+class RateType(_Int):
     """A bitrate: ``250000``, ``250k``, ``500k``, ``1M``."""
 
     name = "rate"
@@ -99,7 +107,7 @@ class RateType(click.ParamType):
             self.fail(exc.message, param, ctx)
 
 
-class Finite(click.ParamType):
+class Finite(_Float):
     """A finite number in [low, high]: click's FloatRange lets NaN through, this does not."""
 
     name = "number"
@@ -135,7 +143,7 @@ class Finite(click.ParamType):
         return v
 
 
-class AssignmentType(click.ParamType):
+class AssignmentType(_Any):
     """PARAM=VALUE, checked against the device model (``kp=35``)."""
 
     name = "param=value"

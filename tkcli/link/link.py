@@ -284,7 +284,7 @@ class Link:
         return result
 
     def _one(self, node_id: int, request: sdo.SdoRequest) -> bytes | None:
-        def program() -> sdo.Program[bytes | None | TkError]:
+        def program() -> sdo.Program[bytes | TkError | None]:
             got = yield request
             return got
 
@@ -413,8 +413,8 @@ class Link:
             if got != count:
                 last, count = now, got
             quiet = now - last >= window and now - start >= window
-            if (quiet and count) or now - start >= max(window, self.config.timeout) \
-                    and quiet or now >= limit:
+            waited_enough = count > 0 or now - start >= max(window, self.config.timeout)
+            if (quiet and waited_enough) or now >= limit:
                 return
             cap.since(got, min(window, 0.02))
 

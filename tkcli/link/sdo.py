@@ -1,8 +1,9 @@
 """The one SDO client of tkcli: expedited and segmented transfers, pipelined across nodes.
 
 A job hands the engine one *program* per node: a generator that yields SDO requests
-(:class:`Upload`, :class:`Download`; :class:`Pause` between polls) and is sent each outcome (the uploaded bytes, ``None``
-for a confirmed download, or the :class:`~tkcli.errors.TkError` that ended the transfer).
+(:class:`Upload`, :class:`Download`; :class:`Pause` between polls) and is sent each
+outcome (the uploaded bytes, ``None`` for a confirmed download, or the
+:class:`~tkcli.errors.TkError` that ended the transfer).
 Each node has at most one transaction in flight (CiA 301 allows one per SDO channel), but
 every node's program runs at the same time, so N nodes cost about as long as one.
 

@@ -393,6 +393,7 @@ def node_program(model: DeviceModel, nw: NodeWrites, out: NodeOutcome) -> sdo.Pr
             back = yield sdo.Upload(p.index, p.subindex, critical=True, label=label)
             if isinstance(back, TkError):
                 raise back
+            assert isinstance(back, bytes)  # an upload's outcome
             value = decode(n, p, back)
             if isinstance(value, TkError):
                 raise VerifyError(value.message, node=n, hint=value.hint)

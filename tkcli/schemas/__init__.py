@@ -8,7 +8,7 @@ shares (node, serial, model, firmware, control mode, fault, temperatures, bus).
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from typing import Any
 
@@ -22,7 +22,7 @@ def names() -> list[str]:
                   if p.name.endswith(".json") and p.name != "common.json")
 
 
-@lru_cache(maxsize=None)
+@cache
 def load(name: str) -> dict[str, Any]:
     text = resources.files(PACKAGE).joinpath(f"{name}.json").read_text(encoding="utf-8")
     doc: dict[str, Any] = json.loads(text)
