@@ -236,3 +236,9 @@ def boot_timeout_option(f: Callable[..., Any]) -> Callable[..., Any]:
 def write_options(f: Callable[..., Any]) -> Callable[..., Any]:
     """--dry-run, --yes and --json: what every write command takes."""
     return dry_run_option(yes_option(json_option(f)))
+
+
+def allow_enabled_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option("--allow-enabled", is_flag=True,
+                        help="Reset a node even when its drive is enabled (the reset drops "
+                             "its torque; refused without this, exit 9).")(f)

@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from tkcli.device import codec
 from tkcli.device.model import DeviceModel, Param, Value
@@ -304,7 +304,26 @@ class WriteResult:
                            self.interrupted)
 
 
-def job_failure(command: str, outcomes: Sequence[NodeOutcome], skipped: Sequence[Skip],
+class Outcome(Protocol):
+    """What ``job_failure`` needs of a per-node outcome (NodeOutcome, and the outcomes of
+    jobs that do more than write: restore-defaults, nmt)."""
+
+    @property
+    def node_id(self) -> int: ...
+
+    @property
+    def status(self) -> str: ...
+
+    @property
+    def error(self) -> TkError | None: ...
+
+    @property
+    def ok(self) -> bool: ...
+
+    def state_text(self) -> str: ...
+
+
+def job_failure(command: str, outcomes: Sequence[Outcome], skipped: Sequence[Skip],
                 interrupted: bool) -> TkError | None:
     """The error that ends a write job (DESIGN §6), or None when everything was done."""
     unfinished = [o for o in outcomes if not o.ok]
