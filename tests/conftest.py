@@ -5,18 +5,23 @@ Every helper a test module needs lives here; test modules do not import each oth
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 from click.testing import CliRunner
 
 from tkcli.cli.main import run
+
+if TYPE_CHECKING:
+    from tkcli.link import Link
+    from tkcli.ops.job import Event, JobContext
 
 _channels = itertools.count(1)
 BITRATES = (250_000, 500_000, 1_000_000)
@@ -170,6 +175,32 @@ class Sim:
     def set(self, nodes: str | int, *assignments: str) -> None:
         r = self.sim("set", nodes, *assignments)
         assert r.exit_code == 0, r.stderr
+
+    @contextlib.contextmanager
+    def link(self, timeout: float | None = None) -> Iterator[Link]:
+        """The library's own Link to these actuators, opened as the CLI opens it."""
+        from tkcli import connect
+        from tkcli.device.model import load_model
+
+        config = connect.resolve("sim", self.channel, timeout=timeout, environ={})
+        with connect.open_link(config, load_model(), sim_state=self.state) as link:
+            yield link
+
+
+def stop_at(phase: str, backup_dir: Path | None = None) -> JobContext:
+    """A job context whose stop event (the library's Ctrl-C) is set when the job tells that
+    it enters ``phase`` (an event's ``data["phase"]``): a deterministic interrupt."""
+    import threading
+
+    from tkcli.ops.job import JobContext
+
+    stop = threading.Event()
+
+    def events(event: Event) -> None:
+        if event.data.get("phase") == phase:
+            stop.set()
+
+    return JobContext(events=events, backup_dir=backup_dir, stop=stop)
 
 
 @pytest.fixture

@@ -13,9 +13,11 @@ wake it or keep it stopped), never a reset: the reset waits until its identity i
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from tkcli.device.model import format_bitrate
 from tkcli.device.nodes import format_nodes
 from tkcli.errors import NoResponse, TkError, UsageError
 from tkcli.link import Link, frames
@@ -34,6 +36,12 @@ STOPPED = 0x04
 class Target:
     node_id: int
     identity: Identity | None  # None: STOPPED, identity not readable
+    boots_as: int | None = None  # a reset: the ID its boot-up comes from (a pending 0x2001)
+    boots_at_rate: int | None = None  # a reset to a pending 0x2002: not heard on this bus
+
+    @property
+    def boot_id(self) -> int:
+        return self.node_id if self.boots_as is None else self.boots_as
 
     @property
     def checked(self) -> bool:
@@ -59,8 +67,9 @@ class NmtPlan:
     def steps(self) -> tuple[job.Step, ...]:
         out = list(self.reads)
         ids = [t.node_id for t in self.targets]
+        heard = sorted(self.listened_for)
         if self.reset:
-            listened = ", ".join(resets.boot_up_frame(n) for n in ids) if ids else \
+            listened = ", ".join(resets.boot_up_frame(n) for n in heard) if heard else \
                 "any node"
             out.append(job.Step(None, job.LISTEN, f"listen for the boot-up frames "
                                                   f"({listened}) before the first NMT frame"))
@@ -69,10 +78,27 @@ class NmtPlan:
         else:
             out += [job.nmt_step(n, self.command) for n in ids]
         if self.reset:
+            out += [job.Step(t.node_id, job.NOTE, _moves(t)) for t in self.targets
+                    if t.boots_as is not None or t.boots_at_rate is not None]
             out.append(job.Step(None, job.WAIT, f"wait up to {self.boot_timeout:g} s for "
-                                                "the boot-ups" + (f" of {format_nodes(ids)}"
-                                                                  if ids else "")))
+                                                "the boot-ups" + (f" of {format_nodes(heard)}"
+                                                                  if heard else "")))
         return tuple(out)
+
+    @property
+    def listened_for(self) -> set[int]:
+        """The IDs whose boot-up a reset waits for (on this bus's bitrate)."""
+        return {t.boot_id for t in self.targets if t.boots_at_rate is None}
+
+
+def _moves(t: Target) -> str:
+    parts = []
+    if t.boots_as is not None:
+        parts.append(f"boots as node {t.boots_as} (its pending 0x2001)")
+    if t.boots_at_rate is not None:
+        parts.append(f"boots at {format_bitrate(t.boots_at_rate)}bit/s (its pending 0x2002), "
+                     "so its boot-up is not heard on this bus")
+    return f"node {t.node_id} " + " and ".join(parts)
 
 
 def check(command: str, nodes: Sequence[int] | None, broadcast: bool) -> None:
@@ -105,12 +131,37 @@ def plan(link: Link, command: str, nodes: Sequence[int] | None, *, broadcast: bo
     reads = identity.identify_steps(None if nodes is None else list(nodes))
     if reset and checked:
         ids = [i.node_id for i in checked]
-        resets.check_not_enabled(resets.drive_states(link, ids), allow_enabled,
-                                 f"NMT {command}")
-        reads += [job.reads_step(n, "statusword (0x6041)", "is the drive enabled?")
-                  for n in ids]
+        targets = _pending(link, targets, ids, command, allow_enabled)
+        reads += [job.reads_step(n, "statusword (0x6041), node_id (0x2001), baud (0x2002)",
+                                 "is the drive enabled? where does it boot?") for n in ids]
     return NmtPlan(link.describe(), link.simulated, command, broadcast, tuple(targets),
                    skipped, boot_timeout, tuple(reads))
+
+
+def _pending(link: Link, targets: list[Target], ids: list[int], command: str,
+             allow_enabled: bool) -> list[Target]:
+    """The drive states (an enabled drive is not reset) and where each TK actuator boots:
+    a written 0x2001 or 0x2002 takes effect at the reset."""
+    from tkcli.device.cia402 import decode_state
+
+    model = link.model
+    values = link.read_many(ids, [model.param(k) for k in ("statusword", "node_id", "baud")])
+    states = {n: decode_state(v[0]) if isinstance(v[0], int) else None
+              for n, v in values.items()}
+    resets.check_not_enabled(states, allow_enabled, f"NMT {command}")
+    out = []
+    for t in targets:
+        got = values.get(t.node_id)
+        if got is None:
+            out.append(t)
+            continue
+        node_id, baud = got[1], got[2]
+        rate = model.baud_table.get(baud) if isinstance(baud, int) else None
+        boots_as = node_id if isinstance(node_id, int) and node_id != t.node_id else None
+        other_rate = rate is not None and link.bitrate is not None and rate != link.bitrate
+        out.append(dataclasses.replace(t, boots_as=boots_as,
+                                       boots_at_rate=rate if other_rate else None))
+    return out
 
 
 def _everything(link: Link) -> Selection:
@@ -165,6 +216,7 @@ class NmtOutcome:
     serial: int | None
     model: str | None
     identity_checked: bool
+    target: Target
     sent: bool = False
     boot_up_heard: bool | None = None  # None: not a reset
     error: TkError | None = None
@@ -179,8 +231,12 @@ class NmtOutcome:
             return "nothing sent"
         if self.boot_up_heard is None:
             return "sent"
-        return "reset sent; boot-up heard" if self.boot_up_heard else \
-            "reset sent; NO boot-up heard"
+        t = self.target
+        if t.boots_at_rate is not None:
+            return f"reset sent; {_moves(t)}"
+        where = f" from node {t.boots_as} (its pending 0x2001)" if t.boots_as else ""
+        return f"reset sent; boot-up heard{where}" if self.boot_up_heard else \
+            f"reset sent; NO boot-up heard{where}"
 
 
 @dataclass
@@ -202,7 +258,7 @@ class NmtResult:
 
 def run(link: Link, plan: NmtPlan, ctx: job.JobContext) -> NmtResult:
     outs = [NmtOutcome(t.node_id, t.identity.serial if t.identity else None,
-                       t.identity.model_name if t.identity else None, t.checked)
+                       t.identity.model_name if t.identity else None, t.checked, t)
             for t in plan.targets]
     res = NmtResult(plan, outs)
     with resets.stop_on_sigint(ctx) as stop:
@@ -214,21 +270,22 @@ def run(link: Link, plan: NmtPlan, ctx: job.JobContext) -> NmtResult:
             ctx.tell("progress", f"waiting up to {plan.boot_timeout:g} s for the boot-ups",
                      None, phase="wait")
             # a broadcast to a bus where nobody answered the probe: listen the whole time
-            wanted = {o.node_id for o in outs} or set(range(1, 128))
+            wanted = plan.listened_for if outs else set(range(1, 128))
             complete = resets.wait_boot_ups(cap, wanted, plan.boot_timeout, link.clock, stop)
             heard = resets.booted(cap)
     res.boot_ups = sorted(heard)
     for o in outs:
-        o.boot_up_heard = o.node_id in heard
-        if o.boot_up_heard:
+        t = o.target
+        o.boot_up_heard = t.boot_id in heard and t.boots_at_rate is None
+        if o.boot_up_heard or t.boots_at_rate is not None:
             o.status = "sent"
         elif not complete:
             o.status = "interrupted"
         else:
             o.status = "failed"
             o.error = NoResponse(
-                f"no boot-up from node {o.node_id} within {plan.boot_timeout:g} s after NMT "
-                f"{plan.command}", node=o.node_id,
+                f"no boot-up from node {t.boot_id} within {plan.boot_timeout:g} s after NMT "
+                f"{plan.command} to node {o.node_id}", node=o.node_id,
                 hint="the node may have another ID or bitrate now (a pending set-node-id or "
                      "set-baud takes effect at a reset); run `tkcli scan`")
     res.interrupted = not complete

@@ -11,6 +11,7 @@ puts the old ID back; a node that does not reappear is searched for by its seria
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -218,11 +219,12 @@ def run(link: Link, plan: NodeIdPlan, ctx: job.JobContext) -> NodeIdResult:
     with resets.stop_on_sigint(ctx) as stop:
         if old not in write.backups(plan.writes, {old: out}, ctx):
             return res
-        ctx.tell("progress", f"node {old}: writing 0x2001 = {new}, reading it back, saving",
-                 old, phase="write")
-        results = resets.run_programs(link, {old: write.node_program(plan.model, nw, out)},
-                                      stop)
-        resets.settle({old: out}, results)
+        ctx.tell("progress", f"node {old}: writing 0x2001 = {new} and reading it back", old,
+                 phase="write")
+        program = write.node_program(plan.model, dataclasses.replace(nw, save=False), out)
+        resets.settle({old: out}, resets.run_programs(link, {old: program}, stop))
+        if out.ok and not stop.is_set():
+            _save(link, res, ctx, stop)
         if out.ok and not stop.is_set():
             res.done.append(f"wrote 0x2001 = {new} on node {old}, read it back, saved it "
                             "(0x1010:1)")
@@ -231,6 +233,19 @@ def run(link: Link, plan: NodeIdPlan, ctx: job.JobContext) -> NodeIdResult:
             _roll_back(link, res, stop)
         res.interrupted = res.interrupted or (stop.is_set() and not res.verified)
     return res
+
+
+def _save(link: Link, res: NodeIdResult, ctx: job.JobContext, stop: threading.Event) -> None:
+    """The save (0x1010), once, after the read-back said the node holds the new ID."""
+    out, old = res.write, res.plan.old_id
+    ctx.tell("progress", f"node {old}: saving to EEPROM (0x1010)", old, phase="save")
+    saving = NodeOutcome(old, out.serial, [], True)
+    program = write.node_program(res.plan.model,
+                                 dataclasses.replace(res.plan.node, writes=()), saving)
+    resets.settle({old: saving}, resets.run_programs(link, {old: program}, stop))
+    out.save_attempted, out.saved = saving.save_attempted, saving.saved
+    if not saving.ok:
+        out.status, out.error = saving.status, saving.error
 
 
 def _roll_back(link: Link, res: NodeIdResult, stop: threading.Event) -> None:

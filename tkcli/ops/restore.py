@@ -152,6 +152,9 @@ def run(link: Link, plan: RestorePlan, ctx: job.JobContext) -> RestoreResult:
                 o.status = "interrupted" if isinstance(err, Interrupted) else "failed"
                 o.error = err
         loaded = [n for n in sorted(runnable) if outs[n].loaded]
+        if loaded:
+            ctx.tell("progress", "0x1011 'load' confirmed by node(s) "
+                                 f"{', '.join(map(str, loaded))}", None, phase="loaded")
         if loaded and not stop.is_set():
             _reset(link, plan, [outs[n] for n in loaded], ctx, stop)
         for o in outs.values():

@@ -426,8 +426,12 @@ def node_program(model: DeviceModel, nw: NodeWrites, out: NodeOutcome) -> sdo.Pr
             c.verified = True
         if nw.save:
             out.save_attempted = True
-            got = yield sdo.Download(job.STORE_INDEX, 1, job.SAVE_SIGNATURE,
-                                     label="0x1010:1 (save)")
+            try:
+                got = yield sdo.Download(job.STORE_INDEX, 1, job.SAVE_SIGNATURE,
+                                         label="0x1010:1 (save)")
+            except Interrupted:
+                out.save_attempted = False  # thrown in instead of sending it
+                raise
             if isinstance(got, NoResponse):
                 raise NoResponse(
                     f"node {n} did not confirm the save to EEPROM (0x1010:1); the values may "

@@ -13,7 +13,9 @@ from tkcli.render.writes import skip_doc
 def outcome_doc(o: NmtOutcome) -> dict[str, Any]:
     return {"node_id": o.node_id, "serial": o.serial, "model": o.model,
             "identity_checked": o.identity_checked, "status": o.status, "ok": o.ok,
-            "sent": o.sent, "boot_up_heard": o.boot_up_heard, "state": o.state_text(),
+            "sent": o.sent, "boot_up_heard": o.boot_up_heard,
+            "boots_as": o.target.boots_as, "boots_at_bitrate": o.target.boots_at_rate,
+            "state": o.state_text(),
             "error": error_doc(o.error)}
 
 
@@ -36,16 +38,16 @@ def human(result: NmtResult, out: Out) -> None:
         out.line(f"all nodes (broadcast): NMT {p.command} "
                  + ("sent" if result.broadcast_sent else "NOT sent"))
     for o in result.outcomes:
-        note = "" if o.identity_checked else " (STOPPED: identity not checked)"
-        if o.boot_up_heard is None:
-            text = "sent" if o.sent else "NOT sent"
-        elif o.boot_up_heard:
-            text = "sent; boot-up heard"
-        else:
-            text = "sent; NO boot-up heard" if o.sent else "NOT sent"
-        if p.broadcast and o.boot_up_heard is None:
+        if p.broadcast and not p.reset:
             continue
-        out.line(f"node {o.node_id}: NMT {p.command} {text}{note}")
+        note = "" if o.identity_checked else " (STOPPED: identity not checked)"
+        if not o.sent:
+            text = f"{p.command} NOT sent"
+        elif p.reset:
+            text = o.state_text().replace("reset", p.command, 1)
+        else:
+            text = f"{p.command} sent"
+        out.line(f"node {o.node_id}: NMT {text}{note}")
     if p.reset and p.broadcast:
         others = sorted(set(result.boot_ups) - {o.node_id for o in result.outcomes})
         if others:
