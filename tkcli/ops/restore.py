@@ -100,8 +100,7 @@ class RestoreOutcome:
 
     def state_text(self) -> str:
         if self.ok:
-            return "defaults restored and in force" + (
-                "" if self.boot_up_heard else " (no boot-up heard, but it answers)")
+            return "defaults restored and in force"
         if not self.load_sent:
             return "unchanged (nothing sent)"
         if not self.loaded:
@@ -110,6 +109,9 @@ class RestoreOutcome:
         if not self.reset_sent:
             return ("0x1011 'load' confirmed, NOT reset: the defaults take effect at its next "
                     "reset or power-cycle")
+        if not self.boot_up_heard:
+            return ("0x1011 'load' confirmed and NMT reset sent, but no boot-up heard: the "
+                    "defaults take effect at its next reset")
         return "defaults loaded and reset; the values in force were not read"
 
 
@@ -229,6 +231,16 @@ def _reset(link: Link, plan: RestorePlan, loaded: list[RestoreOutcome], ctx: job
                 f"bitrate: {', '.join(moved)} (it moves there at its next reset)",
                 node=o.node_id, hint=f"put them back with `tkcli set-node-id` / `tkcli "
                                      f"set-baud {o.node_id}`; the backup is {o.backup}")
+            continue
+        if not o.boot_up_heard:
+            # CiA 301: every reset ends with a boot-up; without one the loaded defaults may
+            # not be in force yet, and the values above may be the old ones
+            o.status = "failed"
+            o.error = VerifyError(
+                f"node {o.node_id} confirmed 0x1011 'load' and was sent NMT reset, but no "
+                f"boot-up was heard within {plan.boot_timeout:g} s: the defaults are in force "
+                "only after a reset", node=o.node_id,
+                hint=f"`tkcli nmt reset {o.node_id}` applies them; then check the values")
             continue
         o.status = "restored"
 
