@@ -302,3 +302,36 @@ def test_node_still_at_the_old_rate_is_found_there(sim: Sim) -> None:
     check_schema(r.json)
     assert err["missing"] == [3]
     assert rates(sim)[3] == (2, 1, 1)  # pending: it moves at its next reset
+
+
+def test_a_real_sigint_while_saving_rolls_back(sim: Sim, recorder: Recorder,
+                                               isolated: Path) -> None:
+    """A real SIGINT (as Ctrl-C sends it) during the job is the job's stop: same rollback.
+
+    The signal is sent from the job's own progress event, so it arrives at a known point;
+    a handler of the test's own catches it should the job not have one in place."""
+    import os
+    import signal
+
+    from tkcli.ops import baud
+    from tkcli.ops.job import Event, JobContext
+
+    escaped: list[int] = []
+
+    def send_sigint(event: Event) -> None:
+        if event.data.get("phase") == "save":
+            os.kill(os.getpid(), signal.SIGINT)
+
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: escaped.append(signum))
+    try:
+        with sim.link() as link:
+            plan = baud.plan(link, [2, 3], 1)
+            result = baud.run(link, plan, JobContext(events=send_sigint,
+                                                     backup_dir=isolated / "b"))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert escaped == []
+    err = result.failure()
+    assert err is not None and err.exit_code == 130
+    assert recorder.downloads(index=0x1010) == [] and recorder.nmt() == []
+    assert unchanged(sim)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 from tkcli.clock import Clock
@@ -22,14 +22,14 @@ from tkcli.device import codec
 from tkcli.device.model import Param, Value
 from tkcli.device.nodes import format_nodes
 from tkcli.errors import DeviceRefused, InvalidAnswer, Mismatch, TkError, VerifyError
-from tkcli.link import Capture, Link, sdo
+from tkcli.link import Capture, Link, frames, sdo
 from tkcli.link.link import decode
 from tkcli.ops import job
 from tkcli.ops.identity import ALL_IDS
 from tkcli.ops.job import JobContext
 from tkcli.ops.write import NodeOutcome, same
 
-BOOT_UP = 0x700
+BOOT_UP = frames.HEARTBEAT  # 0x700 + node: boot-up (data 00) and heartbeats
 BOOT_TIMEOUT = 3.0
 WAIT_SLICE = 0.05  # s: the longest a wait goes without looking at the stop event
 ENABLED = "operation_enabled"
@@ -43,20 +43,10 @@ def check_not_enabled(states: Mapping[int, str | None], allow: bool, action: str
     ids = format_nodes(enabled)
     raise Mismatch(
         f"the drive of node(s) {ids} is enabled (Operation Enabled): {action} resets it, "
-        "which drops its torque; nothing was sent", node=enabled[0], enabled=enabled,
+        "which drops its torque; nothing was written and no reset sent", node=enabled[0],
+        enabled=enabled,
         hint="disable the drive first (bring the joint to a safe rest), or pass "
              "--allow-enabled when the joint is safe without torque")
-
-
-def drive_states(link: Link, nodes: Sequence[int]) -> dict[int, str | None]:
-    """The CiA 402 state of each node (None where the statusword cannot be read)."""
-    from tkcli.device.cia402 import decode_state
-
-    if not nodes:
-        return {}
-    values = link.read_many(nodes, [link.model.param("statusword")])
-    return {n: decode_state(v[0]) if isinstance(v[0], int) else None
-            for n, v in values.items()}
 
 
 def boot_up_frame(node_id: int) -> str:

@@ -412,7 +412,7 @@ def node_program(model: DeviceModel, nw: NodeWrites, out: NodeOutcome) -> sdo.Pr
             back = yield sdo.Upload(p.index, p.subindex, critical=True, label=label)
             if isinstance(back, TkError):
                 raise back
-            value = decode(n, p, back)
+            value = decode(n, p, back or b"")
             if isinstance(value, TkError):
                 raise VerifyError(value.message, node=n, hint=value.hint)
             c.read_back = value
