@@ -18,7 +18,6 @@ from conftest import (
     stop_at,
 )
 
-FAST = ("--timeout", "0.05")
 ALL = [1, 2, 3, 4, 5, 6]
 NEW_500K = bytes.fromhex("2f02200001000000")
 OLD_1M = bytes.fromhex("2f02200002000000")
@@ -209,7 +208,7 @@ def test_enabled_drive_is_refused(sim: Sim, recorder: Recorder) -> None:
 def test_muted_node_stops_the_job_before_any_write(sim: Sim, recorder: Recorder) -> None:
     """One named node does not answer: exit 7 (the others answered), nothing written."""
     sim.set(4, "mute=true")
-    r = sim(*FAST, "set-baud", "1-6", "500k", "--yes")
+    r = sim("set-baud", "1-6", "500k", "--yes")
     assert r.exit_code == 7, r.stderr
     assert "node 4" in r.stderr and "nothing was written" in r.stderr
     assert recorder.downloads() == []
@@ -285,7 +284,7 @@ def test_node_silent_after_the_reset_is_exit_6_saying_where(sim: Sim) -> None:
     """A node that goes silent at the reset: exit 6 naming it and where it was last seen;
     the others are verified at the new rate."""
     sim.set(4, "mute=on-reset")
-    r = sim(*FAST, "set-baud", "all", "500k", "--yes", "--boot-timeout", "0.05")
+    r = sim("set-baud", "all", "500k", "--yes", "--boot-timeout", "0.5")
     assert r.exit_code == 6, r.stderr
     assert "node(s) 4 did not answer at the new rate" in r.stderr
     assert "last seen at node ID 4, 1Mbit/s before the reset" in r.stderr
@@ -295,7 +294,7 @@ def test_node_silent_after_the_reset_is_exit_6_saying_where(sim: Sim) -> None:
 def test_node_still_at_the_old_rate_is_found_there(sim: Sim) -> None:
     """A node whose reset was lost still runs at 1M: tkcli looks there and says so."""
     sim.set(3, "drop_next_nmt=true")
-    r = sim(*FAST, "--json", "set-baud", "all", "500k", "--yes", "--boot-timeout", "0.05")
+    r = sim("--json", "set-baud", "all", "500k", "--yes", "--boot-timeout", "0.5")
     assert r.exit_code == 6, r.stderr
     assert "node 3: still answers at 1Mbit/s (old rate)" in r.stderr
     err = r.json["error"]

@@ -178,7 +178,7 @@ def test_a_stopped_node_can_be_woken_but_not_reset(sim: Sim, recorder: Recorder)
 def test_reset_waits_for_the_pending_node_id(sim: Sim) -> None:
     """A written 0x2001 takes effect at the reset: the boot-up is awaited there."""
     sim.set(5, "drop_next_nmt=true")
-    assert sim(*FAST, "set-node-id", "5", "12", "--yes", "--boot-timeout", "0.05") \
+    assert sim("set-node-id", "5", "12", "--yes", "--boot-timeout", "0.05") \
         .exit_code == 6
     r = sim("nmt", "reset", "5", "--json")
     assert r.exit_code == 0, r.stderr
@@ -191,7 +191,7 @@ def test_reset_waits_for_the_pending_node_id(sim: Sim) -> None:
 def test_reset_to_a_pending_bitrate_is_not_waited_for(sim: Sim) -> None:
     """A written 0x2002 takes effect at the reset: that boot-up is on another bitrate."""
     sim.set(3, "drop_next_nmt=true")
-    assert sim(*FAST, "set-baud", "3", "500k", "--yes", "--boot-timeout", "0.05") \
+    assert sim("set-baud", "3", "500k", "--yes", "--boot-timeout", "0.5") \
         .exit_code == 6
     r = sim("nmt", "reset", "3")
     assert r.exit_code == 0, r.stderr

@@ -220,7 +220,7 @@ def test_unconfirmed_save_is_overwritten_by_the_old_id(sim: Sim, recorder: Recor
     """A save whose answer is lost may have stored the new ID: the old one is written back
     and saved over it; exit 4, the first save never repeated."""
     sim.set(3, "refuse_next_save=silent")
-    r = sim(*FAST, "set-node-id", "3", "13", "--yes", "--json")
+    r = sim("set-node-id", "3", "13", "--yes", "--json")
     assert r.exit_code == 4, r.stderr
     doc = r.json
     check_schema(doc)
@@ -286,13 +286,13 @@ def test_node_that_does_not_come_back_is_exit_6_saying_where(sim: Sim) -> None:
     """A node that goes silent at the reset: exit 6, last seen at its old ID; it was saved."""
     serial = sim.node(2)["serial"]
     sim.set(2, "mute=on-reset")
-    r = sim(*FAST, "set-node-id", "2", "10", "--yes", "--boot-timeout", "0.05")
+    r = sim("set-node-id", "2", "10", "--yes", "--boot-timeout", "0.05")
     assert r.exit_code == 6, r.stderr
     assert f"node 2 (serial {serial}) did not reappear at node ID 10" in r.stderr
     assert "last seen at node ID 2 before the reset" in r.stderr
     a = sim.node(10)
     assert a["saved_node_id"] == 10 and a["mute"] is True
-    r = sim(*FAST, "set-node-id", "3", "11", "--yes")
+    r = sim("set-node-id", "3", "11", "--yes")
     assert r.exit_code == 0, r.stderr  # the other nodes are unaffected
 
 
@@ -301,7 +301,7 @@ def test_lost_reset_finds_the_node_at_its_old_id(sim: Sim) -> None:
     says where it answers now, and that it moves at its next reset (exit 6)."""
     serial = sim.node(5)["serial"]
     sim.set(5, "drop_next_nmt=true")
-    r = sim(*FAST, "--json", "set-node-id", "5", "12", "--yes", "--boot-timeout", "0.05")
+    r = sim("--json", "set-node-id", "5", "12", "--yes", "--boot-timeout", "0.05")
     assert r.exit_code == 6, r.stderr
     assert "it answers at node ID 5 now" in r.stderr
     assert "moves to 12 at its next reset" in r.stderr

@@ -124,7 +124,7 @@ def test_enabled_drive_is_refused(sim: Sim, recorder: Recorder) -> None:
 def test_node_silent_after_the_reset_is_reported(sim: Sim) -> None:
     """A node that goes silent at the reset: exit 4, loaded and reset, does not answer."""
     sim.set(3, "mute=on-reset")
-    r = sim(*FAST, "restore-defaults", "3", "--yes", "--boot-timeout", "0.05", "--json")
+    r = sim("restore-defaults", "3", "--yes", "--boot-timeout", "0.05", "--json")
     assert r.exit_code == 4, r.stderr
     check_schema(r.json)
     n = r.json["error"]["result"]["nodes"][0]

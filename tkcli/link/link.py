@@ -386,7 +386,16 @@ class Link:
                         if left <= 0:
                             break
                         cap.since(len(cap.snapshot()), min(left, 0.05))
-                self.clock.sleep(extra)
+                else:
+                    # no answer yet: a busy machine delays the sim's answers (a slow device
+                    # its own) past the window; the first is awaited up to the SDO timeout
+                    deadline = self.clock.now() + self.config.timeout
+                    while not cap.snapshot():
+                        left = deadline - self.clock.now()
+                        if left <= 0:
+                            break
+                        cap.since(0, min(left, 0.05))
+                self._quiet(cap, extra)
                 got = cap.snapshot()
         finally:
             for lock in locks:
@@ -397,6 +406,20 @@ class Link:
         for f in got:
             answers.setdefault(f.cob_id - frames.SDO_TX, []).append(f.data)
         return answers
+
+    def _quiet(self, cap: Capture, window: float) -> None:
+        """Wait until ``window`` passes without a new answer (answers still arriving are not
+        cut off at a fixed time after the last request)."""
+        seen = len(cap.snapshot())
+        end = self.clock.now() + window
+        while True:
+            left = end - self.clock.now()
+            if left <= 0:
+                return
+            cap.since(seen, left)
+            now = len(cap.snapshot())
+            if now > seen:
+                seen, end = now, self.clock.now() + window
 
     def scan_window(self, count: int) -> float:
         """How long to wait for probe answers after the last probe went out."""
