@@ -299,6 +299,7 @@ def test_node_still_at_the_old_rate_is_found_there(sim: Sim) -> None:
     assert "node 3: still answers at 1Mbit/s (old rate)" in r.stderr
     err = r.json["error"]
     check_schema(r.json)
+    check_schema(err["result"])
     assert err["missing"] == [3]
     assert rates(sim)[3] == (2, 1, 1)  # pending: it moves at its next reset
 

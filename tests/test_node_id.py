@@ -307,6 +307,7 @@ def test_lost_reset_finds_the_node_at_its_old_id(sim: Sim) -> None:
     assert "moves to 12 at its next reset" in r.stderr
     err = r.json["error"]
     check_schema(r.json)
+    check_schema(err["result"])
     assert err["found_at"] == [5] and err["serial"] == serial
     assert err["result"]["reset_sent"] is True and err["result"]["verified"] is False
     assert sim("nmt", "reset", "5").exit_code == 0  # as the hint says

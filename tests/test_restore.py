@@ -59,7 +59,8 @@ def test_restore_defaults_json(sim: Sim) -> None:
     n = doc["nodes"][0]
     assert n["loaded"] and n["reset_sent"] and n["boot_up_heard"] and n["ok"]
     assert n["values"]["kd"] == 1.5 and n["before"]["kd"] == 3.0
-    assert n["values"]["tau_sat"] == 80.0 and n["values"]["control_mode"] == 8
+    assert n["values"]["tau_sat"] == 80.0 and n["values"]["control_mode"] == "position"
+    assert n["values"]["control_mode_value"] == 8 and "baud" not in n["before"]
     assert Path(n["backup"]).is_file()
 
 
@@ -127,6 +128,7 @@ def test_node_silent_after_the_reset_is_reported(sim: Sim) -> None:
     r = sim("restore-defaults", "3", "--yes", "--boot-timeout", "0.05", "--json")
     assert r.exit_code == 4, r.stderr
     check_schema(r.json)
+    check_schema(r.json["error"]["result"])
     n = r.json["error"]["result"]["nodes"][0]
     assert n["loaded"] and n["reset_sent"] and not n["boot_up_heard"]
     assert "does not answer at its ID now" in r.json["error"]["message"]

@@ -2,28 +2,35 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 from tkcli.device.codec import real32
-from tkcli.device.model import Value
+from tkcli.device.model import DeviceModel, Value
 from tkcli.ops.restore import RestoreOutcome, RestoreResult
 from tkcli.ops.write import shown
-from tkcli.render.common import bus_line, error_doc, head
+from tkcli.render.common import bus_line, error_doc, head, mode_fields
 from tkcli.render.output import Out
 from tkcli.render.writes import skip_doc
 
 
-def _v(value: Value) -> Value:
-    return real32(value) if isinstance(value, float) else value
+def values_doc(model: DeviceModel, values: Mapping[str, Value]) -> dict[str, Any]:
+    """Parameters by name in SI units; the mode as control_mode + control_mode_value."""
+    out: dict[str, Any] = {}
+    for k, v in values.items():
+        if k == "control_mode":
+            out.update(mode_fields(model, int(v) if isinstance(v, (int, float)) else None))
+        elif k != "baud":
+            out[k] = real32(v) if isinstance(v, float) else v
+    return out
 
 
-def outcome_doc(o: RestoreOutcome) -> dict[str, Any]:
+def outcome_doc(model: DeviceModel, o: RestoreOutcome) -> dict[str, Any]:
     return {"node_id": o.node_id, "serial": o.serial, "status": o.status, "ok": o.ok,
             "backup": str(o.backup) if o.backup else None, "load_sent": o.load_sent,
             "loaded": o.loaded, "reset_sent": o.reset_sent,
-            "boot_up_heard": o.boot_up_heard,
-            "before": {k: _v(v) for k, v in o.before.items() if k != "baud"},
-            "values": {k: _v(v) for k, v in o.values.items()}, "found_at": o.found_at,
+            "boot_up_heard": o.boot_up_heard, "before": values_doc(model, o.before),
+            "values": values_doc(model, o.values), "found_at": o.found_at,
             "state": o.state_text(), "error": error_doc(o.error)}
 
 
@@ -31,7 +38,7 @@ def document(result: RestoreResult) -> dict[str, Any]:
     p = result.plan
     doc = head("restore-defaults", p.bus, p.simulated)
     doc.update(interrupted=result.interrupted,
-               nodes=[outcome_doc(o) for o in result.outcomes],
+               nodes=[outcome_doc(p.model, o) for o in result.outcomes],
                skipped=[skip_doc(s) for s in p.skipped])
     return doc
 
