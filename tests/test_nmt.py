@@ -125,6 +125,18 @@ def test_named_foreign_node_is_refused(sim: Sim, recorder: Recorder,
     assert recorder.nmt() == []
 
 
+def test_stopped_bus_is_woken_by_the_broadcast(sim: Sim, recorder: Recorder) -> None:
+    """STOPPED nodes answer no probe: `all` finds none and says how to reach them."""
+    assert sim("nmt", "stop", "all", "--yes").exit_code == 0
+    r = sim("nmt", "start", "all", "--yes")
+    assert r.exit_code == 4
+    assert "nmt start all --broadcast" in r.stderr
+    r = sim("nmt", "start", "all", "--broadcast", "--yes")
+    assert r.exit_code == 0, r.stderr
+    assert [a["nmt"] for a in sim.nodes()] == ["operational"] * 6
+    assert nmt_frames(recorder)[-1] == "000#0100"
+
+
 def test_broadcast_reaches_every_device_in_one_frame(sim: Sim, recorder: Recorder) -> None:
     r = sim("nmt", "reset", "all", "--broadcast", "--yes", "--json")
     assert r.exit_code == 0, r.stderr

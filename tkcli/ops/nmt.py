@@ -122,7 +122,7 @@ def plan(link: Link, command: str, nodes: Sequence[int] | None, *, broadcast: bo
                    for n, i in sorted(selection.identities.items())]
         skipped: tuple[Skip, ...] = ()
     else:
-        selection = identity.select(link, nodes)
+        selection = _select(link, nodes)
         stopped = _stopped(link, selection, command, action)
         checked = selection.require_targets(action)
         targets = sorted([Target(i.node_id, i) for i in checked]
@@ -162,6 +162,17 @@ def _pending(link: Link, targets: list[Target], ids: list[int], command: str,
         out.append(dataclasses.replace(t, boots_as=boots_as,
                                        boots_at_rate=rate if other_rate else None))
     return out
+
+
+def _select(link: Link, nodes: Sequence[int] | None) -> Selection:
+    try:
+        return identity.select(link, nodes)
+    except NoResponse as exc:
+        if nodes is not None:
+            raise
+        raise NoResponse(exc.message, hint=f"{exc.hint}; STOPPED nodes answer no probe: "
+                                           "`tkcli nmt start all --broadcast --yes` wakes "
+                                           "every device, or name the nodes") from None
 
 
 def _everything(link: Link) -> Selection:
