@@ -210,7 +210,6 @@ class BaudResult:
     nodes: list[BaudNode]
     reopened: bool = False
     interrupted: bool = False
-    looked_at_old_rate: bool = False
 
     @property
     def command(self) -> str:
@@ -320,7 +319,6 @@ def run(link: Link, plan: BaudPlan, ctx: job.JobContext) -> BaudResult:
         missing = [n for n in nodes if not n.verified]
         if missing and not stop.is_set() and plan.old_rate not in (None, plan.rate):
             _look_at_old_rate(link, plan, missing, stop)
-            res.looked_at_old_rate = True
         res.interrupted = stop.is_set()
     for n in nodes:
         if n.verified:

@@ -21,7 +21,14 @@ from tkcli.clock import Clock
 from tkcli.device import codec
 from tkcli.device.model import Param, Value
 from tkcli.device.nodes import format_nodes
-from tkcli.errors import DeviceRefused, InvalidAnswer, Mismatch, TkError, VerifyError
+from tkcli.errors import (
+    DeviceRefused,
+    InvalidAnswer,
+    Mismatch,
+    NoResponse,
+    TkError,
+    VerifyError,
+)
 from tkcli.link import Capture, Link, frames, sdo
 from tkcli.link.link import decode
 from tkcli.ops import job
@@ -127,10 +134,11 @@ def refused(err: TkError | None) -> bool:
 
 
 def touched(out: NodeOutcome) -> bool:
-    """A write of ``out`` may have been applied (confirmed, or sent without a clear no)."""
+    """A write of ``out`` may have been applied: confirmed, or sent and its answer lost or
+    garbled (an abort is a clear no; a failure before sending sent nothing)."""
     if any(c.written for c in out.changes):
         return True
-    return out.status == "failed" and not refused(out.error)
+    return out.status == "failed" and isinstance(out.error, (NoResponse, InvalidAnswer))
 
 
 def resave_needed(out: NodeOutcome) -> bool:
