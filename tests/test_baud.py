@@ -135,14 +135,25 @@ def test_backups_before_the_change(sim: Sim, isolated: Path) -> None:
     assert rates(sim)[1] == (0, 0, 0)
 
 
-def test_socketcan_rate_is_set_by_the_os() -> None:
-    """On socketcan python-can cannot set the interface's rate: the exact ip link lines."""
+def test_socketcan_rate_is_set_by_the_os(sim: Sim) -> None:
+    """On socketcan python-can cannot set the interface's rate: the plan ends with the
+    exact ip link lines after the resets, instead of reopening and verifying.
+
+    (No vcan here: the plan of a sim bus is given the commands a socketcan link gets.)"""
+    import dataclasses
+
     from tkcli.ops import baud
 
-    assert baud.os_commands("can1", 250_000) == [
-        "ip link set can1 down", "ip link set can1 type can bitrate 250000",
-        "ip link set can1 up"]
+    lines = baud.os_commands("can1", 250_000)
+    assert lines == ["ip link set can1 down", "ip link set can1 type can bitrate 250000",
+                     "ip link set can1 up"]
     assert "socketcan" in baud.OS_CONFIGURED
+    with sim.link() as link:
+        plan = dataclasses.replace(baud.plan(link, [1, 2], 0), os_commands=tuple(lines))
+    kinds = [s.kind for s in plan.steps]
+    assert "reopen" not in kinds and "poll" not in kinds
+    assert kinds[-3:] == ["nmt", "nmt", "note"]
+    assert "; ".join(lines) in plan.steps[-1].text
 
 
 # -- the identity guard ------------------------------------------------------------------------
