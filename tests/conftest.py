@@ -177,12 +177,12 @@ class Sim:
         assert r.exit_code == 0, r.stderr
 
     @contextlib.contextmanager
-    def link(self, timeout: float | None = None) -> Iterator[Link]:
+    def link(self) -> Iterator[Link]:
         """The library's own Link to these actuators, opened as the CLI opens it."""
         from tkcli import connect
         from tkcli.device.model import load_model
 
-        config = connect.resolve("sim", self.channel, timeout=timeout, environ={})
+        config = connect.resolve("sim", self.channel, environ={})
         with connect.open_link(config, load_model(), sim_state=self.state) as link:
             yield link
 
