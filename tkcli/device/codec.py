@@ -18,7 +18,12 @@ DATA_TYPES: dict[int, tuple[str, str | None]] = {
     0x0009: ("str", None),
     0x000A: ("bytes", None),
     0x0011: ("real64", "<d"),
+    0x0015: ("i64", "<q"),
+    0x001B: ("u64", "<Q"),
 }
+# what an EDS may hold that tkcli has no decoder for (DOMAIN, UNICODE_STRING, INTEGER24,
+# TIME_OF_DAY ...): its bytes, shown as hex
+UNDECODED = "bytes"
 _FMT = {name: fmt for name, fmt in DATA_TYPES.values()}
 
 INT_BOUNDS = {
@@ -29,7 +34,28 @@ INT_BOUNDS = {
     "u8": (0, 2**8 - 1),
     "u16": (0, 2**16 - 1),
     "u32": (0, 2**32 - 1),
+    "i64": (-(2**63), 2**63 - 1),
+    "u64": (0, 2**64 - 1),
 }
+
+# the type names a user gives (`sdo read --type`), and the codec type each one means
+USER_TYPES: dict[str, str] = {
+    "u8": "u8", "u16": "u16", "u32": "u32", "u64": "u64",
+    "i8": "i8", "i16": "i16", "i32": "i32", "i64": "i64",
+    "f32": "real32", "f64": "real64", "str": "str", "hex": "bytes",
+}
+_USER_NAMES = {v: k for k, v in USER_TYPES.items()}
+
+
+def user_type(dtype: str) -> str:
+    """The name a user gives for a codec type: ``real32`` -> ``f32``, ``bytes`` -> ``hex``."""
+    return _USER_NAMES.get(dtype, dtype)
+
+
+def data_type(code: int) -> str:
+    """The codec type of an EDS DataType code; types without a decoder are bytes."""
+    entry = DATA_TYPES.get(code)
+    return entry[0] if entry is not None else UNDECODED
 
 
 def is_float(dtype: str) -> bool:

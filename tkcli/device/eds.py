@@ -8,9 +8,15 @@ decimals and because the tool must validate values without importing canopen.
 from __future__ import annotations
 
 import configparser
+import os
+import stat
 from dataclasses import dataclass
+from pathlib import Path
 
-from tkcli.device.codec import DATA_TYPES
+from tkcli.device.codec import data_type
+from tkcli.errors import UsageError
+
+MAX_EDS_BYTES = 4 * 1024 * 1024  # the cap of every file tkcli reads whole (DESIGN §7)
 
 
 @dataclass(frozen=True)
@@ -71,7 +77,7 @@ def read_eds(text: str) -> dict[int, EdsObject]:
 
 
 def _entry(index: int, subindex: int, sec: configparser.SectionProxy) -> EdsEntry:
-    dtype = DATA_TYPES[int(sec["DataType"], 0)][0]
+    dtype = data_type(int(sec["DataType"], 0))
     return EdsEntry(
         index=index,
         subindex=subindex,
@@ -82,3 +88,23 @@ def _entry(index: int, subindex: int, sec: configparser.SectionProxy) -> EdsEntr
         low=sec.get("LowLimit"),
         high=sec.get("HighLimit"),
     )
+
+
+def read_eds_file(path: str | Path) -> dict[int, EdsObject]:
+    """A user's EDS (``sdo --eds FILE``): a regular file up to 4 MiB, else UsageError."""
+    p = Path(path)
+    try:
+        st = os.stat(p)
+    except OSError as exc:
+        raise UsageError(f"cannot read the EDS {p}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise UsageError(f"the EDS {p} is not a regular file")
+    if st.st_size > MAX_EDS_BYTES:
+        raise UsageError(f"the EDS {p} is larger than {MAX_EDS_BYTES // (1024 * 1024)} MiB")
+    try:
+        text = p.read_text(encoding="utf-8", errors="replace")
+        return read_eds(text)
+    except OSError as exc:
+        raise UsageError(f"cannot read the EDS {p}: {exc.strerror or exc}") from None
+    except (configparser.Error, KeyError, ValueError) as exc:
+        raise UsageError(f"{p} is not a valid EDS: {exc}") from None

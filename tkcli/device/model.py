@@ -196,9 +196,28 @@ class DeviceModel:
         try:
             return self.params[key]
         except KeyError:
+            import difflib
+
+            close = difflib.get_close_matches(key, list(self.params), n=1)
+            guess = f"did you mean {close[0]!r}? " if close else ""
             raise UsageError(
-                f"unknown parameter {name!r}; known: {', '.join(sorted(self.params))}"
+                f"unknown parameter {name!r}; {guess}known: {', '.join(sorted(self.params))}"
             ) from None
+
+    def param_at(self, index: int, subindex: int = 0) -> Param | None:
+        """The named parameter at an object, if tkcli names it."""
+        return next((p for p in self.params.values()
+                     if p.index == index and p.subindex == subindex), None)
+
+    def object_at(self, index: int, subindex: int = 0) -> ObjectRef | None:
+        """The TK EDS entry at an object (its type and access), or None when the EDS has
+        no such object."""
+        obj = self.objects.get(index)
+        if obj is None or subindex not in obj.subs:
+            return None
+        entry = obj.subs[subindex]
+        return ObjectRef(index, subindex, entry.dtype, entry.name, entry.access,
+                         self.param_at(index, subindex))
 
     def writable_params(self) -> list[Param]:
         return [p for p in self.params.values() if p.writable]
@@ -240,28 +259,6 @@ class DeviceModel:
                 return idx
         allowed = ", ".join(f"{format_bitrate(r)} ({i})" for i, r in self.baud_table.items())
         raise UsageError(f"unsupported bitrate {text!r}; allowed: {allowed}")
-
-    def resolve(self, text: str) -> ObjectRef:
-        """``0x2010``, ``0x1018:4``, ``2010sub4`` or a parameter name."""
-        t = text.strip()
-        if t.lower().replace("-", "_") in self.params:
-            p = self.params[t.lower().replace("-", "_")]
-            return ObjectRef(p.index, p.subindex, p.dtype, p.name, p.access, p)
-        try:
-            index, sub = parse_object_text(t)
-        except ValueError:
-            raise UsageError(
-                f"unknown object {text!r}; use an index like 0x2010 or 0x1018:4, "
-                f"or a name: {', '.join(sorted(self.params))}"
-            ) from None
-        obj = self.objects.get(index)
-        if obj is None or sub not in obj.subs:
-            raise UsageError(f"object {format_object(index, sub)} is not in the TK EDS; "
-                             "its type is unknown")
-        entry = obj.subs[sub]
-        param = next((p for p in self.params.values()
-                      if p.index == index and p.subindex == sub), None)
-        return ObjectRef(index, sub, entry.dtype, entry.name, entry.access, param)
 
     # -- validation ------------------------------------------------------------------------
 
@@ -332,10 +329,11 @@ def parse_object_text(text: str) -> tuple[int, int]:
     t = text.strip().lower()
     if "sub" in t and ":" not in t:
         head, _, tail = t.partition("sub")
-        return int(head, 16), int(tail, 16)
-    head, _, tail = t.partition(":")
-    index = int(head, 16) if not head.startswith("0x") else int(head, 0)
-    sub = int(tail, 0) if tail else 0
+        index, sub = int(head, 16), int(tail, 16)
+    else:
+        head, _, tail = t.partition(":")
+        index = int(head, 16) if not head.startswith("0x") else int(head, 0)
+        sub = int(tail, 0) if tail else 0
     if not (0 <= index <= 0xFFFF and 0 <= sub <= 0xFF):
         raise ValueError(text)
     return index, sub

@@ -1,108 +1,223 @@
-"""scan: paced SDO probes plus passive listening; then the details of every node found."""
+"""scan: paced SDO probes plus passive listening, then who every node is (DESIGN §3.1, §5).
+
+Every ID of the range gets one probe (an upload of 0x1000) while boot-ups, heartbeats and
+EMCYs are listened for. The nodes that answered are identified, all at once (every answer
+to the serial request is kept, so two devices on one ID are seen), and only then read:
+a TK actuator its firmware, control mode, last fault and statusword; any other device its
+CiA 301 name alone (its 0x2000-0x2040 mean something else); a shared ID nothing more (its
+answers cannot be told apart).
+"""
 
 from __future__ import annotations
 
-import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from tkcli.device.cia402 import decode_state
-from tkcli.errors import TkError
-from tkcli.link import Link
-from tkcli.link.link import NMT_STATES
-from tkcli.ops.identity import Identity, fill_identity, identity_params
+from tkcli.device.model import DeviceModel, Param
+from tkcli.device.nodes import format_nodes
+from tkcli.errors import Mismatch, NoResponse, PartialFailure, SharedId, TkError
+from tkcli.link import Link, frames
+from tkcli.ops import job
+from tkcli.ops.identity import Identity, identify
+from tkcli.ops.values import Reading, read_per_node, readings
+
+TK_DETAILS = ("device_name", "firmware_version", "control_mode", "last_fault", "statusword")
+FOREIGN_DETAILS = ("device_name",)  # 0x1008: CiA 301, the same on every device
+
+
+def _heard_frame(cob: int, data: bytes) -> bool:
+    boot_or_heartbeat = frames.HEARTBEAT < cob <= frames.HEARTBEAT + 127 and len(data) >= 1
+    return boot_or_heartbeat or frames.EMCY < cob <= frames.EMCY + 127
+
+
+@dataclass(frozen=True)
+class ScanPlan:
+    bus: str
+    simulated: bool
+    model: DeviceModel = field(repr=False, compare=False)
+    ids: tuple[int, ...]
+    expect: tuple[int, ...] | None
+    steps: tuple[job.Step, ...]
+
+
+def plan(link: Link, ids: Sequence[int], expect: Sequence[int] | None = None) -> ScanPlan:
+    """The scan of ``ids`` (``expect``: the set that must be found, else exit 9)."""
+    rng = format_nodes(list(ids))
+    steps = (
+        job.Step(None, job.LISTEN, "listen for boot-up, heartbeat and EMCY frames while "
+                                   "probing"),
+        job.Step(None, job.READ, f"SDO probe: read 0x1000 of node IDs {rng} (paced; every "
+                                 "answer kept: two answers are two devices)",
+                 tuple(frames.sdo_upload(n, 0x1000, 0) for n in ids)),
+        job.Step(None, job.READ, "identity of every node that answered: 0x1018:4 (every "
+                                 "answer), 0x1018:1-3, 0x1000"),
+        job.Step(None, job.READ, "TK actuators: " + ", ".join(TK_DETAILS) + "; other devices: "
+                                 "device_name (0x1008) only; a shared ID: nothing more"),
+    )
+    return ScanPlan(link.describe(), link.simulated, link.model, tuple(ids),
+                    None if expect is None else tuple(expect), steps)
 
 
 @dataclass
-class NodeReport:
+class ScanNode:
+    """What the scan learnt about one node ID."""
+
     node_id: int
-    kind: str = "unknown"  # "tk", "canopen" (a CiA 301 device that is not a TK), "unknown"
-    heard: list[str] = field(default_factory=list)  # sdo, heartbeat, boot-up, emcy
-    answers: int = 0
-    serials: list[int] = field(default_factory=list)  # of every device answering (duplicates)
+    heard: list[str] = field(default_factory=list)  # sdo, boot-up, heartbeat, emcy
+    answers: int = 0  # answers to the probe (2+: devices sharing the ID)
     identity: Identity | None = None
-    control_mode: int | None = None
-    control_mode_name: str | None = None
-    last_fault: int | None = None
-    fault_name: str | None = None
-    nmt_state: str | None = None
-    drive_state: str | None = None
-    errors: list[str] = field(default_factory=list)
+    nmt_state: str | None = None  # from a heartbeat or boot-up heard
+    details: dict[str, Reading] = field(default_factory=dict)
 
     @property
-    def duplicate(self) -> bool:
-        return self.answers > 1 or len(set(self.serials)) > 1
+    def shared(self) -> bool:
+        return self.answers > 1 or (self.identity is not None and self.identity.shared)
+
+    @property
+    def kind(self) -> str:
+        """tk, foreign (a device of another vendor), shared, or unidentified."""
+        if self.shared:
+            return "shared"
+        if self.identity is None or not self.identity.identified:
+            return "unidentified"
+        return "tk" if self.identity.tk else "foreign"
+
+    @property
+    def serials(self) -> list[int]:
+        if self.identity is None:
+            return []
+        return sorted(set(self.identity.serials))
+
+    @property
+    def error(self) -> TkError | None:
+        """Why the node could not be identified or read (None: it was, or it is STOPPED
+        and said so by its heartbeat)."""
+        if self.kind == "unidentified":
+            if "sdo" not in self.heard:
+                if self.nmt_state == "stopped":
+                    return None
+                return NoResponse(f"node {self.node_id} was heard ({', '.join(self.heard)}) "
+                                  "but did not answer the SDO probe", node=self.node_id)
+            if self.identity is not None and self.identity.error is not None:
+                return self.identity.error
+            return NoResponse(f"node {self.node_id} could not be identified",
+                              node=self.node_id)
+        return next((r.error for r in self.details.values() if r.error is not None), None)
+
+    def value(self, name: str) -> object:
+        r = self.details.get(name)
+        return None if r is None else r.value
+
+    def raw(self, name: str) -> object:
+        r = self.details.get(name)
+        return None if r is None else r.raw
 
 
 @dataclass
 class ScanResult:
-    bus: str
-    simulated: bool
-    probed: list[int]
-    nodes: list[NodeReport]
+    plan: ScanPlan
+    nodes: list[ScanNode]
     duration_s: float
 
     @property
     def found(self) -> list[int]:
         return [n.node_id for n in self.nodes]
 
+    @property
+    def missing(self) -> list[int]:
+        if self.plan.expect is None:
+            return []
+        return sorted(set(self.plan.expect) - set(self.found))
 
-DETAIL_PARAMS = ("firmware_version", "control_mode", "last_fault", "statusword")
+    @property
+    def unexpected(self) -> list[int]:
+        if self.plan.expect is None:
+            return []
+        return sorted(set(self.found) - set(self.plan.expect))
+
+    def failure(self) -> TkError | None:
+        """Exit 0 only when every node found was identified, one device per ID, and the
+        found set is the expected one (DESIGN §6)."""
+        if not self.nodes:
+            return NoResponse(
+                f"no node answered on {self.plan.bus} (IDs {format_nodes(list(self.plan.ids))})",
+                hint="check power, wiring, termination and the bitrate (-b); "
+                     "`tkcli -b auto scan` tries every bitrate")
+        parts: list[str] = []
+        shared = [n for n in self.nodes if n.shared]
+        for n in shared:
+            serials = n.serials
+            named = f" (serials {', '.join(map(str, serials))})" if len(serials) > 1 else ""
+            parts.append(f"node ID {n.node_id} is answered by "
+                         f"{max(n.answers, len(serials))} devices{named}")
+        if self.missing:
+            parts.append(f"missing: {format_nodes(self.missing)}")
+        if self.unexpected:
+            parts.append(f"unexpected: {format_nodes(self.unexpected)}")
+        unread = [n for n in self.nodes if not n.shared and n.error is not None]
+        for n in unread:
+            assert n.error is not None
+            parts.append(f"node {n.node_id}: {n.error.message}")
+        if not parts:
+            return None
+        shared_ids = [{"node_id": n.node_id, "serials": n.serials} for n in shared]
+        text = "; ".join(parts)
+        if unread:
+            return PartialFailure(f"scan found {len(self.nodes)} node(s), but: {text}",
+                                  node=unread[0].node_id,
+                                  failed=[n.node_id for n in unread],
+                                  missing=self.missing, unexpected=self.unexpected,
+                                  hint="`tkcli info NODE` reads one node in detail")
+        if shared and not self.missing and not self.unexpected:
+            return SharedId(text, node=shared[0].node_id, shared_ids=shared_ids,
+                            hint="connect the actuators one at a time and give each its own "
+                                 "ID (tkcli set-node-id), or commission the batch")
+        what = "found nodes differ from --expect: " if self.missing or self.unexpected else ""
+        return Mismatch(what + text, missing=self.missing, unexpected=self.unexpected,
+                        hint="check wiring, power, node IDs and bitrate of the missing nodes")
 
 
-def scan(link: Link, ids: list[int]) -> ScanResult:
+def run(link: Link, plan: ScanPlan, ctx: job.JobContext) -> ScanResult:
     model = link.model
-    start = time.monotonic()
-
-    def passive(cob: int, data: bytes) -> bool:
-        return (0x701 <= cob <= 0x77F and len(data) >= 1) or (0x81 <= cob <= 0xFF)
-
-    with link.capture(passive) as heard:
-        answers = link.probe(ids)
-        reports: dict[int, NodeReport] = {}
-        for nid, frames in answers.items():
-            r = reports.setdefault(nid, NodeReport(nid))
+    clock = link.clock
+    start = clock.now()
+    wanted_ids = set(plan.ids)
+    reports: dict[int, ScanNode] = {}
+    with link.capture(_heard_frame) as heard:
+        answers = link.probe(plan.ids)
+        for nid, got in answers.items():
+            r = reports.setdefault(nid, ScanNode(nid))
             r.heard.append("sdo")
-            r.answers = len(frames)
-        refs = identity_params(model) + [model.param(n) for n in DETAIL_PARAMS]
-        sdo_nodes = sorted(reports)
-        details = link.read_many(sdo_nodes, refs) if sdo_nodes else {}
-        dups = [n for n, r in reports.items() if r.answers > 1]
-        serials = {n: link.collect_serials(n) for n in dups}
+            r.answers = len(got)
+        found = sorted(reports)
+        ctx.tell("progress", f"{len(found)} node(s) answered; identifying them")
+        idents = identify(link, found)
+        wanted: dict[int, list[Param]] = {}
+        for nid, ident in idents.items():
+            r = reports[nid]
+            r.identity = ident
+            if r.shared or not ident.identified:
+                continue
+            names = TK_DETAILS if ident.tk else FOREIGN_DETAILS
+            wanted[nid] = [model.param(n) for n in names]
+        got_values = read_per_node(link, wanted, ctx.stop)
+    for nid, params in wanted.items():
+        reports[nid].details = {r.param.name: r for r in readings(
+            model, params, got_values[nid], idents[nid].model)}
     for f in heard.snapshot():
-        if 0x701 <= f.cob_id <= 0x77F:
-            nid, src = f.cob_id - 0x700, "boot-up" if f.data[0] == 0 else "heartbeat"
+        if f.cob_id > frames.HEARTBEAT:
+            nid = f.cob_id - frames.HEARTBEAT
+            src = "boot-up" if f.data[0] == 0 else "heartbeat"
         else:
-            nid, src = f.cob_id - 0x80, "emcy"
-        if nid not in ids:
+            nid, src = f.cob_id - frames.EMCY, "emcy"
+        if nid not in wanted_ids:
             continue
-        r = reports.setdefault(nid, NodeReport(nid))
+        r = reports.setdefault(nid, ScanNode(nid))
         if src not in r.heard:
             r.heard.append(src)
-        if src != "emcy":
-            r.nmt_state = NMT_STATES.get(f.data[0] & 0x7F, f"0x{f.data[0]:02X}")
-    for nid, values in details.items():
-        r = reports[nid]
-        named = {ref.name: v for ref, v in zip(refs, values)}
-        ident = Identity(nid)
-        fill_identity(model, ident, named)
-        r.identity = ident
-        r.serials = serials.get(nid, [ident.serial] if ident.serial is not None else [])
-        if ident.is_tk(model):
-            r.kind = "tk"
-        elif ident.vendor_id is not None:
-            r.kind = "canopen"
-        if r.kind == "tk":
-            cm, lf, sw = named["control_mode"], named["last_fault"], named["statusword"]
-            if isinstance(cm, int):
-                r.control_mode = cm
-                r.control_mode_name = model.mode_names.get(cm, "unknown")
-            if isinstance(lf, int):
-                r.last_fault = lf
-                r.fault_name = None if lf == 0 else model.fault(lf).name
-            if isinstance(sw, int):
-                r.drive_state = decode_state(sw)
-        errs = [v for k, v in named.items() if isinstance(v, TkError)
-                and (r.kind == "tk" or k in ("vendor_id", "serial"))]
-        r.errors = [str(e) for e in errs[:1]]
-    nodes = [reports[n] for n in sorted(reports)]
-    return ScanResult(link.describe(), link.simulated, ids, nodes, time.monotonic() - start)
+        if src == "boot-up":
+            r.nmt_state = "pre-operational"  # a boot-up is followed by PRE-OPERATIONAL
+        elif src == "heartbeat":
+            byte = f.data[0] & 0x7F
+            r.nmt_state = frames.NMT_STATES.get(byte, f"0x{byte:02X}")
+    return ScanResult(plan, [reports[n] for n in sorted(reports)], clock.now() - start)

@@ -1,150 +1,194 @@
 """status: NMT state, CiA 402 state, mode, temperatures and fault of every node.
 
-CANopen has no SDO object for the NMT state; a node tells it only in its heartbeat
-(0x700 + id, the state byte). The heartbeats are listened for from before the first
-read, for at most the nodes' own heartbeat period (0x1017) plus a margin; a node whose
-heartbeat is off, or not heard, has NMT state None ("?").
+CANopen has no SDO object for the NMT state: a node tells it only in its heartbeat
+(0x700 + id, the state byte). Heartbeats are listened for while the nodes are read, for
+at most one period of the slowest producer (0x1017) plus a margin, capped by ``listen``;
+a node whose heartbeat is off or not heard has NMT state None ("?"). A node that answers
+no SDO but whose heartbeat says STOPPED is shown as such: that is its state, not a
+failure. A device of another vendor is read for its heartbeat time (0x1017, CiA 301)
+and listened to, nothing else; a shared ID is not read (the answers are ambiguous).
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
 
 from tkcli.device import cia402
-from tkcli.device.model import DeviceModel
+from tkcli.device.model import DeviceModel, Param, Value
 from tkcli.errors import TkError
-from tkcli.link import Link
-from tkcli.link.link import NMT_STATES
+from tkcli.link import Link, frames
+from tkcli.ops import identity, job
+from tkcli.ops.identity import Identity
+from tkcli.ops.values import ambiguous, read_failure, read_per_node
 
-STATUS_PARAMS = ("statusword", "control_mode", "winding_temp", "housing_temp", "last_fault",
-                 "heartbeat")
-MARGIN = 0.05  # s beyond one heartbeat period
+TK_PARAMS = ("statusword", "control_mode", "winding_temp", "housing_temp", "last_fault",
+             "heartbeat")
+FOREIGN_PARAMS = ("heartbeat",)
+# beyond one heartbeat period: the producer's timer and a busy machine may be late
+MARGIN_S = 0.1
+MARGIN_SHARE = 0.1
+SILENT_LISTEN_S = 1.0  # a node that answers no SDO (STOPPED?) and whose period is unknown
+
+
+@dataclass(frozen=True)
+class StatusPlan:
+    bus: str
+    simulated: bool
+    model: DeviceModel = field(repr=False, compare=False)
+    nodes: tuple[Identity, ...] = ()
+    listen: float = 1.5
+    steps: tuple[job.Step, ...] = ()
+
+
+def _names(ident: Identity) -> tuple[str, ...]:
+    if ident.shared or not ident.identified:
+        return ()
+    return TK_PARAMS if ident.tk else FOREIGN_PARAMS
+
+
+def plan(link: Link, nodes: Sequence[int] | None, listen: float = 1.5) -> StatusPlan:
+    """Identify ``nodes`` (None: every node that answers a probe); ``listen`` is the
+    longest wait for heartbeats, in seconds."""
+    selection = identity.select(link, nodes)
+    idents = tuple(selection.identities[n] for n in sorted(selection.identities))
+    steps = [*identity.identify_steps(nodes)]
+    for ident in idents:
+        names = _names(ident)
+        if names:
+            steps.append(job.reads_step(ident.node_id, ", ".join(names),
+                                        "" if ident.tk else "not TK: CiA 301 only"))
+    steps.append(job.Step(None, job.LISTEN, "listen for heartbeats (NMT state): one "
+                                            f"period of 0x1017 plus a margin, at most "
+                                            f"{listen:g} s"))
+    return StatusPlan(link.describe(), link.simulated, link.model, idents, listen,
+                      tuple(steps))
 
 
 @dataclass
 class NodeStatus:
-    node_id: int
+    identity: Identity
     nmt_state: str | None = None  # from a heartbeat; None = not heard
     nmt_source: str = "none"  # "heartbeat", "boot-up" or "none"
     heartbeat_ms: int | None = None
     statusword: int | None = None
-    drive_state: str | None = None
-    mode: int | None = None
+    control_mode: int | None = None
     winding_temp: float | None = None
     housing_temp: float | None = None
-    fault: int | None = None
+    last_fault: int | None = None
     error: TkError | None = None
 
     @property
-    def faulted(self) -> bool:
-        return cia402.is_faulted(self.statusword, self.fault)
+    def node_id(self) -> int:
+        return self.identity.node_id
 
-    def as_dict(self, model: DeviceModel) -> dict[str, Any]:
-        fault = None
-        if self.fault is not None:
-            f = model.fault(self.fault)
-            fault = {"code": self.fault, "hex": f.hex,
-                     "name": None if not self.fault else (f.name if f.known else "unknown")}
-        d: dict[str, Any] = {
-            "node_id": self.node_id,
-            "nmt_state": self.nmt_state,
-            "nmt_source": self.nmt_source,
-            "heartbeat_ms": self.heartbeat_ms,
-            "drive_state": self.drive_state,
-            "drive_state_name": (cia402.NAMES.get(self.drive_state, self.drive_state)
-                                 if self.drive_state else None),
-            "statusword": self.statusword,
-            "statusword_hex": None if self.statusword is None else f"0x{self.statusword:04X}",
-            "mode": self.mode,
-            "mode_name": None if self.mode is None else model.mode_names.get(self.mode,
-                                                                             "unknown"),
-            "winding_temp_c": self.winding_temp,
-            "housing_temp_c": self.housing_temp,
-            "fault": fault,
-            "faulted": self.faulted if self.error is None else None,
-        }
-        if self.error is not None:
-            d["error"] = self.error.as_dict()
-        return d
+    @property
+    def kind(self) -> str:
+        if self.identity.shared:
+            return "shared"
+        if not self.identity.identified:
+            return "unidentified"
+        return "tk" if self.identity.tk else "foreign"
 
-    def row(self, model: DeviceModel) -> list[str]:
-        def temp(v: float | None) -> str:
-            return "?" if v is None else f"{v:.1f}"
+    @property
+    def drive_state(self) -> str | None:
+        return None if self.statusword is None else cia402.decode_state(self.statusword)
 
-        if self.error is not None and self.statusword is None:
-            drive = "no answer" + (" (no SDO in STOPPED)" if self.nmt_state == "stopped"
-                                   else "")
-        else:
-            drive = cia402.NAMES.get(self.drive_state or "unknown", "?")
-        mode = "?" if self.mode is None else model.mode_names.get(self.mode,
-                                                                  f"unknown ({self.mode})")
-        if self.fault is None:
-            fault = "?"
-        elif self.fault == 0:
-            fault = "fault bit set, code 0x0000" if self.faulted else "none"
-        else:
-            f = model.fault(self.fault)
-            fault = f"{f.hex} {f.name if f.known else 'unknown'}" + (
-                "" if self.faulted else " (last; not active)")
-        return [str(self.node_id), self.nmt_state or "?", drive, mode,
-                temp(self.winding_temp), temp(self.housing_temp), fault]
+    @property
+    def faulted(self) -> bool | None:
+        return None if self.statusword is None else cia402.is_faulted(self.statusword, None)
+
+    @property
+    def failed(self) -> bool:
+        """Not answering, and not known to be STOPPED (where no SDO is answered)."""
+        return self.error is not None and self.nmt_state != "stopped"
 
 
-def read_status(link: Link, nodes: Sequence[int], listen_max: float = 1.5) -> list[NodeStatus]:
-    """One status per node; listens for heartbeats while it reads."""
-    model = link.model
-    params = [model.param(n) for n in STATUS_PARAMS]
-    ids = set(nodes)
-    start = time.monotonic()
+@dataclass
+class StatusResult:
+    plan: StatusPlan
+    nodes: list[NodeStatus]
+
+    def failure(self) -> TkError | None:
+        problems = [(s.node_id, s.error) for s in self.nodes
+                    if s.failed and s.error is not None]
+        return read_failure("status", problems, len(self.nodes))
+
+
+_NOT_ASKED = TkError("not read")  # a value status does not read on this kind of device
+
+
+def _int(v: Value | TkError) -> int | None:
+    return v if isinstance(v, int) else None
+
+
+def _temp(v: Value | TkError) -> float | None:
+    return round(float(v), 2) if isinstance(v, (int, float)) else None
+
+
+def _fill(s: NodeStatus, named: dict[str, Value | TkError]) -> None:
+    errs = [v for v in named.values() if isinstance(v, TkError)]
+    if errs and len(errs) == len(named):
+        s.error = errs[0]
+        return
+    s.statusword = _int(named.get("statusword", _NOT_ASKED))
+    s.control_mode = _int(named.get("control_mode", _NOT_ASKED))
+    s.last_fault = _int(named.get("last_fault", _NOT_ASKED))
+    s.heartbeat_ms = _int(named.get("heartbeat", _NOT_ASKED))
+    s.winding_temp = _temp(named.get("winding_temp", _NOT_ASKED))
+    s.housing_temp = _temp(named.get("housing_temp", _NOT_ASKED))
+
+
+def _listen_for(out: Sequence[NodeStatus], cap: float) -> float:
+    periods = [s.heartbeat_ms / 1000.0 for s in out if s.heartbeat_ms]
+    wait = max(periods, default=0.0)
+    wait = wait * (1 + MARGIN_SHARE) + MARGIN_S if wait else 0.0
+    if any(s.error is not None for s in out):
+        wait = max(wait, SILENT_LISTEN_S + MARGIN_S)  # a silent node may be STOPPED
+    return min(cap, wait)
+
+
+def run(link: Link, plan: StatusPlan, ctx: job.JobContext) -> StatusResult:
+    model = plan.model
+    clock = link.clock
+    ids = {i.node_id for i in plan.nodes}
 
     def heartbeat(cob: int, data: bytes) -> bool:
-        return (cob - 0x700) in ids and len(data) >= 1
+        return (cob - frames.HEARTBEAT) in ids and len(data) >= 1
 
+    out = {i.node_id: NodeStatus(i) for i in plan.nodes}
     with link.capture(heartbeat) as cap:
-        raw = link.read_many(list(nodes), params)
-        out = {n: NodeStatus(n) for n in nodes}
-        for n in nodes:
-            s = out[n]
-            named = dict(zip(STATUS_PARAMS, raw[n]))
-            errs = [v for v in named.values() if isinstance(v, TkError)]
-            if len(errs) == len(named):
-                s.error = errs[0]
-                continue
-            sw, mode, lf, hb = (named[k] for k in ("statusword", "control_mode",
-                                                   "last_fault", "heartbeat"))
-            if isinstance(sw, int):
-                s.statusword, s.drive_state = sw, cia402.decode_state(sw)
-            s.mode = mode if isinstance(mode, int) else None
-            s.fault = lf if isinstance(lf, int) else None
-            s.heartbeat_ms = hb if isinstance(hb, int) else None
-            for key in ("winding_temp", "housing_temp"):
-                v = named[key]
-                if isinstance(v, (int, float)) and not isinstance(v, bool):
-                    setattr(s, key, round(float(v), 2))
-        # wait for the heartbeats still due: one period of the slowest producer, capped
-        periods = [s.heartbeat_ms / 1000.0 for s in out.values() if s.heartbeat_ms]
-        silent = [s for s in out.values() if s.error is not None]
-        wait = max(periods, default=0.0) + MARGIN if periods else 0.0
-        if silent:
-            wait = max(wait, min(listen_max, 1.0 + MARGIN))  # a silent node may be STOPPED
-        deadline = start + min(listen_max, wait)
+        start = clock.now()
+        wanted: dict[int, list[Param]] = {i.node_id: [model.param(n) for n in _names(i)]
+                                          for i in plan.nodes}
+        got = read_per_node(link, wanted, ctx.stop)
+        for ident in plan.nodes:
+            s = out[ident.node_id]
+            if ident.shared:
+                s.error = ambiguous(ident)
+            elif not ident.identified:
+                s.error = ident.error
+            else:
+                _fill(s, {p.name: v for p, v in zip(wanted[ident.node_id],
+                                                     got[ident.node_id])})
+        deadline = start + _listen_for(list(out.values()), plan.listen)
         seen = 0
         heard: dict[int, tuple[str, str]] = {}
         while True:
-            fresh = cap.since(seen, max(0.0, min(0.05, deadline - time.monotonic())))
+            fresh = cap.since(seen, max(0.0, min(0.05, deadline - clock.now())))
             seen += len(fresh)
             for f in fresh:
                 byte = f.data[0] & 0x7F
                 src = "boot-up" if byte == 0 else "heartbeat"
-                heard[f.cob_id - 0x700] = (NMT_STATES.get(byte, f"0x{byte:02X}"), src)
-            expecting = [s for s in out.values()
-                         if s.node_id not in heard and (s.heartbeat_ms or s.error is not None)]
-            if not expecting or time.monotonic() >= deadline:
+                heard[f.cob_id - frames.HEARTBEAT] = (
+                    frames.NMT_STATES.get(byte, f"0x{byte:02X}"), src)
+            expecting = [s for s in out.values() if s.node_id not in heard
+                         and not s.identity.shared and (s.heartbeat_ms or s.error)]
+            if not expecting or clock.now() >= deadline:
                 break
     for n, (state, src) in heard.items():
+        if out[n].identity.shared:
+            continue  # whose heartbeat was it?
         out[n].nmt_state = "pre-operational" if src == "boot-up" else state
         out[n].nmt_source = src
-    return [out[n] for n in nodes]
+    return StatusResult(plan, [out[i.node_id] for i in plan.nodes])

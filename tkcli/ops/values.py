@@ -1,42 +1,39 @@
-"""Reading named parameters, converted to SI units where the model says how."""
+"""Named parameters as a user reads them: SI units, enums by name, codes in hex (DESIGN §6).
+
+A :class:`Reading` keeps both faces of one value: ``value`` (what ``get`` prints and what
+scripts want: numbers in SI units, ``impedance``, ``500k``, ``0x0240``, ``2.4.1``) and
+``raw`` (the value on the wire, decoded by its type only: ``get --raw``).
+"""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from tkcli.device.model import ActuatorModel, DeviceModel, Param, Value
-from tkcli.errors import TkError
-from tkcli.link import Link
+from tkcli.device import codec
+from tkcli.device.model import (
+    ActuatorModel,
+    DeviceModel,
+    Fault,
+    ObjectRef,
+    Param,
+    Value,
+    format_bitrate,
+    format_firmware,
+)
+from tkcli.errors import Interrupted, Mismatch, PartialFailure, SharedId, TkError
+from tkcli.link import Link, sdo
+from tkcli.link.link import decode
+from tkcli.ops.identity import Identity
 
-
-@dataclass
-class Reading:
-    param: Param
-    value: Value | None
-    display: str
-    error: TkError | None = None
-
-    def as_dict(self) -> dict[str, object]:
-        d: dict[str, object] = {
-            "value": self.value,
-            "display": self.display,
-            "unit": self.param.unit or None,
-            "object": self.param.object,
-            "access": self.param.access,
-        }
-        if isinstance(self.value, int) and not isinstance(self.value, bool) \
-                and self.param.dtype.startswith("u"):
-            d["hex"] = f"0x{self.value:0{2 * _bytes(self.param.dtype)}X}"
-        if self.error is not None:
-            d["error"] = self.error.as_dict()
-        return d
-
-
-def _bytes(dtype: str) -> int:
-    return {"u8": 1, "u16": 2, "u32": 4}.get(dtype, 4)
+# the unit of a value that needs the actuator model for SI, when the model is unknown
+UNSCALED_UNITS = {"position": "counts", "velocity": "counts/s",
+                  "torque": "per mille of rated torque"}
 
 
 def to_si(param: Param, raw: Value, am: ActuatorModel | None) -> Value:
+    """A CiA 402 actual value in SI units (rad, rad/s, Nm); unchanged without a model."""
     if param.scale is None or not isinstance(raw, int):
         return raw
     if am is None:
@@ -50,34 +47,132 @@ def to_si(param: Param, raw: Value, am: ActuatorModel | None) -> Value:
     return raw
 
 
-def _model_in(model: DeviceModel, params: list[Param], values: list[Value | TkError]) \
-        -> ActuatorModel | None:
-    got = {p.name: v for p, v in zip(params, values)}
-    if got.get("vendor_id") != model.vendor_id:
-        return None
-    code = got.get("product_code")
-    return model.model_for(code) if isinstance(code, int) else None
+@dataclass(frozen=True)
+class Reading:
+    """One parameter of one node, as read (or the error that kept it from being read)."""
+
+    param: Param
+    raw: Value | None
+    value: Value | None
+    unit: str | None
+    error: TkError | None = None
+    fault: Fault | None = None  # fault-code parameters: the decoded fault (None for 0)
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+    def bare(self, raw: bool = False) -> str:
+        """The value alone, for ``$(tkcli get 3 kp)``."""
+        v = self.raw if raw else self.value
+        if v is None:
+            return ""
+        if isinstance(v, bytes):
+            return v.hex()
+        return str(v)
+
+    def shown(self, raw: bool = False) -> str:
+        """``20.0 Nm/rad``; ``? (node 3 did not answer ...)`` for a failed read."""
+        if self.error is not None:
+            return f"? ({self.error.message})"
+        unit = self.unit
+        if raw and self.param.scale is not None:
+            unit = UNSCALED_UNITS.get(self.param.scale)
+        return f"{self.bare(raw)} {unit}".strip() if unit else self.bare(raw)
 
 
-def read_params(link: Link, nodes: list[int], params: list[Param],
-                models: dict[int, ActuatorModel | None] | None = None) \
-        -> dict[int, list[Reading]]:
-    """Every param of every node, all nodes at once; failures are kept per reading.
+def _hex(param: Param, v: int) -> str:
+    return f"0x{v:0{2 * (codec.size_of(param.dtype) or 4)}X}"
 
-    Without ``models``, a node's actuator model (for SI scaling) comes from the vendor ID
-    and product code among the same readings, so no extra round trip is needed.
-    """
-    model: DeviceModel = link.model
-    raw = link.read_many(nodes, params)
-    out: dict[int, list[Reading]] = {}
-    for n, values in raw.items():
-        am = models.get(n) if models is not None else _model_in(model, params, values)
-        readings = []
-        for p, v in zip(params, values):
-            if isinstance(v, TkError):
-                readings.append(Reading(p, None, f"({v.kind.replace('_', ' ')})", v))
-            else:
-                si = to_si(p, v, am)
-                readings.append(Reading(p, si, model.display(p, si)))
-        out[n] = readings
+
+def reading(model: DeviceModel, param: Param, got: Value | TkError,
+            am: ActuatorModel | None) -> Reading:
+    """The reading of ``param`` from its decoded wire value (or its error)."""
+    if isinstance(got, TkError):
+        return Reading(param, None, None, None, got)
+    unit: str | None = param.unit or None
+    value: Value = got
+    fault: Fault | None = None
+    if isinstance(got, int):
+        if param.enum == "modes":
+            value, unit = model.mode_names.get(got, "unknown"), None
+        elif param.name == "baud":
+            rate = model.baud_table.get(got)
+            value, unit = (format_bitrate(rate) if rate else "unknown"), None
+        elif param.enum == "faults":
+            value, unit = _hex(param, got), None
+            fault = model.fault(got) if got else None
+        elif param.name == "firmware_version":
+            value, unit = format_firmware(got), None
+        elif param.hex:
+            value, unit = _hex(param, got), None
+        elif param.scale is not None:
+            value = to_si(param, got, am)
+            if am is None:
+                unit = UNSCALED_UNITS.get(param.scale, unit)
+    elif isinstance(got, float):
+        value = codec.real32(got)
+    return Reading(param, got, value, unit, None, fault)
+
+
+def readings(model: DeviceModel, params: Sequence[Param], got: Sequence[Value | TkError],
+             am: ActuatorModel | None) -> list[Reading]:
+    return [reading(model, p, v, am) for p, v in zip(params, got)]
+
+
+def read_per_node(link: Link, wanted: Mapping[int, Sequence[Param | ObjectRef]],
+                  stop: threading.Event | None = None) -> dict[int, list[Value | TkError]]:
+    """Each node's own list of objects, all nodes at once; failures are kept per value.
+
+    Ctrl-C raises :class:`Interrupted` (a read changes nothing)."""
+    programs = {n: sdo.read_program([sdo.Upload(r.index, r.subindex) for r in refs])
+                for n, refs in wanted.items() if refs}
+    run = link.run(programs, stop) if programs else sdo.Run({})
+    if run.interrupted:
+        raise Interrupted("interrupted while reading; nothing was changed")
+    out: dict[int, list[Value | TkError]] = {}
+    for n, refs in wanted.items():
+        raw = run.results.get(n, [])
+        if isinstance(raw, TkError):
+            out[n] = [raw] * len(refs)
+            continue
+        out[n] = [r if isinstance(r, TkError) else decode(n, ref, r)
+                  for r, ref in zip(raw, refs)]
     return out
+
+
+def ambiguous(ident: Identity) -> SharedId:
+    """Two devices answer on one ID: what either says cannot be told apart."""
+    serials = sorted(set(ident.serials))
+    named = f" (serials {', '.join(map(str, serials))})" if len(serials) > 1 else ""
+    count = max(ident.answers, len(serials))
+    return SharedId(
+        f"node ID {ident.node_id} is answered by {count} devices{named}: what it answers "
+        "is ambiguous", node=ident.node_id, serials=serials,
+        hint="connect the actuators one at a time and give each its own ID "
+             "(tkcli set-node-id)")
+
+
+def read_failure(command: str, problems: Sequence[tuple[int, TkError]], total: int) \
+        -> TkError | None:
+    """The exit code of a read over several nodes (DESIGN §6): one node's own error; the
+    same error when every node failed alike; a mismatch (9) when that was the only
+    trouble; else partial (7), each node listed."""
+    if not problems:
+        return None
+    if total == 1:
+        return problems[0][1]
+    failed = [n for n, _ in problems]
+    errors = [e for _, e in problems]
+    text = (f"{command}: {len(problems)} of {total} node(s) not read: "
+            + "; ".join(f"node {n}: {e.message}" for n, e in problems))
+    codes = {e.exit_code for e in errors}
+    everyone = len(problems) == total
+    if len(codes) == 1 and (everyone or codes == {Mismatch.exit_code}):
+        # the most specific class every error is an instance of (NotTkActuator + SharedId:
+        # Mismatch)
+        for cls in type(errors[0]).__mro__:
+            if issubclass(cls, TkError) and all(isinstance(e, cls) for e in errors):
+                return cls(text, node=failed[0], failed=failed, hint=errors[0].hint)
+    return PartialFailure(text, node=failed[0], failed=failed,
+                          hint="the other nodes are shown; `tkcli scan` lists what answers")
