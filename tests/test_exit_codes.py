@@ -138,12 +138,12 @@ def test_unknown_parameter_lists_the_known_ones(sim: Sim) -> None:
     assert "unknown parameter 'stiffness'" in r.stderr and "kp" in r.stderr
 
 
-def test_garbled_answers_exit_4(sim: Sim) -> None:
-    """A node answering garbage is reported as an invalid answer, exit 4."""
+def test_garbled_answers_exit_5(sim: Sim) -> None:
+    """A node answering garbage is reported as an invalid answer, exit 5 (DESIGN §7)."""
     assert sim.sim("set", "2", "garble=true").exit_code == 0
     r = sim("get", "2", "kp")
-    assert r.exit_code == 4
-    assert "invalid answer" in r.stderr
+    assert r.exit_code == 5
+    assert "invalid answer from node 2" in r.stderr
 
 
 def test_debug_shows_traceback_for_errors(sim: Sim) -> None:
@@ -164,7 +164,7 @@ def test_internal_error_exits_1_and_says_how_to_report(sim: Sim, monkeypatch: ob
     def broken(*args: object) -> None:
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(tkcli.ops.scan, "scan", broken)
+    monkeypatch.setattr(tkcli.ops.scan, "run", broken)
     r = sim("scan")
     assert r.exit_code == 1
     assert "internal error: RuntimeError: boom" in r.stderr

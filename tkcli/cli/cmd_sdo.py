@@ -109,11 +109,13 @@ def sdo_read(node: int, obj: ObjectSpec, type_name: str | None,
         rt.execute(link, "sdo read", plan, job.run_read, render_sdo.read)
 
 
-@sdo.command("write", epilog="""\b
+# a negative VALUE (-1.5) is a value, not an unknown option
+@sdo.command("write", context_settings={"ignore_unknown_options": True}, epilog="""\b
 Examples:
   tkcli -i sim sdo write 3 0x1017 500
   tkcli -i sim sdo write 3 0x1010:1 save     # store to EEPROM (backup first)
   tkcli -i sim sdo write 18 0x2050 "right jaw" --type str
+  tkcli -i sim sdo write 3 theta_ref -0.5
   tkcli -i sim sdo write 3 0x1017 500 --dry-run
 
 \b

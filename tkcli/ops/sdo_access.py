@@ -224,15 +224,28 @@ def parse_value(model: DeviceModel, spec: ObjectSpec, otype: ObjectType, text: s
 
 def check_offline(model: DeviceModel, spec: ObjectSpec, text: str, user_type: str | None,
                   eds: Mapping[int, EdsObject] | None) -> None:
-    """What can be refused before the bus is opened: a named parameter's access and value
-    (its type is the TK EDS's unless --type or --eds say otherwise)."""
+    """What can be refused before the bus is opened (exit 2, nothing sent): a value that
+    does not fit --type or the EDS given; a named parameter's access and range; a value
+    no dictionary could give a type to."""
+    in_eds = eds is not None and spec.subindex in getattr(eds.get(spec.index), "subs", {})
     p = spec.param
-    if p is None or user_type is not None or (eds is not None and spec.index in eds):
-        return
-    if not p.writable:
-        raise UsageError(f"{p.name} ({p.object}) is read-only; nothing was sent")
-    otype = ObjectType(p.dtype, "tk-eds", p.name, p.access, p)
-    parse_value(model, spec, otype, text)
+    if user_type is not None:
+        otype = object_type(model, spec, Identity(0), user_type, None)
+        parse_value(model, spec, ObjectType(otype.dtype, "option"), text)
+    elif in_eds and eds is not None:
+        entry = eds[spec.index].subs[spec.subindex]
+        if entry.access in ("ro", "const"):
+            raise UsageError(f"{spec.object} ({entry.name}) is read-only in the EDS given; "
+                             "nothing was sent")
+        parse_value(model, spec, ObjectType(entry.dtype, "eds", entry.name, entry.access),
+                    text)
+    elif p is not None:
+        if not p.writable:
+            raise UsageError(f"{p.name} ({p.object}) is read-only; nothing was sent")
+        parse_value(model, spec, ObjectType(p.dtype, "tk-eds", p.name, p.access, p), text)
+    elif model.object_at(spec.index, spec.subindex) is None:
+        # no node can give it a type: only bytes written as such can be sent
+        parse_value(model, spec, ObjectType(NO_TYPE, "none"), text)
 
 
 def enabling_controlword(spec: ObjectSpec, data: bytes) -> int | None:
