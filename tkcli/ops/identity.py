@@ -21,7 +21,7 @@ from tkcli.errors import (
     TkError,
 )
 from tkcli.link import Link, sdo_errors
-from tkcli.link.frames import format_object
+from tkcli.link.frames import SDO_TX, format_object
 from tkcli.ops.job import Step, reads_step
 
 VENDOR = ObjectRef(0x1018, 1, "u32", "vendor_id", "ro", None)
@@ -187,15 +187,50 @@ class Selection:
         return targets
 
 
+PROBE_KEY = bytes([0x00, 0x10, 0x00])  # 0x1000 sub 0 as an SDO answer names it
+
+
+def discover(link: Link, ids: Sequence[int]) -> tuple[dict[int, int], dict[int, Identity]]:
+    """Every node of ``ids`` that answers the probe (answers per node: 2+ = a shared ID),
+    and its identity.
+
+    A probe answer after the probe's window (a slow device, a busy machine) still finds
+    its node while the others are identified; with no answer at all, late answers get one
+    SDO timeout before "nothing there"."""
+    wanted = set(ids)
+
+    def probe_answer(cob: int, data: bytes) -> bool:
+        return (cob - SDO_TX) in wanted and len(data) == 8 and data[1:4] == PROBE_KEY
+
+    answers: dict[int, int] = {}
+    idents: dict[int, Identity] = {}
+    with link.capture(probe_answer) as heard:
+        fresh = {n: len(got) for n, got in link.probe(ids).items()}
+        if not fresh:
+            heard.wait_for(lambda f: True, link.timeout)
+        while True:
+            if not fresh:
+                # found nodes are asked for 0x1000 again while identified: not counted
+                for f in heard.snapshot():
+                    n = f.cob_id - SDO_TX
+                    if n not in answers:
+                        fresh[n] = fresh.get(n, 0) + 1
+            if not fresh:
+                return answers, idents
+            answers.update(fresh)
+            idents.update(identify(link, sorted(fresh)))
+            fresh = {}
+
+
 def select(link: Link, nodes: Sequence[int] | None) -> Selection:
     """Identify the named nodes, or with None every node that answers a probe."""
     if nodes is None:
-        found = sorted(link.probe(ALL_IDS))
+        _, found = discover(link, ALL_IDS)
         if not found:
             raise NoResponse(f"no node answered on {link.describe()}",
                              hint="check power, wiring, termination and the bitrate (-b); "
                                   "`tkcli -b auto scan` tries every bitrate")
-        return Selection(None, identify(link, found))
+        return Selection(None, dict(sorted(found.items())))
     return Selection(list(nodes), identify(link, list(nodes)))
 
 

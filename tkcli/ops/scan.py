@@ -18,7 +18,7 @@ from tkcli.device.nodes import format_nodes
 from tkcli.errors import Mismatch, NoResponse, PartialFailure, SharedId, TkError
 from tkcli.link import Link, frames
 from tkcli.ops import job
-from tkcli.ops.identity import Identity, identify
+from tkcli.ops.identity import Identity, discover
 from tkcli.ops.values import Reading, read_per_node, readings
 
 TK_DETAILS = ("device_name", "firmware_version", "control_mode", "last_fault", "statusword")
@@ -184,26 +184,19 @@ def run(link: Link, plan: ScanPlan, ctx: job.JobContext) -> ScanResult:
     wanted_ids = set(plan.ids)
     reports: dict[int, ScanNode] = {}
     with link.capture(_heard_frame) as heard:
-        answers = link.probe(plan.ids)
-        for nid, got in answers.items():
-            r = reports.setdefault(nid, ScanNode(nid))
-            r.heard.append("sdo")
-            r.answers = len(got)
-        found = sorted(reports)
-        ctx.tell("progress", f"{len(found)} node(s) answered; identifying them")
-        idents = identify(link, found)
+        answers, idents = discover(link, plan.ids)
+        ctx.tell("progress", f"{len(answers)} node(s) answered and were identified")
         wanted: dict[int, list[Param]] = {}
-        for nid, ident in idents.items():
-            r = reports[nid]
-            r.identity = ident
-            if r.shared or not ident.identified:
+        for nid in sorted(answers):
+            r = reports[nid] = ScanNode(nid, ["sdo"], answers[nid], idents[nid])
+            if r.shared or not r.identity or not r.identity.identified:
                 continue
-            names = TK_DETAILS if ident.tk else FOREIGN_DETAILS
+            names = TK_DETAILS if idents[nid].tk else FOREIGN_DETAILS
             wanted[nid] = [model.param(n) for n in names]
-        got_values = read_per_node(link, wanted, ctx.stop)
+        got = read_per_node(link, wanted, ctx.stop)
     for nid, params in wanted.items():
         reports[nid].details = {r.param.name: r for r in readings(
-            model, params, got_values[nid], idents[nid].model)}
+            model, params, got[nid], idents[nid].model)}
     for f in heard.snapshot():
         if f.cob_id > frames.HEARTBEAT:
             nid = f.cob_id - frames.HEARTBEAT
