@@ -479,6 +479,19 @@ def test_sdo_write_save_makes_a_backup(sim: Sim, isolated: Path) -> None:
     assert sim.node(3)["eeprom"]["kp"] == 42.0
 
 
+def test_sdo_write_load_to_a_tk_actuator_is_backed_up(sim: Sim, isolated: Path) -> None:
+    """0x1011 'load' restores the defaults at the next reset: a persistent change, backed
+    up first (with the values it is about to lose)."""
+    assert sim("set", "3", "kp=42", "--save").exit_code == 0
+    before = set(backups(isolated))
+    r = sim("sdo", "write", "3", "0x1011:1", "load")
+    assert r.exit_code == 0, r.stderr
+    (new,) = set(backups(isolated)) - before
+    assert load_backup(new)["nodes"][3]["impedance"]["kp"] == 42.0
+    assert sim.sim("power-cycle", "3").exit_code == 0
+    assert sim("get", "3", "kp").stdout == "20.0\n"
+
+
 def test_sdo_write_to_a_shared_id_is_refused(sim: Sim, recorder: Recorder) -> None:
     serials = _duplicate_3(sim)
     r = sim("sdo", "write", "3", "0x1017", "250")

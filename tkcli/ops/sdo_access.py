@@ -8,8 +8,9 @@ and serve any node. With no type known, a read shows the bytes as hex. An object
 every dictionary is still sent: the device's abort (0x06020000) is the answer.
 
 A write is read back and compared (not 0x1010/0x1011, whose read value is a capability
-word, nor write-only objects); a 0x1010 'save' to a TK actuator is backed up first; a
-controlword that would enable the drive is the user's explicit act and asks first.
+word, nor write-only objects); a 0x1010 'save' or 0x1011 'load' to a TK actuator is
+backed up first; a controlword that would enable the drive is the user's explicit act
+and asks first.
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ TYPE_NAMES = tuple(codec.USER_TYPES)  # u8 u16 u32 u64 i8 i16 i32 i64 f32 f64 st
 STORE, RESTORE = job.STORE_INDEX, job.RESTORE_INDEX
 SIGNATURES = {(STORE, "save"): job.SAVE_SIGNATURE, (RESTORE, "load"): job.LOAD_SIGNATURE}
 NOT_READ_BACK = {STORE, RESTORE}  # their read value is a capability word, not the command
+# a store, or a restore of the defaults (at the next reset): backed up first (DESIGN §7)
+PERSISTENT = {(STORE, job.SAVE_SIGNATURE), (RESTORE, job.LOAD_SIGNATURE)}
 CONTROLWORD = 0x6040
 CIA301_END = 0x2000
 NO_TYPE = codec.UNDECODED
@@ -227,13 +230,14 @@ def check_offline(model: DeviceModel, spec: ObjectSpec, text: str, user_type: st
     """What can be refused before the bus is opened (exit 2, nothing sent): a value that
     does not fit --type or the EDS given; a named parameter's access and range; a value
     no dictionary could give a type to."""
-    in_eds = eds is not None and spec.subindex in getattr(eds.get(spec.index), "subs", {})
+    obj = eds.get(spec.index) if eds is not None else None
+    entry = obj.subs.get(spec.subindex) if obj is not None else None
     p = spec.param
     if user_type is not None:
-        otype = object_type(model, spec, Identity(0), user_type, None)
-        parse_value(model, spec, ObjectType(otype.dtype, "option"), text)
-    elif in_eds and eds is not None:
-        entry = eds[spec.index].subs[spec.subindex]
+        if user_type not in codec.USER_TYPES:
+            raise UsageError(f"unknown type {user_type!r}; allowed: {', '.join(TYPE_NAMES)}")
+        parse_value(model, spec, ObjectType(codec.USER_TYPES[user_type], "option"), text)
+    elif entry is not None:
         if entry.access in ("ro", "const"):
             raise UsageError(f"{spec.object} ({entry.name}) is read-only in the EDS given; "
                              "nothing was sent")
@@ -392,13 +396,12 @@ def plan_write(link: Link, node_id: int, spec: ObjectSpec, text: str,
     otype = object_type(model, spec, ident, user_type, eds)
     label = _label(spec, otype)
     if otype.access in ("ro", "const"):
-        raise UsageError(f"{label} is read-only ({otype.access}, {otype.source}); nothing "
-                         "was written")
+        raise UsageError(f"{label} is read-only ({otype.access}); nothing was written")
     value, data = parse_value(model, spec, otype, text)
     read_back = spec.index not in NOT_READ_BACK and otype.access != "wo"
     steps = [*identity.identify_steps([node_id])]
     backup: NodeConfig | None = None
-    if spec.index == STORE and data == job.SAVE_SIGNATURE and ident.tk:
+    if (spec.index, data) in PERSISTENT and ident.tk:
         got = read_configs(link, [node_id])[node_id]
         if isinstance(got, TkError):
             raise type(got)(f"{got.message}; the backup before the save could not be read, "
@@ -477,7 +480,7 @@ def run_write(link: Link, plan: WritePlan, ctx: job.JobContext) -> WriteResult:
     if plan.backup is not None and ctx.backup_dir is not None:
         try:
             out.backup = save_backup(plan.model, plan.backup, ctx.backup_dir,
-                                     f"sdo write {plan.spec.object} 'save'")
+                                     f"sdo write {plan.spec.object} '{plan.value}'")
         except OSError as exc:
             out.error = UsageError(f"cannot write the backup of node {n} to "
                                    f"{ctx.backup_dir}: {exc}; nothing was written", node=n)
