@@ -480,7 +480,8 @@ def run_write(link: Link, plan: WritePlan, ctx: job.JobContext) -> WriteResult:
     if plan.backup is not None and ctx.backup_dir is not None:
         try:
             out.backup = save_backup(plan.model, plan.backup, ctx.backup_dir,
-                                     f"sdo write {plan.spec.object} '{plan.value}'")
+                                     f"sdo write {plan.spec.object} "
+                                     f"'{plan.data.decode('latin-1')}'")
         except OSError as exc:
             out.error = UsageError(f"cannot write the backup of node {n} to "
                                    f"{ctx.backup_dir}: {exc}; nothing was written", node=n)
