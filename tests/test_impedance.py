@@ -6,16 +6,14 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import Recorder, Sim
-from test_write import backups, load_backup, sim_node, writes
+from conftest import Recorder, Sim, backups, check_schema, load_backup
 
 
 def gains(sim: Sim, node: int) -> dict[str, float]:
     r = sim("get", str(node), "kp", "kd", "theta_ref", "tau_sat", "--json")
     assert r.exit_code == 0, r.stderr
-    doc = r.json
-    assert isinstance(doc, dict)
-    return {k: v["value"] for k, v in doc["params"].items()}
+    check_schema(r.json)
+    return {k: v["value"] for k, v in r.json["params"].items()}
 
 
 @pytest.mark.parametrize("option, value, allowed", [
@@ -34,6 +32,7 @@ def test_out_of_range_is_exit_2_with_the_range_and_zero_frames(
     assert r.exit_code == 2
     assert allowed in r.stderr
     assert r.stderr.count("\n") == 1
+    assert "see 'tkcli set-impedance -h'" in r.stderr
     assert recorder.tool_frames() == []
 
 
@@ -43,7 +42,7 @@ def test_tau_sat_above_rated_torque_is_exit_2_before_any_write(sim: Sim,
     r = sim("set-impedance", "3-4", "--kp", "30", "--tau-sat", "50", "--yes")
     assert r.exit_code == 2
     assert "above the rated torque of node 4 (TK-A40, 40 Nm)" in r.stderr
-    assert writes(recorder) == []
+    assert recorder.downloads() == []
     assert sim("set-impedance", "4", "--tau-sat", "40").exit_code == 0
     assert sim("set-impedance", "3", "--tau-sat", "80").exit_code == 0  # a TK-A80
 
@@ -84,6 +83,7 @@ def test_before_after_table(sim: Sim) -> None:
     lines = r.stdout.splitlines()
     assert "SIMULATED" in lines[0]
     assert lines[1].split()[:5] == ["node", "param", "before", "after", "unit"]
+    assert lines[1].split()[:5] == ["node", "param", "before", "after", "unit"]
     assert lines[2].split()[:5] == ["3", "kp", "20", "->", "35"]
     assert lines[3].split()[:5] == ["3", "theta_ref", "0", "->", "-0.5"]
     assert "verified" in lines[2] and "verified" in lines[3]
@@ -97,7 +97,7 @@ def test_many_nodes_need_yes_and_run_in_parallel(sim: Sim, recorder: Recorder) -
     r = sim("set-impedance", "all", "--kp", "30", "--kd", "3", "--yes", "--json")
     assert r.exit_code == 0, r.stderr
     doc = r.json
-    assert isinstance(doc, dict)
+    check_schema(doc)
     assert [n["node_id"] for n in doc["nodes"]] == [1, 2, 3, 4, 5, 6]
     assert all(c["read_back"] == {"kp": 30.0, "kd": 3.0}[c["param"]]
                for n in doc["nodes"] for c in n["changes"])
@@ -119,7 +119,7 @@ def test_save_writes_a_backup_with_the_old_gains(sim: Sim, isolated: Path) -> No
     assert doc["format"] == "tkcli-bus"
     assert doc["nodes"][5]["impedance"] == {"kp": 20.0, "kd": 1.5, "theta_ref": 0.0,
                                             "tau_sat": 40.0}
-    assert doc["nodes"][5]["serial"] == sim_node(sim, 5)["serial"]
+    assert doc["nodes"][5]["serial"] == sim.node(5)["serial"]
 
 
 def test_json_on_failure_is_one_document(sim: Sim) -> None:
@@ -127,14 +127,16 @@ def test_json_on_failure_is_one_document(sim: Sim) -> None:
     r = sim("--timeout", "0.05", "--json", "set-impedance", "41", "--kp", "3")
     assert r.exit_code == 4
     doc = r.json
-    assert isinstance(doc, dict) and doc["error"]["type"] == "no_response"
+    check_schema(doc)
+    assert doc["error"]["type"] == "no_response"
 
 
 def test_profile_by_name_and_options_over_it(sim: Sim) -> None:
     """--profile soft writes its kp and kd; an option beside it wins for its gain."""
     r = sim("set-impedance", "3", "--profile", "soft", "--json")
     assert r.exit_code == 0, r.stderr
-    assert r.json["profile"] == "soft"  # type: ignore[index]
+    check_schema(r.json)
+    assert r.json["profile"] == "soft"
     g = gains(sim, 3)
     assert (g["kp"], g["kd"]) == (5.0, 0.5)
     assert sim("set-impedance", "3", "--profile", "stiff", "--kd", "7").exit_code == 0
@@ -162,7 +164,7 @@ def test_profile_file_and_bad_profiles(sim: Sim, recorder: Recorder, tmp_path: P
     big.write_text("format: tkcli-gains\nversion: 1\nname: big\nimpedance: {tau_sat: 60}\n")
     r = sim("set-impedance", "4", "--profile", str(big))
     assert r.exit_code == 2 and "40 Nm" in r.stderr
-    assert writes(recorder) == []
+    assert recorder.downloads() == []
 
 
 def test_enabled_drive_is_warned_about(sim: Sim) -> None:
@@ -170,7 +172,7 @@ def test_enabled_drive_is_warned_about(sim: Sim) -> None:
     assert sim.sim("set", "2", "enabled=true").exit_code == 0
     r = sim("set-impedance", "2", "--kp", "25")
     assert r.exit_code == 0, r.stderr
-    assert "warning: the drive of node(s) 2 is enabled" in r.stderr
+    assert "warning: the drive of node 2 is enabled" in r.stderr
     r = sim("set-impedance", "3", "--kp", "25")
     assert "warning" not in r.stderr
 
@@ -180,4 +182,6 @@ def test_all_means_every_tk_actuator(sim: Sim) -> None:
     assert sim.sim("init", "--generic", "20").exit_code == 0
     r = sim("set-impedance", "all", "--kd", "2.5", "--yes", "--json")
     assert r.exit_code == 0, r.stderr
-    assert [n["node_id"] for n in r.json["nodes"]] == [1, 2, 3, 4, 5, 6]  # type: ignore[index]
+    check_schema(r.json)
+    assert [n["node_id"] for n in r.json["nodes"]] == [1, 2, 3, 4, 5, 6]
+    assert [s["node_id"] for s in r.json["skipped"]] == [20]

@@ -6,6 +6,7 @@ import click
 
 from tkcli.cli.runtime import runtime, save_option, write_options
 from tkcli.cli.types import NODES, NodeList
+from tkcli.errors import UsageError
 
 
 @click.command("set-impedance", epilog="""\b
@@ -36,8 +37,11 @@ def set_impedance(nodes: NodeList, kp: str | None, kd: str | None, theta_ref: st
 
     rt = runtime()
     prof = load_gain_profile(profile, rt.model) if profile is not None else None
-    values = impedance.gains(rt.model, {"kp": kp, "kd": kd, "theta_ref": theta_ref,
-                                        "tau_sat": tau_sat}, prof)
+    try:
+        values = impedance.gains(rt.model, {"kp": kp, "kd": kd, "theta_ref": theta_ref,
+                                            "tau_sat": tau_sat}, prof)
+    except UsageError as exc:  # a bad option value: click's usage error names this help
+        raise click.UsageError(exc.message) from None
     rt.gate(nodes.many, yes, dry_run)
     with rt.link() as link:
         plan = impedance.plan(link, nodes.as_list(), values, save,
