@@ -118,6 +118,159 @@ class Bus:
         return self._do(job.plan(self.link, node_list(nodes)), job.run, dry_run, check)
 
 
+    def set_node_id(self, node: int, new_id: int, *, boot_timeout: float = 3.0,
+                    allow_enabled: bool = False, dry_run: bool = False,
+                    check: bool = True) -> Any:
+        """The node-ID transaction of DESIGN §5, verified on the new ID. -> NodeIdResult"""
+        from tkcli.ops import node_id as job
+
+        plan = job.plan(self.link, node, new_id, boot_timeout=boot_timeout,
+                        allow_enabled=allow_enabled)
+        return self._do(plan, job.run, dry_run, check)
+
+    def set_baud(self, nodes: Nodes, rate: str | int, *, boot_timeout: float = 3.0,
+                 allow_enabled: bool = False, dry_run: bool = False,
+                 check: bool = True) -> Any:
+        """The coordinated bitrate change (``"500k"``, ``1000000`` or the index 0-2); the
+        bus is reopened at the new rate. -> BaudResult"""
+        from tkcli.ops import baud as job
+
+        index = self.model.baud_index(str(rate))
+        plan = job.plan(self.link, node_list(nodes), index, boot_timeout=boot_timeout,
+                        allow_enabled=allow_enabled)
+        return self._do(plan, job.run, dry_run, check)
+
+    def restore_defaults(self, nodes: Nodes, *, boot_timeout: float = 3.0,
+                         allow_enabled: bool = False, dry_run: bool = False,
+                         check: bool = True) -> Any:
+        """0x1011 'load', reset, the values in force (node ID and bitrate kept).
+        -> RestoreResult"""
+        from tkcli.ops import restore as job
+
+        plan = job.plan(self.link, node_list(nodes), boot_timeout=boot_timeout,
+                        allow_enabled=allow_enabled)
+        return self._do(plan, job.run, dry_run, check)
+
+    def nmt(self, command: str, nodes: Nodes, *, broadcast: bool = False,
+            boot_timeout: float = 3.0, allow_enabled: bool = False, dry_run: bool = False,
+            check: bool = True) -> Any:
+        """start, stop, preop, reset or reset-comm, per node (a reset waits for the boot-up).
+        -> NmtResult"""
+        from tkcli.ops import nmt as job
+
+        plan = job.plan(self.link, command, node_list(nodes), broadcast=broadcast,
+                        boot_timeout=boot_timeout, allow_enabled=allow_enabled)
+        return self._do(plan, job.run, dry_run, check)
+
+    def apply(self, file: str | Path, nodes: Nodes | None = None, *, save: bool = False,
+              dry_run: bool = False, check: bool = True) -> Any:
+        """Bring the devices to a bus file or gain profile (by name or path): only the
+        differences are written, each read back. -> ApplyResult"""
+        from tkcli.ops import apply as job
+        from tkcli.ops.profiles import load_file
+
+        source = load_file(str(file), self.model)
+        ids = node_list(nodes) if nodes is not None else None
+        return self._do(job.plan(self.link, source, ids, save), job.run, dry_run, check)
+
+    # -- reading -----------------------------------------------------------------------------
+
+    def scan(self, ids: Nodes = "1-127", *, expect: Nodes | None = None,
+             check: bool = True) -> Any:
+        """Every node in ``ids``, identified (DESIGN §5). -> ScanResult"""
+        from tkcli.ops import scan as job
+
+        probe = node_list(ids) or list(range(1, 128))
+        expected = node_list(expect) if expect is not None else None
+        return self._do(job.plan(self.link, probe, expected), job.run, False, check)
+
+    def info(self, nodes: Nodes, *, check: bool = True) -> Any:
+        """Everything the nodes tell about themselves. -> InfoResult"""
+        from tkcli.ops import info as job
+
+        return self._do(job.plan(self.link, node_list(nodes)), job.run, False, check)
+
+    def get(self, node: int, *params: str, raw: bool = False, check: bool = True) -> Any:
+        """Named parameters of one node, in SI units (``raw``: as on the wire). -> GetResult"""
+        from tkcli.ops import get as job
+
+        plist = [self.model.param(p) for p in params]
+        return self._do(job.plan(self.link, node, plist, raw), job.run, False, check)
+
+    def status(self, nodes: Nodes = "all", *, listen: float = 1.5, check: bool = True) -> Any:
+        """NMT state, drive state, mode, temperatures, fault per node. -> StatusResult"""
+        from tkcli.ops import status as job
+
+        return self._do(job.plan(self.link, node_list(nodes), listen), job.run, False, check)
+
+    def faults(self, nodes: Nodes = "all", *, check: bool = True) -> Any:
+        """Active fault and history of each node, decoded. -> FaultsResult"""
+        from tkcli.ops import faults as job
+
+        return self._do(job.plan(self.link, node_list(nodes)), job.run, False, check)
+
+    def clear_faults(self, nodes: Nodes = "all", *, reset_timeout: float = 1.0,
+                     dry_run: bool = False, check: bool = True) -> Any:
+        """The fault reset of DESIGN §7 on every faulted node (never enables). -> ClearResult"""
+        from tkcli.ops import fault_reset as job
+
+        plan = job.plan(self.link, node_list(nodes), reset_timeout)
+        return self._do(plan, job.run, dry_run, check)
+
+    def dump(self, nodes: Nodes = "all", *, check: bool = True) -> Any:
+        """The bus file of NODES (``result.document`` holds it). -> DumpResult"""
+        from tkcli.ops import dump as job
+
+        return self._do(job.plan(self.link, node_list(nodes)), job.run, False, check)
+
+    def diff(self, file: str | Path, nodes: Nodes | None = None, *,
+             check: bool = True) -> Any:
+        """How the devices differ from a bus file or gain profile. -> DiffResult"""
+        from tkcli.ops import diff as job
+        from tkcli.ops.profiles import load_file
+
+        source = load_file(str(file), self.model)
+        ids = node_list(nodes) if nodes is not None else None
+        return self._do(job.plan(self.link, source, ids), job.run, False, check)
+
+    def sdo_read(self, node: int, obj: str, *, type: str | None = None,
+                 check: bool = True) -> Any:
+        """Raw upload of any object (``"0x1018:4"``, ``"kp"``); ``type`` as ``--type``.
+        -> sdo_access.ReadResult"""
+        from tkcli.ops import sdo_access as job
+
+        spec = job.parse_object(self.model, obj)
+        return self._do(job.plan_read(self.link, node, spec, type), job.run_read, False,
+                        check)
+
+    def sdo_write(self, node: int, obj: str, value: str | int | float, *,
+                  type: str | None = None, dry_run: bool = False, check: bool = True) -> Any:
+        """Raw download, read back. -> sdo_access.WriteResult"""
+        from tkcli.ops import sdo_access as job
+
+        spec = job.parse_object(self.model, obj)
+        plan = job.plan_write(self.link, node, spec, str(value), type)
+        return self._do(plan, job.run_write, dry_run, check)
+
+    # -- streams -----------------------------------------------------------------------------
+
+    def monitor(self, nodes: Nodes = "all", *, rate: float = 10.0,
+                duration: float | None = None) -> Any:
+        """A Stream of samples (iterate it; ``stream.result`` at its end)."""
+        from tkcli.ops import monitor as job
+
+        return job.run(self.link, job.plan(self.link, node_list(nodes), rate, duration),
+                       self.context)
+
+    def watch(self, nodes: Nodes = "all", *, duration: float | None = None,
+              poll: float = 0.25) -> Any:
+        """A Stream of fault events: EMCY and polled changes."""
+        from tkcli.ops import fault_watch as job
+
+        return job.run(self.link, job.plan(self.link, node_list(nodes), duration, poll),
+                       self.context)
+
+
 @contextlib.contextmanager
 def connect(interface: str | None = None, channel: str | None = None,
             bitrate: int | str | None = None, timeout: float | None = None, *,
