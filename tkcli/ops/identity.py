@@ -9,11 +9,12 @@ collected), and nothing is written to such an ID.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from tkcli.device.model import ActuatorModel, ObjectRef
+from tkcli.device.model import ActuatorModel, ObjectRef, Value
 from tkcli.errors import (
+    DeviceRefused,
     NoResponse,
     NotTkActuator,
     PartialFailure,
@@ -29,6 +30,7 @@ PRODUCT = ObjectRef(0x1018, 2, "u32", "product_code", "ro", None)
 REVISION = ObjectRef(0x1018, 3, "u32", "revision", "ro", None)
 DEVICE_TYPE = ObjectRef(0x1000, 0, "u32", "device_type", "ro", None)
 SERIAL_INDEX, SERIAL_SUB = 0x1018, 4
+SERIAL = ObjectRef(SERIAL_INDEX, SERIAL_SUB, "u32", "serial", "ro", None)
 ALL_IDS = tuple(range(1, 128))
 
 
@@ -83,17 +85,36 @@ class Identity:
         }
 
 
-def identify(link: Link, nodes: Sequence[int]) -> dict[int, Identity]:
-    """The identity of every node in ``nodes``, all at once; failures are kept per node."""
+def identify(link: Link, nodes: Sequence[int],
+             probed: Mapping[int, int] | None = None) -> dict[int, Identity]:
+    """The identity of every node in ``nodes``, all at once; failures are kept per node.
+
+    Every answer to one 0x1018:4 request is collected (two = a shared ID). Nodes whose
+    answers to a probe were just counted (``probed``: node -> answers) need that window
+    only when more than one device answered; the others read their serial in line."""
     model = link.model
     if not nodes:
         return {}
-    answers = link.collect(nodes, SERIAL_INDEX, SERIAL_SUB, until_all=True)
-    present = [n for n in nodes if n in answers]
-    values = link.read_many(present, [VENDOR, PRODUCT, REVISION, DEVICE_TYPE])
+    if probed is None:
+        answers = link.collect(nodes, SERIAL_INDEX, SERIAL_SUB, until_all=True)
+        refs = [VENDOR, PRODUCT, REVISION, DEVICE_TYPE]
+    else:
+        shared = [n for n in nodes if probed.get(n, 0) > 1]
+        answers = link.collect(shared, SERIAL_INDEX, SERIAL_SUB, until_all=True) \
+            if shared else {}
+        refs = [VENDOR, PRODUCT, REVISION, DEVICE_TYPE, SERIAL]
+    present = [n for n in nodes if n in answers or probed is not None]
+    values = link.read_many(present, refs)
     out: dict[int, Identity] = {}
     for n in nodes:
+        got = values.get(n)
         frames = answers.get(n)
+        if frames is None and got is not None and len(got) == 5:
+            serial = got[4]
+            if isinstance(serial, TkError) and not isinstance(serial, DeviceRefused):
+                out[n] = Identity(n, error=serial)
+                continue
+            frames = [_serial_frame(serial)]
         if not frames:
             action = sdo_errors.what("read", SERIAL_INDEX, SERIAL_SUB)
             out[n] = Identity(n, error=sdo_errors.no_response(n, action, link.timeout,
@@ -103,11 +124,13 @@ def identify(link: Link, nodes: Sequence[int]) -> dict[int, Identity]:
         if not valid:
             action = sdo_errors.what("read", SERIAL_INDEX, SERIAL_SUB)
             out[n] = Identity(n, answers=len(frames), error=sdo_errors.invalid(
-                n, action, f"command 0x{frames[0][0]:02X}" if frames[0] else "an empty frame"))
+                n, action, f"a {len(frames[0])}-byte frame" if len(frames[0]) != 8
+                else f"command 0x{frames[0][0]:02X}"))
             continue
         serials = tuple(int.from_bytes(f[4:8], "little") for f in valid
                         if f[0] & 0xE0 == 0x40 and f[0] & 0x02)
-        vendor, product, revision, dtype = values[n]
+        assert got is not None
+        vendor, product, revision, dtype = got[:4]
         err = vendor if isinstance(vendor, TkError) else None
         v = vendor if isinstance(vendor, int) else None
         p = product if isinstance(product, int) else None
@@ -120,6 +143,13 @@ def identify(link: Link, nodes: Sequence[int]) -> dict[int, Identity]:
             serials=serials, answers=len(valid), tk=is_tk,
             model=model.model_for(p) if is_tk else None, error=err)
     return out
+
+
+def _serial_frame(value: Value | TkError) -> bytes:
+    """A serial read in line, as the frame a collect would have seen (an abort: none)."""
+    if isinstance(value, int):
+        return bytes([0x43, 0x18, 0x10, 0x04]) + value.to_bytes(4, "little")
+    return bytes([0x80, 0x18, 0x10, 0x04, 0x11, 0x00, 0x09, 0x06])  # 0x06090011
 
 
 def identify_steps(nodes: Sequence[int] | None) -> list[Step]:
@@ -218,7 +248,7 @@ def discover(link: Link, ids: Sequence[int]) -> tuple[dict[int, int], dict[int, 
             if not fresh:
                 return answers, idents
             answers.update(fresh)
-            idents.update(identify(link, sorted(fresh)))
+            idents.update(identify(link, sorted(fresh), fresh))
             fresh = {}
 
 

@@ -94,7 +94,12 @@ class BenchState:
         return [a for a in self.actuators if a.node_id == node_id]
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
+        # the fields are plain values, dicts of floats and lists of numbers: a shallow copy
+        # of each is enough (dataclasses.asdict deep-copies and costs ~10 ms per 63 nodes)
+        d = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
+             if f.name != "actuators"}
+        d["actuators"] = [{f.name: _plain(getattr(a, f.name)) for f in _ACTUATOR_FIELDS}
+                          for a in self.actuators]
         d["format"], d["version"] = FORMAT, VERSION
         return d
 
@@ -222,6 +227,17 @@ def _checked(where: str, key: str, v: Any) -> Any:
             raise ValueError(f"{where}: {v!r} is not true or false")
         return v
     return _number(where, v)  # the physical quantities
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return dict(value)
+    if isinstance(value, list):
+        return [list(v) if isinstance(v, list) else v for v in value]
+    return value
+
+
+_ACTUATOR_FIELDS = dataclasses.fields(ActuatorState)
 
 
 def factory_eeprom(model: DeviceModel, rated_torque: float, node_id: int, baud: int) \
