@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import re
 from pathlib import Path
+
+import pytest
+from conftest import Sim
 
 from tkcli.cli.main import COMMANDS
 from tkcli.errors import EXIT_CODES
@@ -37,3 +42,20 @@ def test_environment_variables_are_documented() -> None:
     src = (ROOT / "tkcli" / "cli" / "main.py").read_text(encoding="utf-8")
     for var in sorted(set(re.findall(r'envvar="(TKCLI_\w+)"', src))):
         assert var in README, var
+
+
+def test_the_python_example_of_the_readme_runs(sim: Sim, isolated: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """The README's commissioning script works as printed, on a bench with a foreign
+    device at node 20 (the environment selects this test's bench)."""
+    assert sim.sim("init", "--generic", "20").exit_code == 0
+    monkeypatch.setenv("TKCLI_CHANNEL", sim.channel)
+    code = re.search(r"```python\n(.*?)```", README, re.S)
+    assert code is not None
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(code.group(1), "README.md", "exec"), {})
+    text = out.getvalue()
+    assert "TK actuators: [1, 2, 3, 4, 5, 6] others: [20]" in text
+    assert "exit 9 node 20 is not a TK actuator" in text
+    assert sim.node(3)["eeprom"]["kp"] == 35.0
