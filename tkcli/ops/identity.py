@@ -63,6 +63,15 @@ class Identity:
         return self.error is None and self.vendor_id is not None
 
     @property
+    def kind(self) -> str:
+        """tk, foreign (a device of another vendor), shared, or unidentified."""
+        if self.shared:
+            return "shared"
+        if not self.identified:
+            return "unidentified"
+        return "tk" if self.tk else "foreign"
+
+    @property
     def model_name(self) -> str | None:
         return self.model.name if self.model is not None else None
 

@@ -77,11 +77,7 @@ class NodeInfo:
 
     @property
     def kind(self) -> str:
-        if self.identity.shared:
-            return "shared"
-        if not self.identity.identified:
-            return "unidentified"
-        return "tk" if self.identity.tk else "foreign"
+        return self.identity.kind
 
     def reading(self, name: str) -> Reading | None:
         return next((r for r in self.readings if r.param.name == name), None)

@@ -78,9 +78,7 @@ class ScanNode:
         """tk, foreign (a device of another vendor), shared, or unidentified."""
         if self.shared:
             return "shared"
-        if self.identity is None or not self.identity.identified:
-            return "unidentified"
-        return "tk" if self.identity.tk else "foreign"
+        return "unidentified" if self.identity is None else self.identity.kind
 
     @property
     def serials(self) -> list[int]:

@@ -84,11 +84,7 @@ class NodeStatus:
 
     @property
     def kind(self) -> str:
-        if self.identity.shared:
-            return "shared"
-        if not self.identity.identified:
-            return "unidentified"
-        return "tk" if self.identity.tk else "foreign"
+        return self.identity.kind
 
     @property
     def drive_state(self) -> str | None:
