@@ -36,41 +36,25 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool) 
     NODES is 3, 1-6, 1,3,5-7 or all (default): every TK actuator found. Every sample
     reads all nodes at once.
     """
-    import csv
     import sys
     import threading
 
-    from tkcli.cli.streams import ctrl_c_stops, emit_line, finish
+    from tkcli.cli.streams import ctrl_c_stops, finish
     from tkcli.ops import monitor as job
     from tkcli.render import monitor as render
 
     rt = runtime()
     if as_csv and rt.json:
         raise click.UsageError("--csv and --json do not combine; choose one")
-    live_mode = not as_csv and not rt.json and sys.stdout.isatty()
-    out = rt.out()
     with rt.link() as link:
         plan = job.plan(link, nodes.as_list(), rate, duration)
-        stop = threading.Event()
         ctx = rt.job_context()
-        ctx.stop = stop
+        ctx.stop = threading.Event()
         stream = job.run(link, plan, ctx)
-        writer = csv.writer(sys.stdout, lineterminator="\n") if as_csv else None
-        if writer is not None:
-            writer.writerow(render.CSV_HEADER)
-        with ctrl_c_stops(stop):
-            if live_mode:
-                from tkcli.render.common import bus_line
-
-                out.line(bus_line(plan.bus, plan.simulated))
-                with render.LiveTable(plan.model, rate) as table:
-                    for sample in stream:
-                        table.update(sample)
-            else:
-                for sample in stream:
-                    if writer is not None:
-                        writer.writerows(render.csv_rows(plan, sample))
-                        sys.stdout.flush()
-                    else:
-                        emit_line(rt, render.sample_doc(plan, sample))
+        live = not as_csv and not rt.json and sys.stdout.isatty()
+        with ctrl_c_stops(ctx.stop), render.sink(plan, as_csv=as_csv, live=live,
+                                                  out=rt.out()) as out:
+            for sample in stream:
+                out.update(sample)
+                rt.emitted = not as_csv and not live
     finish(rt, stream.result, render.summary(stream.result))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import sys
 from typing import Any
 
 from tkcli.device.model import DeviceModel
@@ -101,6 +103,52 @@ class LiveTable:
         for row in table_rows(self.model, sample):
             t.add_row(*row)
         self._live.update(t)
+
+
+class Lines:
+    """Off a terminal or with --json: one compact JSON object per sample per line."""
+
+    def __init__(self, plan: MonitorPlan) -> None:
+        self.plan = plan
+        self.count = 0
+
+    def __enter__(self) -> Lines:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def update(self, sample: Sample) -> None:
+        from tkcli.render.output import dump_json
+
+        dump_json(sample_doc(self.plan, sample), compact=True)
+        self.count += 1
+
+
+class Csv(Lines):
+    """--csv: a header line, then one row per node per sample."""
+
+    def __enter__(self) -> Csv:
+        self._writer = csv.writer(sys.stdout, lineterminator="\n")
+        self._writer.writerow(CSV_HEADER)
+        return self
+
+    def update(self, sample: Sample) -> None:
+        self._writer.writerows(csv_rows(self.plan, sample))
+        sys.stdout.flush()
+        self.count += 1
+
+
+def sink(plan: MonitorPlan, *, as_csv: bool, live: bool, out: Any) -> Lines | Csv | LiveTable:
+    """Where the samples go: CSV rows, a live table on a terminal, or JSON lines."""
+    if as_csv:
+        return Csv(plan)
+    if live:
+        from tkcli.render.common import bus_line
+
+        out.line(bus_line(plan.bus, plan.simulated))
+        return LiveTable(plan.model, plan.rate)
+    return Lines(plan)
 
 
 def summary(result: MonitorResult) -> str:
