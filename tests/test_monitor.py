@@ -65,14 +65,18 @@ def test_monitor_samples_in_si_units(sim: Sim) -> None:
 
 def test_monitor_follows_the_joint(sim: Sim) -> None:
     """Node 2 enabled in impedance mode with θ_ref = 1.0: monitor shows it away from θ_ref,
-    and at θ_ref once the sim has run (the sim's clock advanced, not the test's)."""
-    sim.set(2, "control_mode=32", "theta_ref=1.0")
+    and at θ_ref once the sim has run (the sim's clock advanced, not the test's).
+
+    τ_sat = 0.01 Nm holds the joint to a crawl (0.05 rad/s against its damping), so it is
+    still far from θ_ref however long a busy machine takes to start the monitor."""
+    sim.set(2, "control_mode=32", "theta_ref=1.0", "tau_sat=0.01")
     sim.set(2, "enabled=true")
     r = sim("monitor", "2", "--duration", "0.1", "--rate", "20", "--json")
     assert r.exit_code == 0, r.stderr
     first = _lines(r.stdout)[0]["nodes"][0]
     assert abs(first["position_rad"] - 1.0) > 0.5
     assert first["control_mode"] == "impedance" and first["control_mode_value"] == 32
+    sim.set(2, "tau_sat=80")
     sim.sim("advance", "20")
     r = sim("monitor", "2", "--duration", "0.1", "--rate", "20", "--json")
     last = _lines(r.stdout)[-1]["nodes"][0]

@@ -219,9 +219,11 @@ def test_nmt_start_stop_and_no_sdo_in_stopped(rig: Rig) -> None:
     wire = rig.wire
     wire.sdo(4, download(0x1017, 0, "<H", 125))
     wire.send(0x000, bytes([0x02, 4]))
+    wire.settle(ping=1)  # the bench has handled the NMT frame before time moves on
     assert [d for _, d in heartbeats(rig, 4, 0.3)] == [b"\x04", b"\x04"]
     assert wire.silent(4, upload(0x1000, 0))
     wire.send(0x000, bytes([0x01, 4]))
+    wire.settle(ping=1)
     assert [d for _, d in heartbeats(rig, 4, 0.3)] == [b"\x05", b"\x05"]
     assert wire.sdo(4, upload(0x1000, 0)) == bytes([0x43, 0, 0x10, 0, 0x92, 0x01, 0x02, 0])
 

@@ -100,6 +100,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
                 config, channel=bench.name, bitrate=config.bitrate or bench.state.bitrate,
                 scan_window=0.02 + 2 * max_latency(bench))
             link = Link(cfg, model, clock)
+            link.peer_busy = bench.busy
             try:
                 link.open()
                 yield link

@@ -97,6 +97,8 @@ class Link:
         self._send_lock = threading.Lock()
         self.observers: list[Observer] = []
         self.failure: BaseException | None = None  # the receive side died with this
+        # the in-process sim: True while it holds frames it has not answered yet
+        self.peer_busy: Callable[[], bool] | None = None
         self.frames_sent = 0
         self.error_frames = 0
         self.served_sim = False
@@ -192,6 +194,7 @@ class Link:
     # -- frames --------------------------------------------------------------------------
 
     def _receive(self, bus: Any) -> None:
+        queue = getattr(bus, "queue", None)  # python-can's virtual bus: see quiet()
         while self._running:
             try:
                 msg = bus.recv(0.01)
@@ -202,18 +205,37 @@ class Link:
                 return
             if msg is None:
                 continue
-            if msg.is_error_frame:
-                self.error_frames += 1
-                continue
-            if msg.is_remote_frame:
-                continue
-            frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
-            for obs in list(self.observers):
-                obs("rx", frame)
-            with self._captures_lock:
-                caps = list(self._captures)
-            for c in caps:
-                c.feed(frame.cob_id, frame.data, frame.timestamp)
+            try:
+                self._deliver(msg)
+            finally:
+                if queue is not None:
+                    with contextlib.suppress(ValueError):
+                        queue.task_done()
+
+    def _deliver(self, msg: Any) -> None:
+        if msg.is_error_frame:
+            self.error_frames += 1
+            return
+        if msg.is_remote_frame:
+            return
+        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+        for obs in list(self.observers):
+            obs("rx", frame)
+        with self._captures_lock:
+            caps = list(self._captures)
+        for c in caps:
+            c.feed(frame.cob_id, frame.data, frame.timestamp)
+
+    def quiet(self) -> bool:
+        """Nothing received is still unhandled, here or in the in-process sim.
+
+        A timeout counts only then: on a busy machine the sim's thread (or ours) may not
+        have run yet, which says nothing about the device. For a real adapter the frames
+        are in the OS's hands and this is always True."""
+        if self.peer_busy is not None and self.peer_busy():
+            return False
+        queue = getattr(self._bus, "queue", None)
+        return queue is None or queue.unfinished_tasks == 0
 
     def _wake_all(self) -> None:
         with self._captures_lock:
@@ -383,9 +405,9 @@ class Link:
                     deadline = self.clock.now() + self.config.timeout
                     while {f.cob_id - frames.SDO_TX for f in cap.snapshot()} < wanted:
                         left = deadline - self.clock.now()
-                        if left <= 0:
+                        if left <= 0 and self.quiet():
                             break
-                        cap.since(len(cap.snapshot()), min(left, 0.05))
+                        cap.since(len(cap.snapshot()), max(0.001, min(left, 0.05)))
                     self.clock.sleep(extra)
                 else:
                     self._settle(cap, extra)
@@ -412,7 +434,7 @@ class Link:
             got = len(cap.snapshot())
             if got != count:
                 last, count = now, got
-            quiet = now - last >= window and now - start >= window
+            quiet = now - last >= window and now - start >= window and self.quiet()
             waited_enough = count > 0 or now - start >= max(window, self.config.timeout)
             if (quiet and waited_enough) or now >= limit:
                 return

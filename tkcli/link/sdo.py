@@ -77,6 +77,8 @@ class Wire(Protocol):
 
     def describe(self) -> str: ...
 
+    def quiet(self) -> bool: ...
+
     def send(self, frame: CanFrame) -> None: ...
 
     def capture(self, accept: Callable[[int, bytes], bool] | None = None) \
@@ -152,19 +154,25 @@ class Engine:
                     now = self.clock.now()
                     deadlines = [n.transfer.deadline for n in self.nodes.values()
                                  if n.transfer is not None]
-                    wait = min(POLL_CAP, max(0.0, min(deadlines, default=now) - now))
+                    # at least 1 ms: a deadline that passed while the sim is still busy must
+                    # not turn this loop into a spin that keeps the sim from running
+                    wait = min(POLL_CAP, max(0.001, min(deadlines, default=now) - now))
                     fresh = cap.since(seen, wait)
                     seen += len(fresh)
                     for f in fresh:
                         node = self.nodes[f.cob_id - frames.SDO_TX]
                         self._answer(node, f.data)
                     now = self.clock.now()
+                    quiet: bool | None = None  # asked once per round, only when needed
                     for node in self.nodes.values():
                         t = node.transfer
                         if t is not None and now >= t.deadline and t.phase == "pause":
                             self._advance(node, None)
                         elif t is not None and now > t.deadline:
-                            self._timed_out(node, t)
+                            if quiet is None:
+                                quiet = self.wire.quiet()
+                            if quiet:
+                                self._timed_out(node, t)
         finally:
             for lock in locks:
                 lock.release()

@@ -6,6 +6,7 @@ heartbeats, physics, faults). All actuator state is guarded by one lock.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import itertools
 import threading
@@ -167,14 +168,26 @@ class Bench:
                 msg = bus.recv(timeout=0.05)
             except Exception:
                 return
-            if msg is None or msg.is_error_frame or msg.is_remote_frame:
+            if msg is None:
                 continue
             try:
-                self._dispatch(rate, msg.arbitration_id, bytes(msg.data))
+                if not (msg.is_error_frame or msg.is_remote_frame):
+                    self._dispatch(rate, msg.arbitration_id, bytes(msg.data))
             except Exception:  # a simulator bug must not kill the bus thread
                 import logging
 
                 logging.getLogger(__name__).exception("sim dispatch failed")
+            finally:
+                _handled(bus)
+
+    def busy(self) -> bool:
+        """Frames received but not yet handled, or answers overdue: a master waiting for an
+        answer has not been kept waiting by the device but by this machine (a busy CPU),
+        so its timeout must not count yet."""
+        if any(_unhandled(bus) for bus in list(self._buses.values())):
+            return True
+        with self.lock:
+            return bool(self._delayed) and self._delayed[0][0] <= self.rt.now()
 
     def _dispatch(self, rate: int, cob_id: int, data: bytes) -> None:
         with self.lock:
@@ -294,6 +307,20 @@ class Bench:
             if now >= due:
                 act._send(0x700 + a.node_id, bytes([NMT_STATE_BYTE.get(a.nmt, 0x7F)]))
                 self._next_hb[a.uid] = max(due + period, now)
+
+
+def _handled(bus: Any) -> None:
+    """python-can's virtual bus is a queue.Queue per bus: mark the frame done, so that
+    ``unfinished_tasks`` counts the frames put into it and not handled yet."""
+    queue = getattr(bus, "queue", None)
+    if queue is not None:
+        with contextlib.suppress(ValueError):
+            queue.task_done()
+
+
+def _unhandled(bus: Any) -> bool:
+    queue = getattr(bus, "queue", None)
+    return queue is not None and queue.unfinished_tasks > 0
 
 
 def _bind(fn: Callable[[SimActuator, bytes], None], act: SimActuator, data: bytes) \
