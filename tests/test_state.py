@@ -55,8 +55,9 @@ def test_unsaved_change_is_lost_on_power_cycle(sim: Sim) -> None:
 
 
 def test_state_file_is_json_with_a_format_marker(sim: Sim) -> None:
-    """The state file is written (atomically) and says what it is."""
-    assert sim("mode", "3").exit_code == 0
+    """The state file is written (atomically, by a command that changed the bench) and
+    says what it is."""
+    assert sim("mode", "3", "torque").exit_code == 0
     doc = json.loads(sim.state.read_text())
     assert doc["format"] == "tkcli-sim-state" and doc["version"] == 1
     assert len(doc["actuators"]) == 6

@@ -31,7 +31,7 @@ def resolve(interface: str | None = None, channel: str | None = None,
     channel = channel or env.get("TKCLI_CHANNEL") or None
     if bitrate is None and env.get("TKCLI_BITRATE"):
         bitrate = env["TKCLI_BITRATE"]
-    rate = parse_bitrate(bitrate) if isinstance(bitrate, str) else bitrate
+    rate = None if bitrate is None else parse_bitrate(str(bitrate))
     if timeout is None and env.get("TKCLI_TIMEOUT"):
         timeout = env["TKCLI_TIMEOUT"]
     t = _timeout(timeout)

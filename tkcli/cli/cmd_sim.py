@@ -51,7 +51,7 @@ def _bench(write: bool = True) -> Iterator[BenchState]:
         bench = store.load(path, rt.model)
         catch_up(rt.model, bench)
         yield bench
-        if write:
+        if write:  # an explicit change (a heated winding, advanced time): always written
             store.save(path, bench)
 
 

@@ -97,8 +97,9 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
               help="Interface channel (can0, PCAN_USBBUS1, ws://127.0.0.1:N/ ...). "
                    "[env: TKCLI_CHANNEL]")
 @click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", type=RATE,
-              help="Bitrate: 250000, 250k, 500k, 1M. Default: as the adapter is "
-                   "configured. [env: TKCLI_BITRATE]")
+              help="Bitrate of the CiA 301 table: 10k 20k 50k 125k 250k 500k 800k 1M "
+                   "(or 250000, ...; the TK actuators use 250k, 500k, 1M). Default: as the "
+                   "adapter is configured. [env: TKCLI_BITRATE]")
 @click.option("--timeout", envvar="TKCLI_TIMEOUT", metavar="S",
               type=Finite(0.001, 60, unit="s"),
               help="SDO response timeout in seconds (default 0.3). [env: TKCLI_TIMEOUT]")

@@ -91,14 +91,12 @@ class NodesType(_Nodes):
 
 
 class RateType(_Int):
-    """A bitrate: ``250000``, ``250k``, ``500k``, ``1M``."""
+    """A bitrate of the CiA 301 table: ``250000``, ``250k``, ``500k``, ``1M``, ..."""
 
     name = "rate"
 
     def convert(self, value: Any, param: click.Parameter | None,
                 ctx: click.Context | None) -> int:
-        if isinstance(value, int):
-            return value
         from tkcli.device.model import parse_bitrate
 
         try:

@@ -8,8 +8,6 @@ decimals and because the tool must validate values without importing canopen.
 from __future__ import annotations
 
 import configparser
-import os
-import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,19 +90,14 @@ def _entry(index: int, subindex: int, sec: configparser.SectionProxy) -> EdsEntr
 
 def read_eds_file(path: str | Path) -> dict[int, EdsObject]:
     """A user's EDS (``sdo --eds FILE``): a regular file up to 4 MiB, else UsageError."""
+    from tkcli.files import read_bytes
+
     p = Path(path)
     try:
-        st = os.stat(p)
-    except OSError as exc:
-        raise UsageError(f"cannot read the EDS {p}: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise UsageError(f"the EDS {p} is not a regular file")
-    if st.st_size > MAX_EDS_BYTES:
-        raise UsageError(f"the EDS {p} is larger than {MAX_EDS_BYTES // (1024 * 1024)} MiB")
+        data = read_bytes(p, limit=MAX_EDS_BYTES)
+    except UsageError as exc:
+        raise UsageError(f"cannot read the EDS {exc.message}") from None
     try:
-        text = p.read_text(encoding="utf-8", errors="replace")
-        return read_eds(text)
-    except OSError as exc:
-        raise UsageError(f"cannot read the EDS {p}: {exc.strerror or exc}") from None
+        return read_eds(data.decode("utf-8", errors="replace"))
     except (configparser.Error, KeyError, ValueError) as exc:
         raise UsageError(f"{p} is not a valid EDS: {exc}") from None

@@ -258,6 +258,9 @@ class DeviceModel:
             if r == rate:
                 return idx
         allowed = ", ".join(f"{format_bitrate(r)} ({i})" for i, r in self.baud_table.items())
+        if rate in CIA_BITRATES:
+            raise UsageError(f"unsupported bitrate {text!r}: a CiA 301 rate, but "
+                             f"{TK_RATES_NOTE}; allowed: {allowed}")
         raise UsageError(f"unsupported bitrate {text!r}; allowed: {allowed}")
 
     # -- validation ------------------------------------------------------------------------
@@ -353,21 +356,30 @@ def format_bitrate(rate: int | None) -> str:
     return str(rate)
 
 
+# CiA 301 (CiA 102) bit timing table: the only bitrates a CANopen bus runs at (DESIGN §4)
+CIA_BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
+TK_RATES_NOTE = "the TK actuators support 250k, 500k and 1M"
+
+
+def cia_rates_text() -> str:
+    return ", ".join(format_bitrate(r) for r in CIA_BITRATES)
+
+
 def parse_bitrate(text: str) -> int:
-    """``250000``, ``250k``, ``500k``, ``1M``, ``1m``."""
+    """``250000``, ``250k``, ``500k``, ``1M``, ``1m``: a rate of the CiA 301 table only."""
     t = text.strip().lower().replace("bit/s", "").replace("bps", "")
     mult = 1
     if t.endswith("k"):
         mult, t = 1000, t[:-1]
     elif t.endswith("m"):
         mult, t = 1_000_000, t[:-1]
+    allowed = f"allowed (CiA 301): {cia_rates_text()}; {TK_RATES_NOTE}"
     try:
         value = float(t) * mult
     except ValueError:
-        raise UsageError(f"invalid bitrate {text!r}; use e.g. 250000, 250k, 500k or 1M")\
-            from None
-    if not value.is_integer() or not 10_000 <= value <= 8_000_000:
-        raise UsageError(f"invalid bitrate {text!r}; use e.g. 250000, 250k, 500k or 1M")
+        raise UsageError(f"invalid bitrate {text!r}; {allowed}") from None
+    if not value.is_integer() or int(value) not in CIA_BITRATES:
+        raise UsageError(f"invalid bitrate {text!r}; {allowed}")
     return int(value)
 
 
@@ -384,10 +396,12 @@ def load_model(extra_model_dir: str | None = None) -> DeviceModel:
     if extra_model_dir:
         d = Path(extra_model_dir)
         if d.is_dir():
+            from tkcli.files import read_text
+
             for p in sorted(d.glob("*.json")):
                 try:
-                    m = json.loads(p.read_text(encoding="utf-8"))
-                    if m.get("format") != "tkcli-model":
+                    m = json.loads(read_text(p))
+                    if not isinstance(m, dict) or m.get("format") != "tkcli-model":
                         raise ValueError("format is not tkcli-model")
                     int(m["product_code"], 0)
                     float(m["rated_torque_nm"])

@@ -62,13 +62,18 @@ def plan(link: Link, nodes: Sequence[int] | None, output: Path | None = None) ->
 
 
 def check_output(path: Path) -> None:
-    """Only a regular file is replaced (DESIGN §7); checked before the first frame."""
-    path = path.resolve() if path.is_symlink() else path
-    if path.is_dir():
-        raise UsageError(f"-o {path} is a directory; give a file name (e.g. {path}/bus.yaml)")
-    if path.exists() and not path.is_file():
-        raise UsageError(f"-o {path} is not a regular file (a FIFO, socket or device); "
-                         "tkcli replaces only regular files")
+    """Only a regular, writable file is replaced (DESIGN §7); checked before the first frame."""
+    from tkcli.files import check_replaceable
+
+    try:
+        check_replaceable(path)
+    except IsADirectoryError:
+        raise UsageError(f"-o {path} is a directory; give a file name (e.g. {path}/bus.yaml)")\
+            from None
+    except OSError as exc:
+        raise UsageError(f"-o {exc.filename or path} {exc.strerror or exc}",
+                         hint="nothing was read or written; choose another -o path or make "
+                              "the file writable") from None
 
 
 @dataclass(frozen=True)
@@ -114,10 +119,10 @@ def run(link: Link, plan: DumpPlan, ctx: job.JobContext) -> DumpResult:
     text = to_yaml(document)
     written = None
     if plan.output is not None and configs:
-        from tkcli.files import replace_file
+        from tkcli.files import write_atomic
 
         try:
-            replace_file(plan.output, text)
+            write_atomic(plan.output, text)
         except OSError as exc:
             raise UsageError(f"cannot write {plan.output}: {exc.strerror or exc}",
                              hint="nothing was written; choose another -o path") from None

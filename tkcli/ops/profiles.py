@@ -31,7 +31,6 @@ Every key of a node entry is optional: apply holds only what the file names.
 from __future__ import annotations
 
 import re
-import stat
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -320,31 +319,18 @@ def builtin_profiles() -> list[str]:
 
 
 def _read(path: Path) -> str:
-    """A regular file of at most MAX_BYTES, as text (a FIFO or a device would block)."""
-    def refused(why: str) -> ProfileError:
-        return ProfileError(f"{path}: {why}", file=str(path), line=None, key=None)
+    """A regular file of at most MAX_BYTES, as text (a FIFO or a device is refused)."""
+    from tkcli.files import read_text
 
     try:
-        mode = path.stat().st_mode
-        if stat.S_ISDIR(mode):
-            raise refused("is a directory, not a file")
-        if not stat.S_ISREG(mode):
-            raise refused("is not a regular file (a FIFO, socket or device); give a YAML "
-                          "file")
-        with path.open("rb") as fh:
-            data = fh.read(MAX_BYTES + 1)
-    except FileNotFoundError:
-        raise refused("no such file") from None
-    except OSError as exc:
-        raise refused(f"cannot read: {exc.strerror or exc}") from None
-    if len(data) > MAX_BYTES:
-        raise refused(f"is larger than {MAX_BYTES // (1024 * 1024)} MiB; a bus file or gain "
-                      "profile is far smaller")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise refused(f"cannot read: not UTF-8 text ({exc.reason} at byte {exc.start})")\
-            from None
+        return read_text(path, limit=MAX_BYTES)
+    except UsageError as exc:
+        why = exc.message
+        if "not a regular file" in why:
+            why += "; give a YAML file"
+        elif "larger than" in why:
+            why += "; a bus file or gain profile is far smaller"
+        raise ProfileError(why, file=str(path), line=None, key=None) from None
 
 
 def load_gain_profile(name_or_path: str, model: DeviceModel) -> GainProfile:

@@ -17,12 +17,10 @@ bench is written back if it changed.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
 import os
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,26 +63,6 @@ class _Clock:
 
     def __call__(self) -> float:
         return self._fn()
-
-
-@contextlib.contextmanager
-def _file_lock(path: Path, wait: bool) -> Iterator[bool]:
-    """store.locked, optionally without blocking (same lock file, so the same lock)."""
-    if wait:
-        with store.locked(path):
-            yield True
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a+") as fh:
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 @dataclass(frozen=True)
@@ -216,6 +194,18 @@ def _remote_server(host: str, port: int, channel_for: Callable[[int | None], str
     return server
 
 
+def _check_writable(path: Path) -> None:
+    """The server writes the state file back as it changes: refuse one it cannot write."""
+    from tkcli.files import check_replaceable
+
+    try:
+        check_replaceable(path)
+    except OSError as exc:
+        raise UsageError(f"{exc.filename or path}: the sim state file {exc.strerror or exc}",
+                         hint="make it writable (chmod u+w), or give another --sim-state")\
+            from None
+
+
 class SimServer:
     """A bench from ``path`` served to other processes over python-can-remote."""
 
@@ -266,6 +256,7 @@ class SimServer:
                            hint='pip install "tkcli[sim]" (or python-can-remote)') from None
         with store.locked(self.path):
             state = self._read_state()
+            _check_writable(self.path)
             self._clock = _Clock(state, self.clock)
             self.bench = Bench(state, self.model, name=self.name, clock=self.clock,
                                sim_time=self._clock)
@@ -319,7 +310,7 @@ class SimServer:
         """
         if self.bench is None:
             return False
-        with _file_lock(self.path, wait) as got:
+        with store.locked(self.path, wait) as got:
             if not got:
                 return False
             stamp = _stamp(self.path)
@@ -334,14 +325,19 @@ class SimServer:
         return True
 
     def _read_text(self) -> str | None:
+        """The file's text; None when it is gone or (replaced meanwhile by something that
+        is not a regular UTF-8 file) unreadable: then the live bench is written back."""
+        from tkcli.files import read_text
+
+        if not self.path.exists():
+            return None
         try:
-            return self.path.read_text(encoding="utf-8")
-        except FileNotFoundError:
+            return read_text(self.path, limit=store.MAX_SIZE)
+        except UsageError:
             return None
 
     def _read_state(self) -> BenchState:
-        text = self._read_text()
-        if text is None:
+        if not self.path.exists():
             return new_bench(self.model, list(range(1, 7)))
         state = store.load(self.path, self.model)
         self._base = state.to_dict()

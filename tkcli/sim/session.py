@@ -1,4 +1,4 @@
-"""A sim session: lock the state file, run the bench, save it back atomically."""
+"""A sim session: lock the state file, run the bench, save it back (atomically) if it changed."""
 
 from __future__ import annotations
 
@@ -27,13 +27,15 @@ def sim_session(path: Path, model: DeviceModel, *, name: str | None = None,
     """The bench of ``path`` running in this process for the duration of the block."""
     with store.locked(path):
         state = store.load(path, model)
+        before = store.fingerprint(state)
         bench = Bench(state, model, name=name or unique_channel(), clock=clock)
         bench.start()
         try:
             yield bench
         finally:
             bench.stop()
-            store.save(path, bench.state)
+            # only a change is written: a read-only command leaves the file as it was
+            store.save_if_changed(path, bench.state, before)
 
 
 def max_latency(bench: Bench) -> float:

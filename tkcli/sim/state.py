@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from tkcli.device import codec
 from tkcli.device.cia402 import STATES
 from tkcli.device.model import DeviceModel
 
@@ -150,6 +151,15 @@ def _number(where: str, v: Any) -> float:
     return float(v)
 
 
+def _number_in(lo: float, hi: float) -> Callable[[str, Any], float]:
+    def check(where: str, v: Any) -> float:
+        x = _number(where, v)
+        if not lo <= x <= hi:
+            raise ValueError(f"{where}: {v} is out of range; allowed: {lo:g} to {hi:g}")
+        return x
+    return check
+
+
 def _flag(*words: str) -> Callable[[str, Any], bool | str]:
     def check(where: str, v: Any) -> bool | str:
         if isinstance(v, bool) or v in words:
@@ -209,7 +219,12 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "fault": _integer(0, 0xFFFF), "history": _codes, "error_register": _integer(0, 0xFF),
     "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
     "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
-    "latency_ms": _number,
+    "latency_ms": _number_in(0, 1000), "supply_voltage": _number_in(0, 100),
+    "ambient_temp": _number_in(-40, 80), "load_torque": _number_in(-200, 200),
+    # physics: anything finite a joint can reach (a bound keeps nonsense like 1e308 out)
+    "winding_temp": _number_in(-273.15, 1000), "housing_temp": _number_in(-273.15, 1000),
+    "position": _number_in(-1e6, 1e6), "hold_position": _number_in(-1e6, 1e6),
+    "velocity": _number_in(-1e6, 1e6), "torque": _number_in(-1e6, 1e6),
     # top level
     "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
     "clock_offset": _number, "sim_time": _number,
@@ -227,6 +242,55 @@ def _checked(where: str, key: str, v: Any) -> Any:
             raise ValueError(f"{where}: {v!r} is not true or false")
         return v
     return _number(where, v)  # the physical quantities
+
+
+def check_against(bench: BenchState, model: DeviceModel) -> None:
+    """What only the device model can judge: the saved parameters of every actuator in
+    their ranges (node ID, bitrate index, mode, gains, heartbeat), the bench's bitrate one
+    the actuators run at, each uid once. ValueError naming the key."""
+    rates = sorted(model.baud_table.values())
+    if bench.bitrate not in rates:
+        raise ValueError(f"bitrate: {bench.bitrate} is not one of "
+                         f"{', '.join(map(str, rates))}")
+    seen: dict[int, int] = {}
+    for i, a in enumerate(bench.actuators):
+        if a.uid in seen:
+            raise ValueError(f"actuators[{i}].uid: {a.uid} is also actuators[{seen[a.uid]}]'s")
+        seen[a.uid] = i
+        if a.baud not in model.baud_table:
+            raise ValueError(f"actuators[{i}].baud: {a.baud} is not a bitrate index; "
+                             f"allowed: {', '.join(map(str, sorted(model.baud_table)))}")
+        for part in ("ram", "eeprom"):
+            values = getattr(a, part)
+            for key in EEPROM_KEYS:
+                _check_saved(f"actuators[{i}].{part}.{key}", model, key, values[key])
+
+
+def _check_saved(where: str, model: DeviceModel, key: str, v: float) -> None:
+    if key == "baud":
+        if v not in model.baud_table:
+            raise ValueError(f"{where}: {v:g} is not a bitrate index; allowed: "
+                             f"{', '.join(map(str, sorted(model.baud_table)))}")
+        return
+    if key == "control_mode":
+        if v not in model.mode_names:
+            raise ValueError(f"{where}: {v:g} is not a control mode; allowed: "
+                             f"{', '.join(map(str, sorted(model.mode_names)))}")
+        return
+    param = model.params[key]
+    lo = param.minimum if param.minimum is not None else -math.inf
+    hi = param.maximum if param.maximum is not None else math.inf
+    if key == "node_id":  # 0x2001 holds 1-127 (a TK node answers at 1-63 after set-node-id)
+        lo, hi = 1, 127
+    if key == "tau_sat":  # the rated torque of whichever model: the sim checks the rest
+        hi = max(m.rated_torque_nm for m in model.models.values()) \
+            if model.models else math.inf
+    if codec.is_float(param.dtype):  # a REAL32 bound (pi) is held rounded to float32
+        slack = 1e-6 * max(1.0, abs(lo) if math.isfinite(lo) else 1.0,
+                           abs(hi) if math.isfinite(hi) else 1.0)
+        lo, hi = lo - slack, hi + slack
+    if not lo <= v <= hi or (codec.is_int(param.dtype) and not float(v).is_integer()):
+        raise ValueError(f"{where}: {v:g} is out of range; allowed: {lo:g} to {hi:g}")
 
 
 def _plain(value: Any) -> Any:
