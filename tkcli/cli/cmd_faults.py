@@ -113,8 +113,8 @@ def _watch(rt: Runtime, nodes: NodeList, duration: float | None, poll: float) ->
         if not as_json:
             for line in render_watch.header(plan):
                 out.line(line)
-        stop = threading.Event()
         ctx = rt.job_context()
+        stop = ctx.stop or threading.Event()  # Ctrl-C during planning: already stopped
         ctx.stop = stop
         stream = fault_watch.run(link, plan, ctx)
         with ctrl_c_stops(stop):

@@ -49,7 +49,7 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool) 
     with rt.link() as link:
         plan = job.plan(link, nodes.as_list(), rate, duration)
         ctx = rt.job_context()
-        ctx.stop = threading.Event()
+        ctx.stop = ctx.stop or threading.Event()  # Ctrl-C during planning: stopped
         stream = job.run(link, plan, ctx)
         live = not as_csv and not rt.json and sys.stdout.isatty()
         with ctrl_c_stops(ctx.stop), render.sink(plan, as_csv=as_csv, live=live,

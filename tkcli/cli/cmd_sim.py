@@ -39,6 +39,13 @@ def sim() -> None:
 sim.add_command(sim_serve)
 
 
+def runtime_begin() -> None:
+    """The state file is about to change: Ctrl-C no longer ends the process at once."""
+    from tkcli.cli import interrupt
+
+    interrupt.begin()
+
+
 @contextlib.contextmanager
 def _bench(write: bool = True) -> Iterator[BenchState]:
     """The bench of the state file, caught up to now, under the file's lock."""
@@ -47,6 +54,7 @@ def _bench(write: bool = True) -> Iterator[BenchState]:
 
     rt = runtime()
     path = rt.sim_state_path
+    runtime_begin()
     with store.locked(path):
         bench = store.load(path, rt.model)
         catch_up(rt.model, bench)
@@ -104,6 +112,7 @@ def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[
     bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, list(generic),
                        list(duplicate), clock)
     path = rt.sim_state_path
+    runtime_begin()
     with store.locked(path):
         store.save(path, bench)
     t = now(bench)
@@ -222,6 +231,7 @@ def sim_reset() -> None:
     rt = runtime()
     path = rt.sim_state_path
     bench = default_bench(rt.model)
+    runtime_begin()
     with store.locked(path):
         store.save(path, bench)
     t = now(bench)

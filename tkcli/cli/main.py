@@ -135,9 +135,16 @@ def _quiet_libraries(debug: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: run the group, map every failure onto the exit codes of DESIGN §6."""
+    """Entry point: run the group, map every failure onto the exit codes of DESIGN §6.
+
+    ``tkcli.__main__`` installs the Ctrl-C handler before this module is imported; a
+    script generated for this entry point gets it here, as early as it can."""
+    from tkcli.cli import interrupt
+
+    interrupt.install()
     args = list(sys.argv[1:] if argv is None else argv)
     code = run(args)
+    interrupt.finished()
     sys.exit(code)
 
 

@@ -92,16 +92,21 @@ class Runtime:
     def link(self, bitrate: int | None = None) -> Iterator[Link]:
         """The open bus; with ``-i sim`` the bench of the state file runs meanwhile."""
         from tkcli import bus as connect
+        from tkcli.cli import interrupt
 
         config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
                                  self.timeout, environ={})
+        interrupt.begin()  # from here on Ctrl-C stops the job at a safe point
         with connect.open_link(config, self.model, sim_state=self.sim_state_path) as link:
+            link.stop = interrupt.stop_event()
             yield link
 
     def job_context(self) -> JobContext:
+        from tkcli.cli import interrupt
         from tkcli.ops.job import JobContext
 
-        return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ))
+        return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ),
+                          stop=interrupt.stop_event())
 
     def on_event(self, event: Event) -> None:
         if event.kind == "warning":
@@ -133,7 +138,11 @@ class Runtime:
         """On a terminal, ask (after the plan is known); --yes skips the question."""
         if yes or not self.interactive:
             return
-        if not click.confirm(question, default=False, err=True):
+        from tkcli.cli import interrupt
+
+        with interrupt.prompting():  # Ctrl-C at the question: no (nothing was sent yet)
+            answer = click.confirm(question, default=False, err=True)
+        if not answer:
             raise UsageError("cancelled; nothing was changed")
 
     # -- running and rendering -------------------------------------------------------------

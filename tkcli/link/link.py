@@ -102,6 +102,9 @@ class Link:
         self.frames_sent = 0
         self.error_frames = 0
         self.served_sim = False
+        # the caller's Ctrl-C (the CLI's): an engine run given no stop event of its own
+        # stops at a safe point when this is set, planning reads included
+        self.stop: threading.Event | None = None
 
     # -- lifetime ------------------------------------------------------------------------
 
@@ -300,7 +303,8 @@ class Link:
     def run(self, programs: Mapping[int, sdo.Program[R]],
             stop: threading.Event | None = None) -> sdo.Run[R]:
         """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`)."""
-        result = sdo.run(self, programs, self.config.timeout, stop)
+        result = sdo.run(self, programs, self.config.timeout,
+                         stop if stop is not None else self.stop)
         if self.failure is not None:
             raise self._gone()
         return result

@@ -358,6 +358,8 @@ def _sigint_as_flag(engine: Engine) -> Iterator[None]:
 
     def handler(signum: int, frame: object) -> None:
         engine.interrupted = True
+        if engine.stop is not None:  # the rest of the job stops too
+            engine.stop.set()
 
     try:
         previous = signal.signal(signal.SIGINT, handler)
