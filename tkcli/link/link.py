@@ -24,6 +24,8 @@ from tkcli.link.frames import CanFrame
 
 # bits of one 8-byte standard frame with worst-case stuffing, for pacing and wait sizing
 FRAME_BITS = 135
+DUPLICATE_WINDOW = 0.02  # s: see Link.duplicate_window
+DUPLICATE_WINDOW_MAX = 0.05
 R = TypeVar("R")
 
 
@@ -301,10 +303,12 @@ class Link:
     # -- SDO -----------------------------------------------------------------------------
 
     def run(self, programs: Mapping[int, sdo.Program[R]],
-            stop: threading.Event | None = None) -> sdo.Run[R]:
-        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`)."""
+            stop: threading.Event | None = None, *, linger: bool = False) -> sdo.Run[R]:
+        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`); with
+        ``linger``, listening :meth:`duplicate_window` longer for second answers."""
         result = sdo.run(self, programs, self.config.timeout,
-                         stop if stop is not None else self.stop)
+                         stop if stop is not None else self.stop,
+                         self.duplicate_window() if linger else 0.0)
         if self.failure is not None:
             raise self._gone()
         return result
@@ -444,6 +448,16 @@ class Link:
                 return
             cap.since(got, min(window, 0.02))
 
+    def duplicate_window(self) -> float:
+        """How long after an answer a second device's answer to the same request may come.
+
+        Two devices take the same request frame off the bus at once, so their answers are
+        a device's processing time apart: 20 ms on a real bus; on the sim, its scan window
+        (which covers its simulated latency), at most 50 ms."""
+        if self.config.scan_window is not None:
+            return min(self.config.scan_window, DUPLICATE_WINDOW_MAX)
+        return DUPLICATE_WINDOW
+
     def scan_window(self, count: int) -> float:
         """How long to wait for probe answers after the last probe went out."""
         if self.config.scan_window is not None:
@@ -463,4 +477,22 @@ def decode(node_id: int, ref: Param | ObjectRef, data: bytes) -> Value | TkError
     if isinstance(value, float) and not math.isfinite(value):
         return sdo_errors.invalid(node_id, sdo_errors.what("read", ref.index, ref.subindex),
                                   f"{ref.name} reads {value} (not a finite number)")
+    if isinstance(ref, Param) and isinstance(value, float) and not _possible(ref, value):
+        return sdo_errors.invalid(node_id, sdo_errors.what("read", ref.index, ref.subindex),
+                                  f"{ref.name} reads {value:g}, which the device never holds "
+                                  f"(it refuses a write outside {ref.range_text()})")
     return value
+
+
+# a REAL32 bound (pi) is held rounded to float32: a read-back of the limit itself is fine
+_REAL32_SLACK = 1e-6
+
+
+def _possible(param: Param, value: float) -> bool:
+    """A REAL32 parameter's value within the range the device enforces on writes. The upper
+    bound of tau_sat is the actuator model's rated torque, unknown here: only its floor."""
+    lo, hi = param.minimum, param.maximum
+    if param.name == "tau_sat":
+        hi = None
+    slack = _REAL32_SLACK * max(1.0, abs(lo or 0.0), abs(hi or 0.0))
+    return (lo is None or value >= lo - slack) and (hi is None or value <= hi + slack)

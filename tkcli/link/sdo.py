@@ -138,7 +138,7 @@ class Engine:
 
     # -- the loop --------------------------------------------------------------------------
 
-    def run(self, programs: Mapping[int, Program[R]]) -> Run[R]:
+    def run(self, programs: Mapping[int, Program[R]], linger: float = 0.0) -> Run[R]:
         self.nodes = {n: _Node(n, p) for n, p in programs.items()}
         locks = [self.wire.node_lock(n) for n in sorted(self.nodes)]
         for lock in locks:
@@ -173,10 +173,25 @@ class Engine:
                                 quiet = self.wire.quiet()
                             if quiet:
                                 self._timed_out(node, t)
+                if linger > 0:
+                    self._linger(cap, seen, linger)
         finally:
             for lock in locks:
                 lock.release()
         return Run(self.results, self.interrupted, self.stale)
+
+    def _linger(self, cap: Any, seen: int, window: float) -> None:
+        """Listen ``window`` longer: a second answer to a node's last request (a second
+        device on its ID, another SDO client) is counted in ``stale`` like the others."""
+        deadline = self.clock.now() + window
+        while True:
+            left = deadline - self.clock.now()
+            if left <= 0 and self.wire.quiet():
+                return
+            fresh = cap.since(seen, max(0.001, min(left, POLL_CAP)))
+            seen += len(fresh)
+            for f in fresh:
+                self._late(self.nodes[f.cob_id - frames.SDO_TX], f.data)
 
     def _stopping(self) -> bool:
         if self.stop is not None and self.stop.is_set():
@@ -373,9 +388,10 @@ def _sigint_as_flag(engine: Engine) -> Iterator[None]:
 
 
 def run(wire: Wire, programs: Mapping[int, Program[R]], timeout: float,
-        stop: threading.Event | None = None) -> Run[R]:
-    """Run one program per node, all nodes at once; see the module docstring."""
-    return Engine(wire, timeout, stop).run(programs)
+        stop: threading.Event | None = None, linger: float = 0.0) -> Run[R]:
+    """Run one program per node, all nodes at once; see the module docstring. With
+    ``linger`` the engine listens that much longer for second answers (``Run.stale``)."""
+    return Engine(wire, timeout, stop).run(programs, linger)
 
 
 # -- the programs every caller needs --------------------------------------------------------

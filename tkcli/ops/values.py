@@ -23,7 +23,7 @@ from tkcli.device.model import (
     format_firmware,
 )
 from tkcli.errors import Interrupted, Mismatch, PartialFailure, SharedId, TkError
-from tkcli.link import Link, sdo
+from tkcli.link import Link, sdo, sdo_errors
 from tkcli.link.link import decode
 from tkcli.ops.identity import Identity
 
@@ -124,15 +124,24 @@ def read_per_node(link: Link, wanted: Mapping[int, Sequence[Param | ObjectRef]],
                   stop: threading.Event | None = None) -> dict[int, list[Value | TkError]]:
     """Each node's own list of objects, all nodes at once; failures are kept per value.
 
+    A node that answered one request twice (a second device on its ID answering what the
+    identity read did not catch, another SDO client) gets no values: every one of them is
+    "ambiguous: two answers" (exit 5), never the first answer shown as the value.
     Ctrl-C raises :class:`Interrupted` (a read changes nothing)."""
     programs = {n: sdo.read_program([sdo.Upload(r.index, r.subindex) for r in refs])
                 for n, refs in wanted.items() if refs}
-    run = link.run(programs, stop) if programs else sdo.Run({})
+    run = link.run(programs, stop, linger=True) if programs else sdo.Run({})
     if run.interrupted:
         raise Interrupted("interrupted while reading; nothing was changed")
     out: dict[int, list[Value | TkError]] = {}
     for n, refs in wanted.items():
         raw = run.results.get(n, [])
+        if run.stale.get(n):
+            names = ", ".join(r.name for r in refs)
+            out[n] = [sdo_errors.invalid(
+                n, f"read of {names}", f"ambiguous: {run.stale[n] + 1} answers to one "
+                                       "request; no value is taken")] * len(refs)
+            continue
         if isinstance(raw, TkError):
             out[n] = [raw] * len(refs)
             continue
