@@ -10,6 +10,7 @@ from tkcli.errors import NoResponse, PartialFailure, TkError, UsageError
 from tkcli.link import Link
 from tkcli.ops import identity, job, write
 from tkcli.ops.identity import Identity, Selection
+from tkcli.ops.read_guard import readable
 
 run = write.run
 
@@ -38,6 +39,8 @@ class ReadPlan:
     selection: Selection
     targets: tuple[Identity, ...]
     steps: tuple[job.Step, ...]
+    unidentified: tuple[Identity, ...] = ()  # answered, but not identified: listed, exit 7
+    skipped: tuple[write.Skip, ...] = ()  # 'all': other vendors' devices (not a failure)
 
 
 @dataclass(frozen=True)
@@ -61,19 +64,31 @@ class ReadResult:
             return errors[0] if len(errors) == 1 else NoResponse(
                 "no node answered the read of 0x2020: " + errors[0].message,
                 node=self.readings[0].node_id)
+        failed = [r.node_id for r in self.readings if r.error]
         return PartialFailure(f"{len(errors)} of {len(self.readings)} nodes could not be "
-                              "read: " + "; ".join(e.message for e in errors),
-                              failed=[r.node_id for r in self.readings if r.error])
+                              "read: " + "; ".join(f"node {r.node_id}: {r.error.message}"
+                                                   for r in self.readings if r.error),
+                              node=failed[0], failed=failed)
 
 
 def plan_read(link: Link, nodes: Sequence[int] | None) -> ReadPlan:
+    """The TK actuators to read; with 'all', the nodes that answered but could not be
+    identified are kept to be listed (DESIGN §6: exit 7), other vendors' are skipped."""
     selection = identity.select(link, nodes)
-    targets = selection.require_targets("0x2020 is read only on TK actuators")
+    if nodes is None:
+        ok = readable(selection, READ_ONLY)
+        targets, silent, skipped = list(ok.targets), ok.unidentified, ok.skipped
+    else:
+        targets, silent, skipped = selection.require_targets(READ_ONLY), (), ()
     steps = [*identity.identify_steps(nodes)]
     p = link.model.param("control_mode")
     steps += [job.read_step(t.node_id, f"{p.name} ({p.object})", p.index, p.subindex)
               for t in targets]
-    return ReadPlan(link.describe(), link.simulated, selection, tuple(targets), tuple(steps))
+    return ReadPlan(link.describe(), link.simulated, selection, tuple(targets), tuple(steps),
+                    silent, skipped)
+
+
+READ_ONLY = "0x2020 is read only on TK actuators"
 
 
 def run_read(link: Link, plan: ReadPlan, ctx: job.JobContext) -> ReadResult:
@@ -89,4 +104,8 @@ def run_read(link: Link, plan: ReadPlan, ctx: job.JobContext) -> ReadResult:
         else:
             out.append(ModeReading(n, v, model.mode_names.get(int(v), "unknown")
                                    if isinstance(v, int) else None))
-    return ReadResult(plan, tuple(out))
+    for ident in plan.unidentified:
+        err = ident.error or NoResponse(f"node {ident.node_id} could not be identified",
+                                        node=ident.node_id)
+        out.append(ModeReading(ident.node_id, None, None, err))
+    return ReadResult(plan, tuple(sorted(out, key=lambda r: r.node_id)))

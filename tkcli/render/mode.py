@@ -7,6 +7,7 @@ from typing import Any
 from tkcli.ops.mode import ReadResult
 from tkcli.render.common import bus_line, error_doc, head
 from tkcli.render.output import Out
+from tkcli.render.writes import skip_doc
 
 
 def document(result: ReadResult) -> dict[str, Any]:
@@ -15,6 +16,7 @@ def document(result: ReadResult) -> dict[str, Any]:
     doc["nodes"] = [{"node_id": r.node_id, "control_mode": r.name,
                      "control_mode_value": r.value, "error": error_doc(r.error)}
                     for r in result.readings]
+    doc["skipped"] = [skip_doc(s) for s in p.skipped]
     return doc
 
 
@@ -29,3 +31,5 @@ def human(result: ReadResult, out: Out) -> None:
               [[r.node_id, r.name if r.error is None else
                 f"({r.error.kind.replace('_', ' ')})", "" if r.value is None else r.value]
                for r in rs])
+    for s in p.skipped:
+        out.line(f"node {s.node_id}: skipped: {s.reason}")
