@@ -129,7 +129,7 @@ def test_wrong_toggle_in_a_segmented_upload_is_exit_5(sim: Sim, responder: Calla
     def reply(cob: int, data: bytes) -> list[tuple[int, bytes]]:
         if cob != 0x600 + FAKE_ID:
             return []
-        cmd, index, sub = _request(data)
+        cmd = data[0]
         if cmd == 0x40:  # initiate: segmented, 20 bytes
             return [(0x580 + FAKE_ID, bytes([0x41]) + data[1:4] + struct.pack("<I", 20))]
         if cmd & 0xE0 == 0x60:  # segment request: always answer with toggle 1
@@ -312,7 +312,8 @@ while time.monotonic() < deadline:
         elif kind == 1:  # a segment with the wrong toggle
             data = bytes([0x10 | rng.randrange(0, 8, 2)]) + bytes(7)
         else:            # an answer to the right object with a garbage value
-            data = bytes([0x43]) + bytes(msg.data[1:4]) + struct.pack("<f", rng.uniform(-1e18, 1e18))
+            value = struct.pack("<f", rng.uniform(-1e18, 1e18))
+            data = bytes([0x43]) + bytes(msg.data[1:4]) + value
         bus.send(can.Message(arbitration_id=0x580 + node, data=data, is_extended_id=False))
     if rng.random() < 0.5:  # the flood
         bus.send(can.Message(arbitration_id=rng.randrange(0x800),

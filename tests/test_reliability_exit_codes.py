@@ -54,7 +54,7 @@ def test_all_with_a_garbled_node_lists_it_and_exits_7(sim: Sim, args: tuple[str,
     for line in j.stdout.splitlines():
         if line.startswith("{") and line.endswith("}"):
             check_schema(_json_doc(line))  # every object of a stream
-    if not args[0] == "monitor":
+    if args[0] != "monitor":
         check_schema(_json_doc(j.stdout))
 
 
