@@ -88,7 +88,12 @@ def load(path: Path, model: DeviceModel) -> BenchState:
             return new_bench(model, list(range(1, 7)))
         raise UsageError(f"{exc.message} (the sim state file)", hint=_hint(exc)) from None
     try:
-        bench = BenchState.from_dict(json.loads(data.decode("utf-8")))
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not a usable sim state file (not UTF-8 text: {exc.reason} "
+                         f"at byte {exc.start})", hint=HINT) from None
+    try:
+        bench = BenchState.from_dict(json.loads(text))
         check_against(bench, model)
         return bench
     except RecursionError:
