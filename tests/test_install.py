@@ -106,12 +106,16 @@ def test_installed_package_is_the_wheel(installed: Installed) -> None:
 
 
 def test_first_scan_on_the_virtual_actuators(installed: Installed) -> None:
-    """`tkcli -i sim scan` finds the six simulated actuators; the state lands under XDG."""
+    """`tkcli -i sim scan` finds the six simulated actuators; the state lands under XDG
+    with the first change (a read leaves the state file alone)."""
     out = _ok(installed.tkcli("-i", "sim", "scan"))
     assert "SIMULATED" in out
     for n in range(1, 7):
         assert f"\n{n} " in out or out.startswith(f"{n} ")
-    assert (installed.home / "state" / "tkcli" / "sim-state.json").exists()
+    state = installed.home / "state" / "tkcli" / "sim-state.json"
+    assert not state.exists()
+    _ok(installed.tkcli("-i", "sim", "set", "3", "kp=21"))
+    assert state.exists()
 
 
 def test_builtin_profile_by_name(installed: Installed) -> None:

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import check_schema, invoke
+from conftest import Sim, check_schema, invoke
 
 FRACTIONS = (0.0, 0.55, 0.7, 0.85, 1.05)  # of the uninterrupted run's duration
 RUNS = len(FRACTIONS)  # interrupted runs per job (4 jobs: 20, plus one uninterrupted each)
@@ -149,9 +149,11 @@ def _check_clear(state: Path, before: dict[int, dict[str, Any]],
         faulted = now[o["serial"]]["drive_state"] == "fault"
         if o["status"] == "cleared":
             assert not faulted, o
-        elif o["status"] == "still_present" or "0x009B" not in o["controlwords"]:
+        elif o["status"] == "still_present" or not o["controlwords"]:
             assert faulted, o  # nothing that clears a fault was sent
-        # an interrupted node whose rising edge went out: either, and the account says so
+        elif o["drive_state"] is not None:
+            # interrupted after a write: the state it reports was read after the writes
+            assert faulted == (o["drive_state"] == "fault"), o
 
 
 BUS_FILE = """format: tkcli-bus
@@ -228,3 +230,30 @@ def test_sigint_at_spread_delays_is_exit_130_or_0_with_a_true_account(tmp_path: 
         t.join()
     problems = [p for job in JOBS for p in found.get(job.name, ["did not run"])]
     assert problems == []
+
+
+def test_interrupt_after_the_first_controlword_reports_the_state_read_after_it(sim: Sim) \
+        -> None:
+    """A fieldbus-timeout fault is reset by any controlword write (the firmware reference):
+    a Ctrl-C right after `0x6040 = 0x0000` leaves node 3 cleared, and its account says so
+    (the statusword is read again, not the one from before the write)."""
+    import threading
+
+    from tkcli.ops import fault_reset
+    from tkcli.ops.job import Event, JobContext
+
+    assert sim.sim("inject", "3", "fieldbus-timeout").exit_code == 0
+    stop = threading.Event()
+
+    def events(event: Event) -> None:
+        if "0x6040 = 0x0000" in event.text:
+            stop.set()
+
+    with sim.link() as link:
+        plan = fault_reset.plan(link, [3])
+        result = fault_reset.run(link, plan, JobContext(events=events, stop=stop))
+    (node,) = result.nodes
+    assert node.sent[0] == 0x0000
+    assert sim.node(3)["drive_state"] != "fault"
+    assert node.status == "cleared", node.message
+    assert "the 0x0000 write cleared it" in node.message

@@ -316,6 +316,17 @@ def reset_program(model: DeviceModel, clock: Clock, nr: NodeReset, out: NodeClea
         out.status = INTERRUPTED
         out.message = "interrupted before the reset edge" + (
             " (0x6040 = 0x0000 written)" if out.sent else ", nothing written")
+        if out.sent:
+            # a controlword write is a valid command: a fieldbus-timeout fault may be gone
+            # already; the account says the state now, not the one before the write
+            try:
+                out.statusword = int(_value(n, sw_p, (yield upload(sw_p, critical=True))))
+            except TkError:
+                out.statusword = None
+            if out.statusword is not None and not out.statusword & cia402.FAULT_BIT:
+                out.status = CLEARED
+                out.message = cleared_text(model, out) + " (interrupted before the reset " \
+                                                         "edge: the 0x0000 write cleared it)"
         out.elapsed_s = clock.now() - start
         return
     except TkError as exc:
