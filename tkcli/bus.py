@@ -16,6 +16,7 @@ from tkcli.device.model import DeviceModel, parse_bitrate
 from tkcli.errors import BusError, UsageError
 from tkcli.link import BusConfig, Link
 from tkcli.link.config import DEFAULT_TIMEOUT
+from tkcli.link.link import SIM_SCAN_BASE
 
 SIM = "sim"
 
@@ -98,7 +99,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
         with sim_session(sim_state, model, name=config.channel, clock=clock) as bench:
             cfg = dataclasses.replace(
                 config, channel=bench.name, bitrate=config.bitrate or bench.state.bitrate,
-                scan_window=0.02 + 2 * max_latency(bench))
+                scan_window=SIM_SCAN_BASE + 2 * max_latency(bench))
             link = Link(cfg, model, clock)
             link.peer_busy = bench.busy
             try:

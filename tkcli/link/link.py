@@ -26,6 +26,7 @@ from tkcli.link.frames import CanFrame
 FRAME_BITS = 135
 DUPLICATE_WINDOW = 0.02  # s: see Link.duplicate_window
 DUPLICATE_WINDOW_MAX = 0.05
+SIM_SCAN_BASE = 0.02  # the sim's scan window without latency (tkcli.bus.open_link)
 R = TypeVar("R")
 
 
@@ -452,10 +453,13 @@ class Link:
         """How long after an answer a second device's answer to the same request may come.
 
         Two devices take the same request frame off the bus at once, so their answers are
-        a device's processing time apart: 20 ms on a real bus; on the sim, its scan window
-        (which covers its simulated latency), at most 50 ms."""
+        a device's processing time apart: 20 ms on a real bus. The in-process sim answers
+        in the same pass for every device on an ID (and the engine waits until it has
+        handled every frame), so there only its simulated latency counts: 5 ms plus twice
+        the longest latency, at most 50 ms."""
         if self.config.scan_window is not None:
-            return min(self.config.scan_window, DUPLICATE_WINDOW_MAX)
+            latency_part = self.config.scan_window - SIM_SCAN_BASE
+            return min(max(latency_part, 0.0) + 0.005, DUPLICATE_WINDOW_MAX)
         return DUPLICATE_WINDOW
 
     def scan_window(self, count: int) -> float:

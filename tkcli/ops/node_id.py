@@ -11,6 +11,7 @@ puts the old ID back; a node that does not reappear is searched for by its seria
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import threading
 from dataclasses import dataclass, field
@@ -99,8 +100,7 @@ def plan(link: Link, node_id: int, new_id: int, *, boot_timeout: float = BOOT_TI
     model = link.model
     p = model.param("node_id")
     clock = link.clock
-    watched = {frames.SDO_TX + new_id, frames.HEARTBEAT + new_id, frames.EMCY + new_id}
-    with link.capture(lambda cob, data: cob in watched) as heard:
+    with watching(link, new_id) as heard:
         start = clock.now()
         selection = identity.select(link, [node_id])
         wp = write.plan_writes(link, selection, "set-node-id", lambda ident: [(p, new_id)],
@@ -108,23 +108,46 @@ def plan(link: Link, node_id: int, new_id: int, *, boot_timeout: float = BOOT_TI
         nw = wp.nodes[0]
         resets.check_not_enabled({node_id: nw.drive_state}, allow_enabled,
                                  f"set-node-id {node_id} {new_id}")
-        answers = link.collect([new_id], 0x1000, 0, window=0.0, until_all=True)
         window = listen_window(nw.config)
-        left = start + window - clock.now()
-        if not answers and not heard.snapshot() and left > 0:
-            heard.wait_for(lambda f: True, left)
-        seen = heard.snapshot()
-    if answers or seen:
+        _ensure_free(link, node_id, new_id, heard, start + window)
+    reads = [*wp.reads, *free_steps(node_id, new_id, window)]
+    return NodeIdPlan(link.describe(), link.simulated, wp, new_id, boot_timeout, tuple(reads))
+
+
+def watching(link: Link, new_id: int) -> contextlib.AbstractContextManager[Capture]:
+    """Every frame of node ID ``new_id`` (SDO answers, heartbeats, EMCY) from now on."""
+    watched = {frames.SDO_TX + new_id, frames.HEARTBEAT + new_id, frames.EMCY + new_id}
+    return link.capture(lambda cob, data: cob in watched)
+
+
+def ensure_free(link: Link, node_id: int, new_id: int, window: float) -> None:
+    """``new_id`` answers no SDO probe within the full SDO timeout and sends nothing for
+    ``window`` s (a heartbeat period: a STOPPED node answers no SDO); else UsageError
+    (exit 2) naming who holds it, before anything is written to ``node_id``."""
+    with watching(link, new_id) as heard:
+        _ensure_free(link, node_id, new_id, heard, link.clock.now() + window)
+
+
+def _ensure_free(link: Link, node_id: int, new_id: int, heard: Capture, until: float) \
+        -> None:
+    answers = link.collect([new_id], 0x1000, 0, window=0.0, until_all=True)
+    left = until - link.clock.now()
+    if not answers and not heard.snapshot() and left > 0:
+        heard.wait_for(lambda f: True, left)
+    if answers or heard.snapshot():
         raise _in_use(link, node_id, new_id, heard)
-    reads = [*wp.reads,
-             job.read_step(new_id, "0x1000", 0x1000, 0,
+
+
+def free_steps(node_id: int, new_id: int, window: float) -> list[job.Step]:
+    """The probe and the listening of :func:`ensure_free`, as a dry run lists them."""
+    steps = [job.read_step(new_id, "0x1000", 0x1000, 0,
                            "SDO probe: the new ID must not answer within the SDO timeout")]
     if window:
-        reads.append(job.Step(new_id, job.LISTEN,
+        steps.append(job.Step(new_id, job.LISTEN,
                               f"listen {window:.3g} s (one heartbeat period of node "
                               f"{node_id}) for any frame of node ID {new_id}: a STOPPED "
                               "node answers no SDO, but its heartbeat is heard"))
-    return NodeIdPlan(link.describe(), link.simulated, wp, new_id, boot_timeout, tuple(reads))
+    return steps
 
 
 def _in_use(link: Link, node_id: int, new_id: int, heard: Capture) -> UsageError:

@@ -181,11 +181,14 @@ def put_back_program(node_id: int, param: Param, value: Value, resave: bool) \
 
 
 def locate(link: Link, serial: int | None) -> list[int]:
-    """Every node ID (1-127) that answers with ``serial`` in 0x1018:4 (CiA 301: any node)."""
+    """Every node ID (1-127) that answers with ``serial`` in 0x1018:4 (CiA 301: any node),
+    also where it shares the ID with another device (every answer is collected)."""
     if serial is None:
         return []
     found = sorted(link.probe(ALL_IDS))
     if not found:
         return []
-    values = link.read_many(found, [link.model.param("serial")])
-    return [n for n in found if values[n][0] == serial]
+    answers = link.collect(found, 0x1018, 4, until_all=True)
+    return [n for n in found
+            if serial in (int.from_bytes(f[4:8], "little") for f in answers.get(n, [])
+                          if len(f) == 8 and f[0] & 0xE2 == 0x42)]

@@ -8,9 +8,10 @@ from typing import Any
 from tkcli.device.codec import real32
 from tkcli.device.model import DeviceModel, Value
 from tkcli.ops.restore import RestoreOutcome, RestoreResult
-from tkcli.ops.write import shown
+from tkcli.ops.write import NodeOutcome, shown
 from tkcli.render.common import bus_line, error_doc, head, mode_fields
 from tkcli.render.output import Out
+from tkcli.render.writes import outcome_doc as write_outcome_doc
 from tkcli.render.writes import skip_doc
 
 
@@ -31,13 +32,21 @@ def outcome_doc(model: DeviceModel, o: RestoreOutcome) -> dict[str, Any]:
             "loaded": o.loaded, "reset_sent": o.reset_sent,
             "boot_up_heard": o.boot_up_heard, "before": values_doc(model, o.before),
             "values": values_doc(model, o.values), "found_at": o.found_at,
+            "now_node_id": o.now_id if o.now_id is not None else (
+                o.node_id if o.ok else None),
+            "now_bitrate": o.now_bitrate, "put_back": o.put_back,
+            "prepared": outcome_doc_or_none(o.prepared),
             "state": o.state_text(), "error": error_doc(o.error)}
+
+
+def outcome_doc_or_none(o: NodeOutcome | None) -> dict[str, Any] | None:
+    return None if o is None else write_outcome_doc(o)
 
 
 def document(result: RestoreResult) -> dict[str, Any]:
     p = result.plan
     doc = head("restore-defaults", p.bus, p.simulated)
-    doc.update(interrupted=result.interrupted,
+    doc.update(include_id_and_bitrate=p.include, interrupted=result.interrupted,
                nodes=[outcome_doc(p.model, o) for o in result.outcomes],
                skipped=[skip_doc(s) for s in p.skipped])
     return doc

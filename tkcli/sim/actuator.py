@@ -14,7 +14,15 @@ from typing import Any
 from tkcli.device import codec
 from tkcli.device.model import DeviceModel, Param, format_firmware
 from tkcli.sim import drive
-from tkcli.sim.state import EEPROM_KEYS, RESTORE_KEYS, ActuatorState, factory_eeprom, rated_torque
+from tkcli.sim.state import (
+    EEPROM_KEYS,
+    FACTORY_BAUD,
+    FACTORY_NODE_ID,
+    RESTORE_KEYS,
+    ActuatorState,
+    factory_eeprom,
+    rated_torque,
+)
 
 SAVE = 0x65766173  # "save"
 LOAD = 0x64616F6C  # "load"
@@ -192,8 +200,10 @@ def reset_node_state(a: ActuatorState, model: DeviceModel) -> None:
     """NMT reset node / power-on: reload EEPROM; pending node ID and bitrate take effect."""
     if a.restore_pending:
         factory = factory_eeprom(model, rated_torque(model, a) or 80.0,
-                                 int(a.eeprom["node_id"]), int(a.eeprom["baud"]))
-        for key in RESTORE_KEYS:
+                                 FACTORY_NODE_ID if a.load_resets_id
+                                 else int(a.eeprom["node_id"]),
+                                 FACTORY_BAUD if a.load_resets_id else int(a.eeprom["baud"]))
+        for key in (*RESTORE_KEYS, "node_id", "baud"):
             a.eeprom[key] = factory[key]
         a.restore_pending = False
     a.ram = dict(a.eeprom)

@@ -70,6 +70,8 @@ KNOBS: dict[str, Knob] = {
                       "the next one", words=("next",)),
     "has_history_object": Knob("bool", BUS, "false: firmware without 0x1003 (abort "
                                "0x06020000)"),
+    "load_resets_id": Knob("bool", BUS, "true: firmware whose 0x1011 'load' also restores "
+                           "node ID (1) and bitrate (1M) at the next reset"),
     "refuse_next_save": Knob("bool", ONE_SHOT, "true: the next 0x1010 'save' is refused "
                              "(abort 0x06060000, nothing stored); silent: it is stored "
                              "but its answer is lost", words=("silent",)),

@@ -22,6 +22,7 @@ RESTORE_KEYS = ("kp", "kd", "theta_ref", "tau_sat", "control_mode", "heartbeat")
 
 DEFAULT_BITRATE = 1_000_000
 FACTORY_NODE_ID = 1
+FACTORY_BAUD = 2  # index of 1 Mbit/s
 
 
 @dataclass
@@ -68,6 +69,9 @@ class ActuatorState:
     mute: bool | str = False  # True, False or "on-reset"
     garble: bool = False
     has_history_object: bool = True
+    # a firmware variant whose 0x1011 'load' restores node ID and bitrate too (factory ID 1,
+    # 1 Mbit/s) at the next reset, where the TK firmware keeps them
+    load_resets_id: bool = False
     # one-shot switches for reliability tests (DESIGN §8): each acts once, then clears
     # the next 0x1010 'save': True aborts 0x06060000; "silent": stores, answer lost
     refuse_next_save: bool | str = False
@@ -230,7 +234,8 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "clock_offset": _number, "sim_time": _number,
 }
 _BOOLS = {"powered", "restore_pending", "encoder_ok", "overcurrent", "garble",
-          "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer"}
+          "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer",
+          "load_resets_id"}
 
 
 def _checked(where: str, key: str, v: Any) -> Any:
