@@ -22,6 +22,7 @@ from tkcli.sim.state import ActuatorState, BenchState
 
 NMT_STATE_BYTE = {"pre-operational": 0x7F, "operational": 0x05, "stopped": 0x04}
 TICK = 0.01  # s between physics/heartbeat checks when nothing else is due
+DRAIN_LIMIT = 2.0  # s: at most this long for the frames still queued when the bench stops
 
 
 def wall_time() -> float:
@@ -87,8 +88,12 @@ class Bench:
         self._threads.append(t)
 
     def stop(self) -> None:
-        """Stop answering. The threads are daemons that notice on their next wake-up;
-        joining them would cost up to one receive timeout per bitrate."""
+        """Stop answering. Frames already sent to the actuators (an NMT command just before
+        the tool exits) are handled first. The threads are daemons that notice on their
+        next wake-up; joining them would cost up to one receive timeout per bitrate."""
+        deadline = self.rt.now() + DRAIN_LIMIT
+        while self._running and self.busy() and self.rt.now() < deadline:
+            self.rt.sleep(0.001)
         with self.lock:
             self._running = False
             self._wake.notify_all()
