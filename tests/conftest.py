@@ -16,12 +16,18 @@ from typing import TYPE_CHECKING, Any
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import HealthCheck, settings
 
 from tkcli.cli.main import run
 
 if TYPE_CHECKING:
     from tkcli.link import Link
     from tkcli.ops.job import Event, JobContext
+
+# the suite must pass on a loaded 2-core machine: no per-example deadline, no "too slow"
+settings.register_profile("tkcli", deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("tkcli")
 
 _channels = itertools.count(1)
 BITRATES = (250_000, 500_000, 1_000_000)
