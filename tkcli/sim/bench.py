@@ -51,7 +51,6 @@ class Bench:
         self.model = model
         self.name = name
         self.rt = clock  # schedules answers and heartbeats
-        self.clock = sim_time or bench_clock(state, clock)  # simulated time
         self.lock = threading.RLock()
         self._od = canopen.import_od(model.eds_path)
         self._buses: dict[int, Any] = {}
@@ -64,9 +63,15 @@ class Bench:
         self._t: dict[int, float] = {}
         self._hb_period: dict[int, float] = {}
         self.actuators: list[SimActuator] = [
-            SimActuator(a, model, self._od, self._sender(a), self.clock)
+            SimActuator(a, model, self._od, self._sender(a), self._now)
             for a in state.actuators]
+        # simulated time starts now, after the slow set-up above: a fault due 0.1 s from
+        # now must not latch (with its EMCY lost) while the buses do not exist yet
+        self.clock = sim_time or bench_clock(state, clock)
         self.catch_up()
+
+    def _now(self) -> float:
+        return self.clock()
 
     # -- lifetime --------------------------------------------------------------------------
 
@@ -121,7 +126,7 @@ class Bench:
             self.state = state
             self._t.clear()
             self.actuators = [SimActuator(a, self.model, self._od, self._sender(a),
-                                          self.clock) for a in state.actuators]
+                                          self._now) for a in state.actuators]
             for act in self.actuators:
                 code = act.state.fault
                 if code and old_faults.get(act.state.uid) != code:
