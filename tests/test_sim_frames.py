@@ -136,10 +136,13 @@ class Rig:
 
 @contextlib.contextmanager
 def running(sim: Sim) -> Iterator[Rig]:
-    """The bench of the test's state file running on a manual clock; saved afterwards."""
+    """The bench of the test's state file running on a manual clock; saved afterwards.
+
+    On the instant wire: a frame the bench sends is queued for us at once (on the timed
+    wire it would take its bit time in real time, which a manual clock does not move)."""
     clock = ManualClock()
     name = unique_channel()
-    with sim_session(sim.state, MODEL, name=name, clock=clock):
+    with sim_session(sim.state, MODEL, name=name, clock=clock, wire="instant"):
         wire = Wire(name)
         try:
             yield Rig(wire, clock)

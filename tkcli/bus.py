@@ -101,6 +101,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
                 scan_window=0.02 + 2 * max_latency(bench))
             link = Link(cfg, model, clock)
             link.peer_busy = bench.busy
+            link.opener = bench.wire.open_port  # the sim's medium, not a virtual channel
             try:
                 link.open()
                 yield link

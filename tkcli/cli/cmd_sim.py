@@ -77,7 +77,8 @@ Examples:
   tkcli sim init --nodes 1-63
   tkcli sim init --bitrate 500k
   tkcli sim init --factory 8
-  tkcli sim init --generic 20 --duplicate 3""")
+  tkcli sim init --generic 20 --duplicate 3
+  tkcli sim init --nodes 1-63 --wire instant""")
 @click.option("--nodes", type=NodesType(allow_all=False), default="1-6", show_default=True,
               metavar="NODES", help="Node IDs of the simulated actuators.")
 @click.option("--bitrate", type=RATE, default="1M", show_default=True, metavar="RATE",
@@ -92,9 +93,14 @@ Examples:
               show_default=True,
               help="session: simulated time runs only while a tool talks to the bench "
                    "(deterministic scripts); wall: it follows the wall clock.")
+@click.option("--wire", type=click.Choice(["timed", "instant"]), default="timed",
+              show_default=True,
+              help="timed: every frame takes its bit time on the simulated bus, frames "
+                   "arbitrate and collide as on a real bus; instant: no bus time (fast "
+                   "tests).")
 @json_option
 def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[int, ...],
-             duplicate: tuple[int, ...], clock: str) -> None:
+             duplicate: tuple[int, ...], clock: str, wire: str) -> None:
     """Start a fresh bench (replaces the state file)."""
     from tkcli.render import sim as render_sim
     from tkcli.sim import store
@@ -103,6 +109,7 @@ def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[
     rt = runtime()
     bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, list(generic),
                        list(duplicate), clock)
+    bench.wire = wire
     path = rt.sim_state_path
     with store.locked(path):
         store.save(path, bench)

@@ -8,6 +8,7 @@ project's exception tree, so nothing above this layer sees them.
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 import threading
 import time
@@ -16,6 +17,7 @@ from typing import Any, NamedTuple, TypeVar
 
 from tkcli.clock import MONOTONIC, Clock
 from tkcli.device import codec
+from tkcli.device.canbits import frame_bits
 from tkcli.device.model import SERVED_SIM_CHANNEL, DeviceModel, ObjectRef, Param, Value
 from tkcli.errors import BusError, Interrupted, TkError, UsageError
 from tkcli.link import frames, sdo, sdo_errors
@@ -25,6 +27,7 @@ from tkcli.link.frames import CanFrame
 # bits of one 8-byte standard frame with worst-case stuffing, for pacing and wait sizing
 FRAME_BITS = 135
 R = TypeVar("R")
+Opener = Callable[[int | None, bool], Any]  # (bitrate, listen_only) -> a python-can bus
 
 
 class Frame(NamedTuple):
@@ -102,6 +105,10 @@ class Link:
         self.frames_sent = 0
         self.error_frames = 0
         self.served_sim = False
+        # opens the bus instead of can.Bus (the sim's medium: tkcli.bus hands it over)
+        self.opener: Opener | None = None
+        self.listen_only = False
+        self.meter = Meter()
 
     # -- lifetime ------------------------------------------------------------------------
 
@@ -129,6 +136,11 @@ class Link:
 
         cfg = self.config
         kwargs: dict[str, Any] = dict(cfg.extra)
+        if self.listen_only:
+            kwargs.update(listen_only_kwargs(cfg.interface, self.opener is not None))
+        if self.opener is not None:
+            self._start(self.opener(cfg.bitrate, self.listen_only))
+            return
         if cfg.simulated:
             assert cfg.bitrate is not None
             kwargs.update(interface="virtual",
@@ -155,6 +167,9 @@ class Link:
         if cfg.interface == "remote":
             # the server names its channel after itself: say that these are simulated
             self.served_sim = SERVED_SIM_CHANNEL in str(getattr(bus, "channel_info", ""))
+        self._start(bus)
+
+    def _start(self, bus: Any) -> None:
         self._bus = bus
         self.failure = None
         self._running = True
@@ -177,10 +192,12 @@ class Link:
             # closed; python-can would then retry at exit and print a traceback
             bus._is_shutdown = True
 
-    def reopen(self, bitrate: int) -> None:
-        """Close and open again at another bitrate (most adapters cannot change it live)."""
+    def reopen(self, bitrate: int, listen_only: bool = False) -> None:
+        """Close and open again at another bitrate (most adapters cannot change it live);
+        ``listen_only``: the adapter's silent mode (see :func:`listen_only_kwargs`)."""
         self.close()
         self.config = self.config.with_bitrate(bitrate)
+        self.listen_only = listen_only
         self.open()
 
     def __enter__(self) -> Link:
@@ -219,6 +236,8 @@ class Link:
         if msg.is_remote_frame:
             return
         frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+        if frames.SDO_TX < frame.cob_id < frames.SDO_TX + 0x80:
+            self.meter.count(frame.cob_id, frame.data)
         for obs in list(self.observers):
             obs("rx", frame)
         with self._captures_lock:
@@ -260,21 +279,41 @@ class Link:
         import can
 
         msg = can.Message(arbitration_id=frame.cob_id, data=frame.data, is_extended_id=False)
-        try:
-            with self._send_lock:
-                self._bus.send(msg)
-        except Exception as exc:
-            if type(exc).__name__ == "WebsocketClosed" or self.config.interface == "remote":
-                self.failure = exc
-                raise self._gone() from None
-            raise BusError(f"cannot send on {self.describe()}: {exc}",
-                           hint="check the adapter and the bus (bus-off? transmit queue "
-                                "full?)") from None
+        with self._send_lock:
+            self._send_paced(msg)
         self.frames_sent += 1
+        self.meter.count(frame.cob_id, frame.data)
         if self.observers:
             sent = Frame(frame.cob_id, frame.data, time.time())
             for obs in list(self.observers):
                 obs("tx", sent)
+
+    def _send_paced(self, msg: Any) -> None:
+        """Send; a full transmit queue (SocketCAN's ENOBUFS, python-can's "buffer full") is
+        waited out a few frame times at a time, up to the SDO timeout plus a second (a
+        queue that never drains is a bus nobody acknowledges: exit 3)."""
+        deadline: float | None = None
+        while True:
+            try:
+                self._bus.send(msg)
+                return
+            except Exception as exc:
+                if type(exc).__name__ == "WebsocketClosed" or \
+                        self.config.interface == "remote":
+                    self.failure = exc
+                    raise self._gone() from None
+                if not _queue_full(exc):
+                    raise BusError(f"cannot send on {self.describe()}: {exc}",
+                                   hint="check the adapter and the bus (bus-off?)") from None
+                now = time.monotonic()
+                if deadline is None:
+                    deadline = now + self.config.timeout + 1.0
+                elif now > deadline:
+                    raise BusError(
+                        f"cannot send on {self.describe()}: the transmit queue stays full "
+                        f"({exc})", hint="is any other node on the bus at this bitrate to "
+                        "acknowledge frames? check wiring, termination and -b") from None
+                time.sleep(4 * FRAME_BITS / (self.config.bitrate or 125_000))
 
     @contextlib.contextmanager
     def capture(self, accept: Callable[[int, bytes], bool] | None = None) -> Iterator[Capture]:
@@ -398,8 +437,9 @@ class Link:
             with self.capture(reply) as cap:
                 for i, node_id in enumerate(ids):
                     self.send(frames.sdo_upload(node_id, index, subindex))
-                    if paced and not self.simulated and (i + 1) % burst == 0:
-                        # keep the adapter's transmit queue from overflowing (notes §4.2)
+                    if paced and self.opener is None and (i + 1) % burst == 0:
+                        # keep the adapter's transmit queue from overflowing (notes §4.2);
+                        # the sim's medium reports a full queue as SocketCAN does instead
                         self.clock.sleep(burst * frame_time * 1.5)
                 if until_all:
                     deadline = self.clock.now() + self.config.timeout
@@ -409,6 +449,7 @@ class Link:
                             break
                         cap.since(len(cap.snapshot()), max(0.001, min(left, 0.05)))
                     self.clock.sleep(extra)
+                    self.meter.waited(extra)
                 else:
                     self._settle(cap, extra)
                 got = cap.snapshot()
@@ -437,6 +478,7 @@ class Link:
             quiet = now - last >= window and now - start >= window and self.quiet()
             waited_enough = count > 0 or now - start >= max(window, self.config.timeout)
             if (quiet and waited_enough) or now >= limit:
+                self.meter.waited(window)
                 return
             cap.since(got, min(window, 0.02))
 
@@ -447,6 +489,74 @@ class Link:
         rate = self.config.bitrate or 125_000
         wire = count * 2 * FRAME_BITS / rate
         return wire + 0.05
+
+
+class Meter:
+    """The bus time of the tool's own exchange (DESIGN §11): the bits of every frame it
+    sent and every SDO answer it received, and the protocol waits it took (listen
+    windows). The floor of a job is their wire time plus those waits."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.bits = 0
+        self.waits_s = 0.0
+        self._lock = threading.Lock()
+
+    def count(self, cob_id: int, data: bytes) -> None:
+        bits = frame_bits(cob_id, bytes(data))
+        with self._lock:
+            self.frames += 1
+            self.bits += bits
+
+    def waited(self, seconds: float) -> None:
+        with self._lock:
+            self.waits_s += seconds
+
+    def reading(self) -> tuple[int, int, float]:
+        with self._lock:
+            return self.frames, self.bits, self.waits_s
+
+
+# python-can's way to open an adapter in its listen-only (silent) mode, per interface
+LISTEN_ONLY: dict[str, dict[str, Any]] = {
+    "slcan": {"listen_only": True},
+    "vector": {"listen_only": True},
+    "nixnet": {"listen_only": True},
+    "cantact": {"monitor": True},
+    "kvaser": {"driver_mode": False},  # canlib's DRIVER_MODE_SILENT
+    "pcan": {"state": "passive"},
+    "systec": {"state": "passive"},
+}
+
+
+def listen_only_kwargs(interface: str | None, sim: bool = False) -> dict[str, Any]:
+    """The open arguments of ``interface``'s listen-only mode; UsageError where python-can
+    offers none (DESIGN §4: then tkcli refuses to guess a bitrate)."""
+    if sim:
+        return {}
+    entry = LISTEN_ONLY.get(interface or "")
+    if entry is None:
+        raise UsageError(
+            f"-b auto needs the adapter's listen-only mode, which python-can does not offer "
+            f"for interface {interface or '(none given)'!r}",
+            hint="give the bitrate with -b (250k, 500k, 1M); listen-only works with "
+                 + ", ".join(sorted(LISTEN_ONLY)) + " and -i sim")
+    out = dict(entry)
+    if out.get("state") == "passive":
+        import can
+
+        out["state"] = can.BusState.PASSIVE
+    return out
+
+
+def supports_listen_only(interface: str | None, sim: bool = False) -> bool:
+    return sim or (interface or "") in LISTEN_ONLY
+
+
+def _queue_full(exc: BaseException) -> bool:
+    code = getattr(exc, "error_code", None)
+    return code == errno.ENOBUFS or "buffer full" in str(exc).lower() or \
+        "no buffer space" in str(exc).lower()
 
 
 def decode(node_id: int, ref: Param | ObjectRef, data: bytes) -> Value | TkError:

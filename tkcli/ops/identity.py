@@ -12,9 +12,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from tkcli.device.model import ActuatorModel, ObjectRef, Value
+from tkcli.device.model import ActuatorModel, ObjectRef
 from tkcli.errors import (
-    DeviceRefused,
     NoResponse,
     NotTkActuator,
     PartialFailure,
@@ -98,32 +97,22 @@ def identify(link: Link, nodes: Sequence[int],
              probed: Mapping[int, int] | None = None) -> dict[int, Identity]:
     """The identity of every node in ``nodes``, all at once; failures are kept per node.
 
-    Every answer to one 0x1018:4 request is collected (two = a shared ID). Nodes whose
-    answers to a probe were just counted (``probed``: node -> answers) need that window
-    only when more than one device answered; the others read their serial in line."""
+    Every answer to one 0x1018:4 request is collected (two = a shared ID), for every node:
+    even one answer to a probe says nothing, since two devices sending the same probe
+    answer at once put one frame on a real bus (only their different serials collide and
+    arrive as two). ``probed`` (node -> probe answers) marks nodes known to be present:
+    their identity is read even when the serial request got no answer."""
     model = link.model
     if not nodes:
         return {}
-    if probed is None:
-        answers = link.collect(nodes, SERIAL_INDEX, SERIAL_SUB, until_all=True)
-        refs = [VENDOR, PRODUCT, REVISION, DEVICE_TYPE]
-    else:
-        shared = [n for n in nodes if probed.get(n, 0) > 1]
-        answers = link.collect(shared, SERIAL_INDEX, SERIAL_SUB, until_all=True) \
-            if shared else {}
-        refs = [VENDOR, PRODUCT, REVISION, DEVICE_TYPE, SERIAL]
+    answers = link.collect(nodes, SERIAL_INDEX, SERIAL_SUB, until_all=True)
+    refs = [VENDOR, PRODUCT, REVISION, DEVICE_TYPE]
     present = [n for n in nodes if n in answers or probed is not None]
     values = link.read_many(present, refs)
     out: dict[int, Identity] = {}
     for n in nodes:
         got = values.get(n)
         frames = answers.get(n)
-        if frames is None and got is not None and len(got) == 5:
-            serial = got[4]
-            if isinstance(serial, TkError) and not isinstance(serial, DeviceRefused):
-                out[n] = Identity(n, error=serial)
-                continue
-            frames = [_serial_frame(serial)]
         if not frames:
             action = sdo_errors.what("read", SERIAL_INDEX, SERIAL_SUB)
             out[n] = Identity(n, error=sdo_errors.no_response(n, action, link.timeout,
@@ -152,13 +141,6 @@ def identify(link: Link, nodes: Sequence[int],
             serials=serials, answers=len(valid), tk=is_tk,
             model=model.model_for(p) if is_tk else None, error=err)
     return out
-
-
-def _serial_frame(value: Value | TkError) -> bytes:
-    """A serial read in line, as the frame a collect would have seen (an abort: none)."""
-    if isinstance(value, int):
-        return bytes([0x43, 0x18, 0x10, 0x04]) + value.to_bytes(4, "little")
-    return bytes([0x80, 0x18, 0x10, 0x04, 0x11, 0x00, 0x09, 0x06])  # 0x06090011
 
 
 def identify_steps(nodes: Sequence[int] | None) -> list[Step]:

@@ -94,6 +94,7 @@ def bench_document(sub: str, model: DeviceModel, path: Path, bench: BenchState,
     """sim init, sim status, sim reset: the whole bench."""
     doc = sim_head(sub, path)
     doc.update(bitrate=bench.bitrate, clock=bench.clock, sim_time_s=round(now, 6),
+               wire=bench.wire,
                actuators=[actuator_doc(model, a, now) for a in bench.actuators])
     return doc
 

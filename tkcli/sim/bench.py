@@ -1,24 +1,24 @@
-"""The bench: every simulated actuator on one python-can bus per bitrate, in this process.
+"""The bench: every simulated actuator on one simulated CAN medium, in this process.
 
-One receive thread per bitrate channel and one ticker thread (latency-delayed answers,
-heartbeats, physics, faults). All actuator state is guarded by one lock.
+The medium (:mod:`tkcli.sim.wire`) hands every frame to the bench when it has gone over
+the wire; one ticker thread sends latency-delayed answers and heartbeats and runs physics
+and faults. All actuator state is guarded by one lock.
 """
 
 from __future__ import annotations
 
-import contextlib
 import heapq
 import itertools
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
 
 from tkcli.clock import MONOTONIC, Clock
-from tkcli.device.model import DeviceModel, sim_channel
+from tkcli.device.model import DeviceModel
 from tkcli.sim import drive
 from tkcli.sim.actuator import SimActuator
 from tkcli.sim.state import ActuatorState, BenchState
+from tkcli.sim.wire import Wire
 
 NMT_STATE_BYTE = {"pre-operational": 0x7F, "operational": 0x05, "stopped": 0x04}
 TICK = 0.01  # s between physics/heartbeat checks when nothing else is due
@@ -42,8 +42,8 @@ class Bench:
     """Simulated actuators attached to in-process virtual buses (one per bitrate)."""
 
     def __init__(self, state: BenchState, model: DeviceModel, *, name: str = "tkcli",
-                 clock: Clock = MONOTONIC, sim_time: Callable[[], float] | None = None) \
-            -> None:
+                 clock: Clock = MONOTONIC, sim_time: Callable[[], float] | None = None,
+                 wire: str | None = None) -> None:
         import canopen
 
         self.state = state
@@ -53,7 +53,8 @@ class Bench:
         self.clock = sim_time or bench_clock(state, clock)  # simulated time
         self.lock = threading.RLock()
         self._od = canopen.import_od(model.eds_path)
-        self._buses: dict[int, Any] = {}
+        # ``wire`` overrides the state file's mode (a manual clock needs the instant wire)
+        self.wire = Wire(name, mode=wire or state.wire)
         self._threads: list[threading.Thread] = []
         self._running = False
         self._delayed: list[tuple[float, int, Callable[[], None]]] = []
@@ -69,19 +70,14 @@ class Bench:
 
     # -- lifetime --------------------------------------------------------------------------
 
-    def start(self, bitrates: list[int] | None = None, interface: str = "virtual") -> None:
-        import can
-
+    def start(self, bitrates: list[int] | None = None) -> None:
+        """Run; other in-process python-can users reach the medium on the virtual channels
+        ``sim_channel(name, rate)`` of ``bitrates`` (default: the actuators' rates)."""
         rates = bitrates or sorted(set(self.model.baud_table.values()))
-        for rate in rates:
-            self._buses[rate] = can.Bus(interface=interface,
-                                        channel=sim_channel(self.name, rate))
         self._running = True
-        for rate, bus in self._buses.items():
-            t = threading.Thread(target=self._rx_loop, args=(rate, bus), daemon=True,
-                                 name=f"tkcli-sim-rx-{rate}")
-            t.start()
-            self._threads.append(t)
+        self.wire.node_rates = self._node_rates
+        self.wire.listen(self._on_frame)
+        self.wire.start(tap_rates=rates)
         t = threading.Thread(target=self._tick_loop, daemon=True, name="tkcli-sim-tick")
         t.start()
         self._threads.append(t)
@@ -93,10 +89,8 @@ class Bench:
             self._running = False
             self._wake.notify_all()
             self.catch_up()
-            buses, self._buses = self._buses, {}
         self._threads.clear()
-        for bus in buses.values():
-            bus.shutdown()
+        self.wire.stop()
 
     def catch_up(self) -> None:
         """Advance every joint to the clock's now (physics, cooling, faults)."""
@@ -147,14 +141,17 @@ class Bench:
                 payload = payload[:2]  # a frame no SDO client can take
                 if a.malformed == "next":
                     a.malformed = False
-            bus = self._buses.get(self.model.baud_table.get(a.baud, -1))
-            if bus is None:
+            rate = self.model.baud_table.get(a.baud)
+            if rate is None or not self._running:
                 return
-            import can
-
-            bus.send(can.Message(arbitration_id=cob_id, data=bytes(payload),
-                                 is_extended_id=False))
+            ctl = self.wire.controller(("node", a.uid), rate, queue_len=None)
+            self.wire.send(ctl, cob_id, bytes(payload))
         return send
+
+    def _node_rates(self) -> set[int]:
+        """Bitrates at which a powered actuator listens (it signals errors at others)."""
+        return {r for a in self.state.actuators if a.powered
+                and (r := self.model.baud_table.get(a.baud)) is not None}
 
     def _hears(self, act: SimActuator, rate: int) -> bool:
         a = act.state
@@ -162,29 +159,19 @@ class Bench:
 
     # -- receiving -------------------------------------------------------------------------
 
-    def _rx_loop(self, rate: int, bus: Any) -> None:
-        while self._running:
-            try:
-                msg = bus.recv(timeout=0.05)
-            except Exception:
-                return
-            if msg is None:
-                continue
-            try:
-                if not (msg.is_error_frame or msg.is_remote_frame):
-                    self._dispatch(rate, msg.arbitration_id, bytes(msg.data))
-            except Exception:  # a simulator bug must not kill the bus thread
-                import logging
+    def _on_frame(self, rate: int, cob_id: int, data: bytes) -> None:
+        try:
+            self._dispatch(rate, cob_id, data)
+        except Exception:  # a simulator bug must not kill the medium
+            import logging
 
-                logging.getLogger(__name__).exception("sim dispatch failed")
-            finally:
-                _handled(bus)
+            logging.getLogger(__name__).exception("sim dispatch failed")
 
     def busy(self) -> bool:
-        """Frames received but not yet handled, or answers overdue: a master waiting for an
-        answer has not been kept waiting by the device but by this machine (a busy CPU),
-        so its timeout must not count yet."""
-        if any(_unhandled(bus) for bus in list(self._buses.values())):
+        """Frames the medium owes, or answers overdue: a master waiting for an answer has
+        not been kept waiting by the device but by this machine (a busy CPU), so its
+        timeout must not count yet."""
+        if self.wire.busy():
             return True
         with self.lock:
             return bool(self._delayed) and self._delayed[0][0] <= self.rt.now()
@@ -307,20 +294,6 @@ class Bench:
             if now >= due:
                 act._send(0x700 + a.node_id, bytes([NMT_STATE_BYTE.get(a.nmt, 0x7F)]))
                 self._next_hb[a.uid] = max(due + period, now)
-
-
-def _handled(bus: Any) -> None:
-    """python-can's virtual bus is a queue.Queue per bus: mark the frame done, so that
-    ``unfinished_tasks`` counts the frames put into it and not handled yet."""
-    queue = getattr(bus, "queue", None)
-    if queue is not None:
-        with contextlib.suppress(ValueError):
-            queue.task_done()
-
-
-def _unhandled(bus: Any) -> bool:
-    queue = getattr(bus, "queue", None)
-    return queue is not None and queue.unfinished_tasks > 0
 
 
 def _bind(fn: Callable[[SimActuator, bytes], None], act: SimActuator, data: bytes) \

@@ -23,11 +23,12 @@ def unique_channel() -> str:
 
 @contextlib.contextmanager
 def sim_session(path: Path, model: DeviceModel, *, name: str | None = None,
-                clock: Clock = MONOTONIC) -> Iterator[Bench]:
-    """The bench of ``path`` running in this process for the duration of the block."""
+                clock: Clock = MONOTONIC, wire: str | None = None) -> Iterator[Bench]:
+    """The bench of ``path`` running in this process for the duration of the block
+    (``wire``: the medium's mode instead of the state file's)."""
     with store.locked(path):
         state = store.load(path, model)
-        bench = Bench(state, model, name=name or unique_channel(), clock=clock)
+        bench = Bench(state, model, name=name or unique_channel(), clock=clock, wire=wire)
         bench.start()
         try:
             yield bench

@@ -88,6 +88,8 @@ class BenchState:
     clock: str = "session"
     clock_offset: float = 0.0
     sim_time: float = 0.0
+    # "timed": frames take their bit time on the simulated wire (DESIGN §8); "instant"
+    wire: str = "timed"
     actuators: list[ActuatorState] = field(default_factory=list)
 
     def at(self, node_id: int) -> list[ActuatorState]:
@@ -128,8 +130,8 @@ class BenchState:
                 if missing:
                     raise ValueError(f"actuators[{i}].{part}: missing {', '.join(missing)}")
             actuators.append(actuator)
-        top = {k: _checked(k, k, d[k]) for k in ("bitrate", "clock", "clock_offset", "sim_time")
-               if k in d}
+        top = {k: _checked(k, k, d[k]) for k in ("bitrate", "clock", "clock_offset", "sim_time",
+                                                 "wire") if k in d}
         return cls(actuators=actuators, **top)
 
 
@@ -212,7 +214,7 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "latency_ms": _number,
     # top level
     "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
-    "clock_offset": _number, "sim_time": _number,
+    "clock_offset": _number, "sim_time": _number, "wire": _one_of("timed", "instant"),
 }
 _BOOLS = {"powered", "restore_pending", "encoder_ok", "overcurrent", "garble",
           "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer"}
