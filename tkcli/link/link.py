@@ -108,7 +108,7 @@ class Link:
         # opens the bus instead of can.Bus (the sim's medium: tkcli.bus hands it over)
         self.opener: Opener | None = None
         self.listen_only = False
-        self.meter = Meter()
+        self.meter = Meter(clock)
 
     # -- lifetime ------------------------------------------------------------------------
 
@@ -493,28 +493,58 @@ class Link:
 
 class Meter:
     """The bus time of the tool's own exchange (DESIGN §11): the bits of every frame it
-    sent and every SDO answer it received, and the protocol waits it took (listen
-    windows). The floor of a job is their wire time plus those waits."""
+    sent and every SDO answer it received, the protocol waits it took (listen windows),
+    and the span from its first frame to its last (time paused for a person excluded).
+    A job's floor is the wire time of those bits plus those waits."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Clock) -> None:
+        self._clock = clock
+        self._lock = threading.Lock()
+        self.reset()
+
+    def reset(self) -> None:
         self.frames = 0
         self.bits = 0
         self.waits_s = 0.0
-        self._lock = threading.Lock()
+        self.paused_s = 0.0
+        self.first: float | None = None
+        self.last: float | None = None
+
+    def _touch(self) -> None:
+        now = self._clock.now()
+        if self.first is None:
+            self.first = now
+        self.last = now
 
     def count(self, cob_id: int, data: bytes) -> None:
         bits = frame_bits(cob_id, bytes(data))
         with self._lock:
             self.frames += 1
             self.bits += bits
+            self._touch()
 
     def waited(self, seconds: float) -> None:
         with self._lock:
             self.waits_s += seconds
+            self._touch()
 
-    def reading(self) -> tuple[int, int, float]:
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """Time spent in the block (a confirmation question) is not bus time."""
+        start = self._clock.now()
+        try:
+            yield
+        finally:
+            with self._lock:
+                if self.first is not None:
+                    self.paused_s += self._clock.now() - start
+
+    @property
+    def elapsed_s(self) -> float:
         with self._lock:
-            return self.frames, self.bits, self.waits_s
+            if self.first is None or self.last is None:
+                return 0.0
+            return max(0.0, self.last - self.first - self.paused_s)
 
 
 # python-can's way to open an adapter in its listen-only (silent) mode, per interface

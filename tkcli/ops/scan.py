@@ -13,11 +13,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from tkcli.device.model import DeviceModel, Param
+from tkcli.device.model import DeviceModel, Param, format_firmware
 from tkcli.device.nodes import format_nodes
+from tkcli.device.versions import VersionSpec
 from tkcli.errors import Mismatch, NoResponse, PartialFailure, SharedId, TkError
+from tkcli.link import Frame as LinkFrame
 from tkcli.link import Link, frames
-from tkcli.ops import job
+from tkcli.ops import bus_time, job
+from tkcli.ops.bus_time import BusTime
 from tkcli.ops.identity import Identity, discover
 from tkcli.ops.values import Reading, read_per_node, readings
 
@@ -38,10 +41,13 @@ class ScanPlan:
     ids: tuple[int, ...]
     expect: tuple[int, ...] | None
     steps: tuple[job.Step, ...]
+    expect_firmware: VersionSpec | None = None
 
 
-def plan(link: Link, ids: Sequence[int], expect: Sequence[int] | None = None) -> ScanPlan:
-    """The scan of ``ids`` (``expect``: the set that must be found, else exit 9)."""
+def plan(link: Link, ids: Sequence[int], expect: Sequence[int] | None = None,
+         expect_firmware: VersionSpec | None = None) -> ScanPlan:
+    """The scan of ``ids`` (``expect``: the set that must be found, else exit 9;
+    ``expect_firmware``: the firmware every TK actuator must have, else exit 9)."""
     rng = format_nodes(list(ids))
     steps = (
         job.Step(None, job.LISTEN, "listen for boot-up, heartbeat and EMCY frames while "
@@ -53,9 +59,12 @@ def plan(link: Link, ids: Sequence[int], expect: Sequence[int] | None = None) ->
                                  "answer), 0x1018:1-3, 0x1000"),
         job.Step(None, job.READ, "TK actuators: " + ", ".join(TK_DETAILS) + "; other devices: "
                                  "device_name (0x1008) only; a shared ID: nothing more"),
+        job.Step(None, job.READ, "nodes only heard (heartbeat, boot-up, EMCY) and not "
+                                 "STOPPED: probed once more (SDO timeout), else listed as "
+                                 "heard only"),
     )
     return ScanPlan(link.describe(), link.simulated, link.model, tuple(ids),
-                    None if expect is None else tuple(expect), steps)
+                    None if expect is None else tuple(expect), steps, expect_firmware)
 
 
 @dataclass
@@ -79,6 +88,17 @@ class ScanNode:
         if self.shared:
             return "shared"
         return "unidentified" if self.identity is None else self.identity.kind
+
+    @property
+    def heard_only(self) -> bool:
+        """Heard on the bus, but never answered an SDO probe, and not STOPPED (which would
+        explain the silence): not counted as found (a spoofed heartbeat is no node)."""
+        return "sdo" not in self.heard and self.nmt_state != "stopped"
+
+    @property
+    def firmware(self) -> int | None:
+        v = self.raw("firmware_version") if self.kind == "tk" else None
+        return v if isinstance(v, int) and not isinstance(v, bool) else None
 
     @property
     def serials(self) -> list[int]:
@@ -114,8 +134,11 @@ class ScanNode:
 @dataclass
 class ScanResult:
     plan: ScanPlan
-    nodes: list[ScanNode]
+    nodes: list[ScanNode]  # answered an SDO probe, or STOPPED by its heartbeat
     duration_s: float
+    heard_only: list[ScanNode] = field(default_factory=list)
+    error_frames: int = 0  # seen while scanning: a node at another bitrate?
+    bus: BusTime | None = None
 
     @property
     def found(self) -> list[int]:
@@ -133,14 +156,40 @@ class ScanResult:
             return []
         return sorted(set(self.found) - set(self.plan.expect))
 
+    @property
+    def firmware_versions(self) -> dict[str, list[int]]:
+        """Firmware version -> the TK actuators that run it."""
+        out: dict[str, list[int]] = {}
+        for n in self.nodes:
+            if n.firmware is not None and not n.shared:
+                out.setdefault(format_firmware(n.firmware), []).append(n.node_id)
+        return dict(sorted(out.items(), reverse=True))
+
+    @property
+    def firmware_outside(self) -> list[ScanNode]:
+        """TK actuators whose firmware is outside ``--expect-firmware``."""
+        spec = self.plan.expect_firmware
+        if spec is None:
+            return []
+        return [n for n in self.nodes if n.firmware is not None and not n.shared
+                and not spec.contains(n.firmware)]
+
     def failure(self) -> TkError | None:
-        """Exit 0 only when every node found was identified, one device per ID, and the
-        found set is the expected one (DESIGN §6)."""
+        """Exit 0 only when every node found was identified, one device per ID, nothing
+        was only heard, and the found set (and firmware) is the expected one (DESIGN §6)."""
+        heard = self._heard_text()
         if not self.nodes:
+            found = f" ({heard})" if heard else ""
+            if self.error_frames:
+                return NoResponse(
+                    f"no node answered on {self.plan.bus} (IDs "
+                    f"{format_nodes(list(self.plan.ids))}){found}; {self.error_frames} error "
+                    "frames were seen: the nodes run at another bitrate",
+                    hint="`tkcli -b auto scan` finds the bitrate (listen-only first)")
             return NoResponse(
-                f"no node answered on {self.plan.bus} (IDs {format_nodes(list(self.plan.ids))})",
-                hint="check power, wiring, termination and the bitrate (-b); "
-                     "`tkcli -b auto scan` tries every bitrate")
+                f"no node answered on {self.plan.bus} (IDs {format_nodes(list(self.plan.ids))})"
+                f"{found}", hint="check power, wiring, termination and the bitrate (-b); "
+                                 "`tkcli -b auto scan` tries every bitrate")
         parts: list[str] = []
         shared = [n for n in self.nodes if n.shared]
         for n in shared:
@@ -152,50 +201,94 @@ class ScanResult:
             parts.append(f"missing: {format_nodes(self.missing)}")
         if self.unexpected:
             parts.append(f"unexpected: {format_nodes(self.unexpected)}")
+        outside = self.firmware_outside
+        if outside:
+            spec = self.plan.expect_firmware
+            parts.append(f"firmware outside {spec}: " + ", ".join(
+                f"node {n.node_id} ({format_firmware(n.firmware or 0)})" for n in outside))
         unread = [n for n in self.nodes if not n.shared and n.error is not None]
         for n in unread:
             assert n.error is not None
             parts.append(f"node {n.node_id}: {n.error.message}")
+        if heard:
+            parts.append(heard)
         if not parts:
             return None
         shared_ids = [{"node_id": n.node_id, "serials": n.serials} for n in shared]
         text = "; ".join(parts)
-        if unread:
+        if unread or self.heard_only:
+            failed = [n.node_id for n in unread] + [n.node_id for n in self.heard_only]
             return PartialFailure(f"scan found {len(self.nodes)} node(s), but: {text}",
-                                  node=unread[0].node_id,
-                                  failed=[n.node_id for n in unread],
+                                  node=failed[0], failed=failed,
                                   missing=self.missing, unexpected=self.unexpected,
-                                  hint="`tkcli info NODE` reads one node in detail")
-        if shared and not self.missing and not self.unexpected:
+                                  hint="`tkcli info NODE` reads one node in detail; a node "
+                                       "heard only may be STOPPED without a heartbeat "
+                                       "state, or the frames were not a node's")
+        if shared and not self.missing and not self.unexpected and not outside:
             return SharedId(text, node=shared[0].node_id, shared_ids=shared_ids,
                             hint="connect the actuators one at a time and give each its own "
                                  "ID (tkcli set-node-id), or commission the batch")
+        if outside and not self.missing and not self.unexpected and not shared:
+            return Mismatch(text, node=outside[0].node_id,
+                            outside=[n.node_id for n in outside],
+                            hint="update the firmware of the nodes listed, or widen "
+                                 "--expect-firmware")
         what = "found nodes differ from --expect: " if self.missing or self.unexpected else ""
         return Mismatch(what + text, missing=self.missing, unexpected=self.unexpected,
                         hint="check wiring, power, node IDs and bitrate of the missing nodes")
 
+    def _heard_text(self) -> str:
+        if not self.heard_only:
+            return ""
+        how = sorted({h for n in self.heard_only for h in n.heard})
+        return (f"heard only ({', '.join(how)}; no answer to two SDO probes): node(s) "
+                f"{format_nodes([n.node_id for n in self.heard_only])}")
+
 
 def run(link: Link, plan: ScanPlan, ctx: job.JobContext) -> ScanResult:
-    model = link.model
     clock = link.clock
     start = clock.now()
+    errors_before = link.error_frames
     wanted_ids = set(plan.ids)
     reports: dict[int, ScanNode] = {}
     with link.capture(_heard_frame) as heard:
-        answers, idents = discover(link, plan.ids)
-        ctx.tell("progress", f"{len(answers)} node(s) answered and were identified")
-        wanted: dict[int, list[Param]] = {}
-        for nid in sorted(answers):
-            r = reports[nid] = ScanNode(nid, ["sdo"], answers[nid], idents[nid])
-            if r.shared or not r.identity or not r.identity.identified:
-                continue
-            names = TK_DETAILS if idents[nid].tk else FOREIGN_DETAILS
-            wanted[nid] = [model.param(n) for n in names]
-        got = read_per_node(link, wanted, ctx.stop)
+        _survey(link, plan.ids, reports, ctx)
+        ctx.tell("progress", f"{len(reports)} node(s) answered and were identified")
+        _take_heard(heard.snapshot(), wanted_ids, reports)
+        # heard, silent and not STOPPED: a late answer, or no node at all? ask once more
+        again = [n for n, r in sorted(reports.items()) if r.heard_only]
+        if again:
+            _survey(link, again, reports, ctx)
+    return ScanResult(plan, [r for _, r in sorted(reports.items()) if not r.heard_only],
+                      clock.now() - start,
+                      [r for _, r in sorted(reports.items()) if r.heard_only],
+                      link.error_frames - errors_before, bus_time.of(link))
+
+
+def _survey(link: Link, ids: Sequence[int], reports: dict[int, ScanNode],
+            ctx: job.JobContext) -> None:
+    """Probe ``ids``, identify who answered, read each one's details (by kind)."""
+    model = link.model
+    answers, idents = discover(link, ids)
+    wanted: dict[int, list[Param]] = {}
+    for nid in sorted(answers):
+        r = reports.setdefault(nid, ScanNode(nid))
+        if "sdo" not in r.heard:
+            r.heard.insert(0, "sdo")
+        r.answers, r.identity = answers[nid], idents[nid]
+        if r.shared or not r.identity or not r.identity.identified:
+            continue
+        names = TK_DETAILS if idents[nid].tk else FOREIGN_DETAILS
+        wanted[nid] = [model.param(n) for n in names]
+    got = read_per_node(link, wanted, ctx.stop)
     for nid, params in wanted.items():
         reports[nid].details = {r.param.name: r for r in readings(
             model, params, got[nid], idents[nid].model)}
-    for f in heard.snapshot():
+
+
+def _take_heard(heard: Sequence[LinkFrame], wanted_ids: set[int],
+                reports: dict[int, ScanNode]) -> None:
+    for f in heard:
         if f.cob_id > frames.HEARTBEAT:
             nid = f.cob_id - frames.HEARTBEAT
             src = "boot-up" if f.data[0] == 0 else "heartbeat"
@@ -211,4 +304,3 @@ def run(link: Link, plan: ScanPlan, ctx: job.JobContext) -> ScanResult:
         elif src == "heartbeat":
             byte = f.data[0] & 0x7F
             r.nmt_state = frames.NMT_STATES.get(byte, f"0x{byte:02X}")
-    return ScanResult(plan, [reports[n] for n in sorted(reports)], clock.now() - start)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from tkcli.device.model import DeviceModel
+from tkcli.device.model import DeviceModel, format_firmware
 from tkcli.device.nodes import format_nodes
 from tkcli.ops.identity import Identity
 from tkcli.ops.scan import ScanNode, ScanResult
@@ -41,7 +41,17 @@ def document(result: ScanResult) -> dict[str, Any]:
     model = p.model
     doc = head("scan", p.bus, p.simulated)
     doc.update(probed=len(p.ids), duration_s=round(result.duration_s, 4),
-               nodes=[node_doc(model, n) for n in result.nodes])
+               nodes=[node_doc(model, n) for n in result.nodes],
+               heard_only=[{"node_id": n.node_id, "heard": list(n.heard),
+                            "nmt_state": n.nmt_state} for n in result.heard_only],
+               error_frames=result.error_frames,
+               firmware_versions=result.firmware_versions,
+               bus_time=result.bus.as_dict() if result.bus is not None else None)
+    if p.expect_firmware is not None:
+        outside = result.firmware_outside
+        doc["expect_firmware"] = {"spec": str(p.expect_firmware),
+                                  "outside": [n.node_id for n in outside],
+                                  "ok": not outside}
     if p.expect is not None:
         doc["expect"] = {"expected": list(p.expect), "missing": result.missing,
                          "unexpected": result.unexpected,
@@ -93,5 +103,17 @@ def human(result: ScanResult, out: Out) -> None:
         out.table(["node", "device", "serial", "firmware", "mode", "fault", "notes"],
                   [_row(model, n) for n in result.nodes])
     tk = sum(1 for n in result.nodes if n.kind == "tk")
+    bus = f"; {result.bus.text()}" if result.bus is not None else ""
     out.line(f"{len(result.nodes)} node(s) found ({tk} TK actuator(s)) in "
-             f"{format_nodes(list(p.ids))}, {result.duration_s * 1000:.0f} ms")
+             f"{format_nodes(list(p.ids))}, {result.duration_s * 1000:.0f} ms{bus}")
+    if result.heard_only:
+        out.line(f"heard only (no answer to two SDO probes; not counted): node(s) "
+                 f"{format_nodes([n.node_id for n in result.heard_only])} ("
+                 + ", ".join(sorted({h for n in result.heard_only for h in n.heard})) + ")")
+    versions = result.firmware_versions
+    if len(versions) > 1:
+        out.note("warning: firmware versions differ on this bus: " + "; ".join(
+            f"{v} on node(s) {format_nodes(ids)}" for v, ids in versions.items()))
+    for n in result.firmware_outside:
+        out.note(f"node {n.node_id}: firmware {format_firmware(n.firmware or 0)} is outside "
+                 f"--expect-firmware {p.expect_firmware}")

@@ -45,6 +45,7 @@ from typing import Any
 
 import can
 
+from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.canbits import ERROR_FLAG_BITS, first_difference, frame_bits
 from tkcli.device.model import sim_channel
 
@@ -92,7 +93,8 @@ class WireStats:
     error_frames: int = 0  # error frames delivered to ports at another rate
     collisions: int = 0
     overflows: int = 0  # sends refused with a full queue
-    log: list[tuple[int, int, bytes, int]] = field(default_factory=list)  # kept when asked
+    # with Wire.keep_log: (bitrate, cob_id, data, bits, start, end) of every frame
+    log: list[tuple[int, int, bytes, int, float, float]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
         return {"frames": self.frames, "bits": self.bits, "busy_s": round(self.busy_s, 6),
@@ -103,15 +105,15 @@ class WireStats:
 class Wire:
     """One simulated CAN medium shared by every bitrate."""
 
-    def __init__(self, name: str, *, mode: str = "timed",
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, name: str, *, mode: str = "timed", clock: Clock = MONOTONIC) -> None:
         if mode not in MODES:
             raise ValueError(f"wire mode {mode!r}; allowed: {', '.join(MODES)}")
         self.name = name
         self.mode = mode
-        self.now = clock
+        self.clock = clock  # bus time: real time, or a test's own
+        self.now = clock.now
         self.stats = WireStats()
-        self.keep_log = False  # record (bitrate, cob_id, data, bits) of every frame
+        self.keep_log = False  # record every frame in stats.log
         # rates at which active nodes other than ports sit (the bench's actuators)
         self.node_rates: Callable[[], Collection[int]] = lambda: ()
         self._cond = threading.Condition()
@@ -181,8 +183,10 @@ class Wire:
         """Hand every frame (any bitrate) to ``receiver`` when it has gone over the wire."""
         self._receivers.append(receiver)
 
-    def open_port(self, bitrate: int, listen_only: bool = False) -> WirePort:
+    def open_port(self, bitrate: int | None, listen_only: bool = False) -> WirePort:
         """A python-can bus on this medium (what the tool's Link opens)."""
+        if bitrate is None:
+            raise ValueError("the simulated wire needs a bitrate")
         return WirePort(self, bitrate, listen_only=listen_only)
 
     def _attach(self, port: WirePort) -> None:
@@ -262,9 +266,7 @@ class Wire:
                 plan = self._arbitrate()
                 end = plan[0]
                 self._due = end
-            delay = end - self.now()
-            if delay > 0:
-                time.sleep(delay)
+            self.clock.sleep(end - self.now())
             self._complete(plan)
 
     def _arbitrate(self) -> tuple[float, list[tuple[Controller, _Frame]], bool, float]:
@@ -308,7 +310,7 @@ class Wire:
                     c.pending.popleft()
                     c.tec = max(0, c.tec - 1)
                 ctl, frame = senders[0]
-                self._count(ctl.bitrate, frame, frame_bits(frame.cob_id, frame.data))
+                self._count(ctl.bitrate, frame, frame_bits(frame.cob_id, frame.data), start)
         if collided:
             self._error_everywhere(senders[0][0].bitrate)
             return
@@ -328,13 +330,15 @@ class Wire:
 
     # -- delivery --------------------------------------------------------------------------
 
-    def _count(self, rate: int, frame: _Frame, bits: int) -> None:
+    def _count(self, rate: int, frame: _Frame, bits: int, start: float | None = None) \
+            -> None:
         self.stats.frames += 1
         self.stats.bits += bits
         if not self.timed:
             self.stats.busy_s += bits / rate
         if self.keep_log:
-            self.stats.log.append((rate, frame.cob_id, frame.data, bits))
+            t = self.now() if start is None else start
+            self.stats.log.append((rate, frame.cob_id, frame.data, bits, t, t + bits / rate))
 
     def _deliver(self, sender: Controller, frame: _Frame,
                  group: set[Controller] | None = None, receivers: bool = True) -> None:
