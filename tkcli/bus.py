@@ -88,8 +88,9 @@ def python_can_interface() -> str | None:
 
 @contextlib.contextmanager
 def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC,
-              sim_state: Path | None = None) -> Iterator[Link]:
-    """The open bus; with ``-i sim`` the bench of ``sim_state`` runs meanwhile."""
+              sim_state: Path | None = None, listen_only: bool = False) -> Iterator[Link]:
+    """The open bus; with ``-i sim`` the bench of ``sim_state`` runs meanwhile.
+    ``listen_only``: opened in the adapter's silent mode (``-b auto``: nothing is sent)."""
     if config.simulated:
         from tkcli.sim.session import max_latency, sim_session
 
@@ -102,6 +103,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
             link = Link(cfg, model, clock)
             link.peer_busy = bench.busy
             link.opener = bench.wire.open_port  # the sim's medium, not a virtual channel
+            link.listen_only = listen_only
             try:
                 link.open()
                 yield link
@@ -109,6 +111,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
                 link.close()
         return
     link = Link(config, model, clock)
+    link.listen_only = listen_only
     try:
         link.open()
         yield link

@@ -11,6 +11,8 @@ from tkcli.cli.types import NodeList, NodesType
 
 if TYPE_CHECKING:  # click >= 8.2 makes ParamType generic (see tkcli.cli.types)
     from tkcli.device.versions import VersionSpec
+    from tkcli.link import Link
+    from tkcli.ops.job import JobContext
 
     _Spec = click.ParamType[VersionSpec]
 else:
@@ -43,6 +45,8 @@ Examples:
   tkcli -i sim scan --range 1-63 --expect 1-6
   tkcli -i socketcan -c can0 -b 1M scan --json
   tkcli -i sim scan --expect-firmware '>=2.4.0'
+  tkcli -i sim scan --all-bitrates
+  tkcli -i pcan -c PCAN_USBBUS1 -b auto scan
 
 \b
 Exit 0: every node found was identified, one device per ID (and the set is the
@@ -56,9 +60,12 @@ devices share an ID, --expect differs, or a firmware is outside --expect-firmwar
 @click.option("--expect-firmware", type=FirmwareSpecType(), metavar="SPEC",
               help="Exit 9 when a TK actuator's firmware is outside SPEC: conditions "
                    "(==, !=, >=, <=, >, < and MM.mm.pp) joined by commas, e.g. '>=2.4.0'.")
+@click.option("--all-bitrates", is_flag=True,
+              help="Find every bitrate where nodes are (listen-only first, then probes, "
+                   "as -b auto) and scan each. Needs an adapter with listen-only mode.")
 @json_option
 def scan(id_range: NodeList, expect: NodeList | None,
-         expect_firmware: VersionSpec | None) -> None:
+         expect_firmware: VersionSpec | None, all_bitrates: bool) -> None:
     """Find every node on the bus and identify it.
 
     Sends paced SDO probes to every ID in the range while listening for boot-up,
@@ -74,8 +81,17 @@ def scan(id_range: NodeList, expect: NodeList | None,
 
     rt = runtime()
     ids = list(id_range.ids or ())
-    rt.progress(f"scanning {len(ids)} IDs ...")
-    with rt.link() as link:
+    many = all_bitrates or rt.auto_bitrate
+    with rt.link(find_rates=many) as link:
+        rt.progress(f"scanning {len(ids)} IDs ...")
         plan = job.plan(link, ids, None if expect is None else list(expect.ids or ()),
                         expect_firmware)
-        rt.execute(link, "scan", plan, job.run, render_scan)
+        if not many:
+            rt.execute(link, "scan", plan, job.run, render_scan)
+            return
+        found = rt.autobaud
+
+        def run(link: Link, plan: job.ScanPlan, ctx: JobContext) -> job.ScanResult:
+            return job.run_rates(link, plan, found.found, ctx, found.as_dict())
+
+        rt.execute(link, "scan", plan, run, render_scan)

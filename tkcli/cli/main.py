@@ -15,8 +15,9 @@ from typing import Any
 import click
 
 from tkcli import __version__
+from tkcli.cli.auto_rate import RATE_OR_AUTO
 from tkcli.cli.runtime import Runtime, set_json
-from tkcli.cli.types import RATE, Finite
+from tkcli.cli.types import Finite
 from tkcli.errors import TkError
 
 # name -> (module:attribute, short help); the short help is here so --help imports nothing
@@ -96,9 +97,10 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.option("-c", "--channel", envvar="TKCLI_CHANNEL", metavar="CHANNEL",
               help="Interface channel (can0, PCAN_USBBUS1, ws://127.0.0.1:N/ ...). "
                    "[env: TKCLI_CHANNEL]")
-@click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", type=RATE,
-              help="Bitrate: 250000, 250k, 500k, 1M. Default: as the adapter is "
-                   "configured. [env: TKCLI_BITRATE]")
+@click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", type=RATE_OR_AUTO,
+              help="Bitrate: 250000, 250k, 500k, 1M, or auto (find it: listen-only "
+                   "first, then probes). Default: as the adapter is configured. "
+                   "[env: TKCLI_BITRATE]")
 @click.option("--timeout", envvar="TKCLI_TIMEOUT", metavar="S",
               type=Finite(0.001, 60, unit="s"),
               help="SDO response timeout in seconds (default 0.3). [env: TKCLI_TIMEOUT]")
@@ -109,12 +111,15 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
               help="Output one JSON document (streams: one object per line).")
 @click.option("--debug", is_flag=True, help="Show tracebacks and library logs.")
 @click.pass_context
-def cli(ctx: click.Context, interface: str | None, channel: str | None, bitrate: int | None,
-        timeout: float | None, sim_state: Path | None, debug: bool) -> None:
+def cli(ctx: click.Context, interface: str | None, channel: str | None,
+        bitrate: int | str | None, timeout: float | None, sim_state: Path | None,
+        debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
     rt.interface = interface.strip().lower() if interface else None
-    rt.channel, rt.bitrate, rt.timeout = channel, bitrate, timeout
+    rt.auto_bitrate = bitrate == "auto"
+    rt.channel, rt.timeout = channel, timeout
+    rt.bitrate = bitrate if isinstance(bitrate, int) else None
     rt.sim_state, rt.debug = sim_state, debug
     _quiet_libraries(debug)
 

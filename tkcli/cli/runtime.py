@@ -53,6 +53,8 @@ class Runtime:
     debug: bool = False
     sim_state: Path | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
+    auto_bitrate: bool = False  # -b auto: find the rate (listen-only first) before the job
+    autobaud: Any = None  # what -b auto found (tkcli.ops.autobaud.AutoResult)
     _model: Any = field(default=None, repr=False)
 
     @property
@@ -89,14 +91,52 @@ class Runtime:
     # -- bus -------------------------------------------------------------------------------
 
     @contextlib.contextmanager
-    def link(self, bitrate: int | None = None) -> Iterator[Link]:
-        """The open bus; with ``-i sim`` the bench of the state file runs meanwhile."""
+    def link(self, bitrate: int | None = None, *, find_rates: bool = False) \
+            -> Iterator[Link]:
+        """The open bus; with ``-i sim`` the bench of the state file runs meanwhile.
+
+        With ``-b auto`` (or ``find_rates``: scan --all-bitrates) the rate is found first
+        (DESIGN §4, :mod:`tkcli.ops.autobaud`) and the link opened there; nodes at several
+        rates are a usage error unless ``find_rates`` (the caller then visits each)."""
         from tkcli import bus as connect
 
-        config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
+        auto = (self.auto_bitrate and bitrate is None) or find_rates
+        config = connect.resolve(self.interface, self.channel,
+                                 bitrate or (None if auto else self.bitrate),
                                  self.timeout, environ={})
-        with connect.open_link(config, self.model, sim_state=self.sim_state_path) as link:
+        if auto:
+            from tkcli.link.link import listen_only_kwargs
+            from tkcli.ops import autobaud
+
+            listen_only_kwargs(config.interface, config.simulated)  # refuse before opening
+            if not config.simulated and config.bitrate is None:
+                config = config.with_bitrate(autobaud.RATES[0])
+        with connect.open_link(config, self.model, sim_state=self.sim_state_path,
+                               listen_only=auto) as link:
+            if auto:
+                self._find_rate(link, find_rates)
             yield link
+
+    def _find_rate(self, link: Link, many: bool) -> None:
+        from tkcli.device.model import format_bitrate
+        from tkcli.ops import autobaud
+
+        result = autobaud.run(link, autobaud.plan(), self.job_context())
+        self.autobaud = result
+        if not self.json:
+            click.echo(result.text(), err=True)
+        if many:
+            failure = result.failure()
+            if failure is not None:
+                raise failure
+            rate = result.found[0]
+        else:
+            rate = result.one_rate()
+            if not self.json:
+                click.echo(f"-b auto: using {format_bitrate(rate)}bit/s (next time: -b "
+                           f"{format_bitrate(rate)})", err=True)
+        link.reopen(rate)
+        link.meter.reset()
 
     def job_context(self) -> JobContext:
         from tkcli.ops.job import JobContext
@@ -147,7 +187,8 @@ class Runtime:
             self.show_plan(command, plan)
             return None
         if question is not None:
-            self.confirm(question, yes)
+            with link.meter.paused():  # a person's time is no bus time
+                self.confirm(question, yes)
         result = run(link, plan, self.job_context())
         self.finish(result, renderer)
         return result

@@ -77,6 +77,7 @@ class ScanNode:
     identity: Identity | None = None
     nmt_state: str | None = None  # from a heartbeat or boot-up heard
     details: dict[str, Reading] = field(default_factory=dict)
+    bitrate: int | None = None  # set when several bitrates were scanned
 
     @property
     def shared(self) -> bool:
@@ -139,6 +140,9 @@ class ScanResult:
     heard_only: list[ScanNode] = field(default_factory=list)
     error_frames: int = 0  # seen while scanning: a node at another bitrate?
     bus: BusTime | None = None
+    # scan --all-bitrates / -b auto: what finding the rates saw, and each rate's scan
+    autobaud: dict[str, object] | None = None
+    per_rate: list[tuple[int, list[int], BusTime | None]] = field(default_factory=list)
 
     @property
     def found(self) -> list[int]:
@@ -263,6 +267,27 @@ def run(link: Link, plan: ScanPlan, ctx: job.JobContext) -> ScanResult:
                       clock.now() - start,
                       [r for _, r in sorted(reports.items()) if r.heard_only],
                       link.error_frames - errors_before, bus_time.of(link))
+
+
+def run_rates(link: Link, plan: ScanPlan, rates: Sequence[int], ctx: job.JobContext,
+              autobaud: dict[str, object] | None = None) -> ScanResult:
+    """The scan at each of ``rates`` in turn (``scan --all-bitrates``): one result, each
+    node marked with its bitrate."""
+    results: list[tuple[int, ScanResult]] = []
+    for rate in rates:
+        link.reopen(rate)
+        link.meter.reset()
+        r = run(link, plan, ctx)
+        for n in [*r.nodes, *r.heard_only]:
+            n.bitrate = rate
+        results.append((rate, r))
+    nodes = [n for _, r in results for n in r.nodes]
+    out = ScanResult(plan, nodes, sum(r.duration_s for _, r in results),
+                     [n for _, r in results for n in r.heard_only],
+                     sum(r.error_frames for _, r in results),
+                     results[0][1].bus if len(results) == 1 else None, autobaud)
+    out.per_rate = [(rate, r.found, r.bus) for rate, r in results]
+    return out
 
 
 def _survey(link: Link, ids: Sequence[int], reports: dict[int, ScanNode],

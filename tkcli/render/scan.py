@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from tkcli.device.model import DeviceModel, format_firmware
+from tkcli.device.model import DeviceModel, format_bitrate, format_firmware
 from tkcli.device.nodes import format_nodes
 from tkcli.ops.identity import Identity
 from tkcli.ops.scan import ScanNode, ScanResult
@@ -33,6 +33,8 @@ def node_doc(model: DeviceModel, n: ScanNode) -> dict[str, Any]:
     d["fault"] = fault_or_none(model, _int(n.raw("last_fault"))) if tk else None
     d.update(drive_fields(n.raw("statusword") if tk else None))
     d["error"] = error_doc(n.error)
+    if n.bitrate is not None:
+        d["bitrate"] = n.bitrate
     return d
 
 
@@ -47,6 +49,11 @@ def document(result: ScanResult) -> dict[str, Any]:
                error_frames=result.error_frames,
                firmware_versions=result.firmware_versions,
                bus_time=result.bus.as_dict() if result.bus is not None else None)
+    if result.autobaud is not None:
+        doc["autobaud"] = result.autobaud
+        doc["bitrates"] = [{"bitrate": rate, "nodes": ids,
+                            "bus_time": bus.as_dict() if bus is not None else None}
+                           for rate, ids, bus in result.per_rate]
     if p.expect_firmware is not None:
         outside = result.firmware_outside
         doc["expect_firmware"] = {"spec": str(p.expect_firmware),
@@ -59,7 +66,7 @@ def document(result: ScanResult) -> dict[str, Any]:
     return doc
 
 
-def _row(model: DeviceModel, n: ScanNode) -> list[object]:
+def _row(model: DeviceModel, n: ScanNode, rates: bool = False) -> list[object]:
     ident = n.identity
     kind = n.kind
     serial = ",".join(map(str, n.serials))
@@ -92,18 +99,28 @@ def _row(model: DeviceModel, n: ScanNode) -> list[object]:
                          + ("; STOPPED" if n.nmt_state == "stopped" else "") + ")")
     if n.error is not None and "sdo" in n.heard:
         notes.append(n.error.message)
-    return [n.node_id, device, serial, firmware, mode, fault, "; ".join(notes)]
+    row: list[object] = [n.node_id, device, serial, firmware, mode, fault, "; ".join(notes)]
+    if rates:
+        row.insert(1, format_bitrate(n.bitrate))
+    return row
 
 
 def human(result: ScanResult, out: Out) -> None:
     p = result.plan
     model = p.model
     out.line(bus_line(p.bus, p.simulated))
+    rates = result.autobaud is not None
     if result.nodes:
-        out.table(["node", "device", "serial", "firmware", "mode", "fault", "notes"],
-                  [_row(model, n) for n in result.nodes])
+        headers = ["node", "device", "serial", "firmware", "mode", "fault", "notes"]
+        if rates:
+            headers.insert(1, "bitrate")
+        out.table(headers, [_row(model, n, rates) for n in result.nodes])
     tk = sum(1 for n in result.nodes if n.kind == "tk")
     bus = f"; {result.bus.text()}" if result.bus is not None else ""
+    if len(result.per_rate) > 1:
+        bus = "; " + "; ".join(f"{format_bitrate(rate)}: {format_nodes(ids) or 'none'}"
+                               + (f", {t.text()}" if t is not None else "")
+                               for rate, ids, t in result.per_rate)
     out.line(f"{len(result.nodes)} node(s) found ({tk} TK actuator(s)) in "
              f"{format_nodes(list(p.ids))}, {result.duration_s * 1000:.0f} ms{bus}")
     if result.heard_only:
