@@ -20,7 +20,8 @@ from tkcli.device.model import DeviceModel
 from tkcli.device.nodes import format_nodes
 from tkcli.errors import Mismatch, PartialFailure, TkError, UsageError
 from tkcli.link import Link
-from tkcli.ops import compare, identity, job, write
+from tkcli.ops import bus_time, compare, identity, job, write
+from tkcli.ops.bus_time import BusTime
 from tkcli.ops.compare import Delta, Present, as_in_file, file_key
 from tkcli.ops.identity import Identity
 from tkcli.ops.profiles import BusFile, GainProfile, NodeSpec, specs_for
@@ -65,6 +66,8 @@ class ApplyResult(WriteResult):
     """The write pipeline's result; a file whose every pin names another actuator is a
     mismatch (exit 9), not a partial failure."""
 
+    bus: BusTime | None = None  # the whole job's bus time (plan's reads included)
+
     def failure(self) -> TkError | None:
         err = super().failure()
         p = self.plan
@@ -83,7 +86,7 @@ class ApplyResult(WriteResult):
 def run(link: Link, plan: WritePlan, ctx: job.JobContext) -> ApplyResult:
     """The write pipeline's run (backups, write + read back, one save per node)."""
     done = write.run(link, plan, ctx)
-    return ApplyResult(done.plan, done.outcomes, done.interrupted)
+    return ApplyResult(done.plan, done.outcomes, done.interrupted, bus_time.of(link))
 
 
 def plan(link: Link, source: BusFile | GainProfile, nodes: Sequence[int] | None,

@@ -101,5 +101,7 @@ def save_backup(model: DeviceModel, cfg: NodeConfig, backup_dir: Path, reason: s
     path = backup_dir / name
     doc = bus_document(model, [cfg], f"backup of node {cfg.node_id} before {reason}, "
                                      f"{now.isoformat(timespec='seconds')}")
-    write_atomic(path, yaml.safe_dump(doc, sort_keys=False, allow_unicode=True))
+    # libyaml's emitter when PyYAML has it: the same document, several times faster
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+    write_atomic(path, yaml.dump(doc, Dumper=dumper, sort_keys=False, allow_unicode=True))
     return path

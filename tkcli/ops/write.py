@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -377,13 +378,35 @@ def run(link: Link, plan: WritePlan, ctx: job.JobContext) -> WriteResult:
 
 def backups(plan: WritePlan, outcomes: Mapping[int, NodeOutcome], ctx: job.JobContext) \
         -> set[int]:
-    """Write the backup of every node that will be saved; the nodes that may go on."""
+    """Write the backup of every node that will be saved; the nodes that may go on.
+
+    The files are written side by side (each waits for its own fsync, so a 63-node job
+    would otherwise spend most of its time on the disk, not on the bus)."""
+    backup_dir = ctx.backup_dir
+    todo = [nw for nw in plan.nodes if nw.save and nw.config is not None
+            and backup_dir is not None]
+    written: dict[int, Path | OSError] = {}
+    if todo:
+        assert backup_dir is not None
+
+        def one(nw: NodeWrites) -> Path | OSError:
+            assert nw.config is not None and backup_dir is not None
+            try:
+                return save_backup(plan.model, nw.config, backup_dir, plan.command)
+            except OSError as exc:
+                return exc
+
+        with ThreadPoolExecutor(max_workers=min(8, len(todo))) as pool:
+            written = dict(zip([nw.node_id for nw in todo], pool.map(one, todo)))
     runnable: set[int] = set()
     for nw in plan.nodes:
         out = outcomes[nw.node_id]
-        if nw.save and nw.config is not None and ctx.backup_dir is not None:
+        if nw.node_id in written:
+            got = written[nw.node_id]
             try:
-                out.backup = save_backup(plan.model, nw.config, ctx.backup_dir, plan.command)
+                if isinstance(got, OSError):
+                    raise got
+                out.backup = got
             except OSError as exc:
                 out.status = "failed"
                 out.error = UsageError(f"cannot write the backup of node {nw.node_id} to "

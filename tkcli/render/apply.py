@@ -19,6 +19,7 @@ def document(result: ApplyResult) -> dict[str, Any]:
         doc["compared"] = [{"node_id": nw.node_id, "drive_state": nw.drive_state,
                             "matching": list(p.equal.get(nw.node_id, ()))}
                            for nw in p.nodes]
+    doc["bus_time"] = result.bus.as_dict() if result.bus is not None else None
     return doc
 
 

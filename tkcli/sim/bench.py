@@ -144,7 +144,7 @@ class Bench:
             rate = self.model.baud_table.get(a.baud)
             if rate is None or not self._running:
                 return
-            ctl = self.wire.controller(("node", a.uid), rate, queue_len=None)
+            ctl = self.wire.controller(("node", a.uid), rate, queue_len=None, by_id=True)
             self.wire.send(ctl, cob_id, bytes(payload))
         return send
 

@@ -37,6 +37,7 @@ import collections
 import contextlib
 import errno
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Collection
@@ -49,6 +50,7 @@ from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.canbits import ERROR_FLAG_BITS, first_difference, frame_bits
 from tkcli.device.model import sim_channel
 
+SWITCH_INTERVAL = 0.001  # s: the interpreter's thread switch interval while timed
 TX_QUEUE = 10  # frames; SocketCAN's default txqueuelen for CAN devices
 ERROR_PASSIVE = 128  # transmit error count at which a controller turns error passive
 MODES = ("timed", "instant")
@@ -68,12 +70,18 @@ class _Frame:
 
 
 class Controller:
-    """One transmitter on the medium: a FIFO transmit queue and its error counter."""
+    """One transmitter on the medium: its transmit queue and its error counter.
 
-    def __init__(self, label: str, bitrate: int, queue_len: int | None = TX_QUEUE) -> None:
+    An adapter's queue is FIFO (SocketCAN's qdisc); a device's controller (``by_id``)
+    offers its lowest COB-ID first, as mailbox controllers do, so a heartbeat waiting
+    for a quiet bus does not hold back the SDO answer queued behind it."""
+
+    def __init__(self, label: str, bitrate: int, queue_len: int | None = TX_QUEUE,
+                 by_id: bool = False) -> None:
         self.label = label
         self.bitrate = bitrate
         self.queue_len = queue_len
+        self.by_id = by_id
         self.pending: collections.deque[_Frame] = collections.deque()
         self.tec = 0
         self.listen_only = False
@@ -81,6 +89,17 @@ class Controller:
     @property
     def passive(self) -> bool:
         return self.tec >= ERROR_PASSIVE
+
+    def head(self) -> _Frame:
+        if not self.by_id:
+            return self.pending[0]
+        return min(self.pending, key=lambda f: f.cob_id)  # the first of equal IDs
+
+    def pop(self, frame: _Frame) -> None:
+        if self.pending[0] is frame:
+            self.pending.popleft()
+        else:
+            self.pending.remove(frame)
 
 
 @dataclass
@@ -129,6 +148,7 @@ class Wire:
         self._due: float | None = None  # end of the frame on the medium, not delivered yet
         self._instant: collections.deque[tuple[Controller, _Frame]] = collections.deque()
         self._draining = False
+        self._switch: float | None = None
 
     # -- lifetime --------------------------------------------------------------------------
 
@@ -148,6 +168,11 @@ class Wire:
             t.start()
             self._threads.append(t)
         if self.timed:
+            # the medium's thread must run when a frame's time is up: with the
+            # interpreter's default 5 ms switch interval a computing thread would hold the
+            # bus idle that long (restored at stop)
+            self._switch = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL))
             t = threading.Thread(target=self._medium_loop, daemon=True, name="tkcli-wire")
             t.start()
             self._threads.append(t)
@@ -161,6 +186,9 @@ class Wire:
             if t.name == "tkcli-wire":
                 t.join(1.0)
         self._threads.clear()
+        if self._switch is not None:
+            sys.setswitchinterval(self._switch)
+            self._switch = None
         self._flush()
         taps, self._taps = self._taps, {}
         for bus in taps.values():
@@ -168,13 +196,13 @@ class Wire:
 
     # -- who is on the medium ----------------------------------------------------------------
 
-    def controller(self, key: object, bitrate: int, *, queue_len: int | None = TX_QUEUE) \
-            -> Controller:
+    def controller(self, key: object, bitrate: int, *, queue_len: int | None = TX_QUEUE,
+                   by_id: bool = False) -> Controller:
         """The transmitter of ``key`` (created on first use), now at ``bitrate``."""
         with self._cond:
             ctl = self._by_key.get(key)
             if ctl is None:
-                ctl = self._by_key[key] = Controller(str(key), bitrate, queue_len)
+                ctl = self._by_key[key] = Controller(str(key), bitrate, queue_len, by_id)
                 self._controllers.append(ctl)
             ctl.bitrate = bitrate
             return ctl
@@ -272,7 +300,7 @@ class Wire:
     def _arbitrate(self) -> tuple[float, list[tuple[Controller, _Frame]], bool, float]:
         """Who gets the medium next (called with the lock held): (end, senders, collided,
         start)."""
-        heads = [(c, c.pending[0]) for c in self._controllers if c.pending]
+        heads = [(c, c.head()) for c in self._controllers if c.pending]
         start = max(self._free_at, min(f.ready for _, f in heads))
         ready = [(c, f) for c, f in heads if f.ready <= start]
         best = min(f.cob_id for _, f in ready)
@@ -306,8 +334,8 @@ class Wire:
                 for c, _ in senders:
                     c.tec += 8
             else:
-                for c, _ in senders:
-                    c.pending.popleft()
+                for c, f in senders:
+                    c.pop(f)
                     c.tec = max(0, c.tec - 1)
                 ctl, frame = senders[0]
                 self._count(ctl.bitrate, frame, frame_bits(frame.cob_id, frame.data), start)
@@ -323,8 +351,9 @@ class Wire:
                 heads = [c for c in self._controllers if c.pending]
                 if not heads:
                     return
-                ctl = min(heads, key=lambda c: (c.pending[0].ready, c.pending[0].cob_id))
-                frame = ctl.pending.popleft()
+                ctl = min(heads, key=lambda c: (c.head().ready, c.head().cob_id))
+                frame = ctl.head()
+                ctl.pop(frame)
                 self._count(ctl.bitrate, frame, frame_bits(frame.cob_id, frame.data))
             self._deliver(ctl, frame, receivers=False)
 
