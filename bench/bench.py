@@ -67,8 +67,10 @@ def main() -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("TKCLI_", "CAN_"))}
     env.update(XDG_STATE_HOME=str(tmp / "state"), XDG_CONFIG_HOME=str(tmp / "config"),
                NO_COLOR="1")
-    subprocess.run([*TKCLI, "sim", "init", "--nodes", "1-63"], env=env, check=True,
-                   stdout=subprocess.DEVNULL)
+    # the instant wire: these targets are for tkcli itself (bench_wire.py holds the timed
+    # wire against its floor)
+    subprocess.run([*TKCLI, "sim", "init", "--nodes", "1-63", "--wire", "instant"], env=env,
+                   check=True, stdout=subprocess.DEVNULL)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, {args.runs} runs each; "
           "medians")
     rows = [

@@ -51,6 +51,7 @@ def fresh_state(path: Path, latency_ms: float) -> None:
     from tkcli.sim.control import init_bench
 
     bench = init_bench(load_model(), NODES, 1_000_000, None, [], [])
+    bench.wire = "instant"  # the targets of 0.1 (bench_wire.py: the timed wire vs its floor)
     for a in bench.actuators:
         a.latency_ms = latency_ms
     store.save(path, bench)
