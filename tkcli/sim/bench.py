@@ -88,7 +88,9 @@ class Bench:
         the tool exits) are handled first. The threads are daemons that notice on their
         next wake-up; joining them would cost up to one receive timeout per bitrate."""
         deadline = self.rt.now() + DRAIN_LIMIT
-        while self._running and self.busy() and self.rt.now() < deadline:
+        # on the timed wire a frame still queued for the medium is on its way too
+        while self._running and (self.busy() or not self.wire.idle()) \
+                and self.rt.now() < deadline:
             self.rt.sleep(0.001)
         with self.lock:
             self._running = False

@@ -135,7 +135,7 @@ class Wire:
         self.keep_log = False  # record every frame in stats.log
         # rates at which active nodes other than ports sit (the bench's actuators)
         self.node_rates: Callable[[], Collection[int]] = lambda: ()
-        self._cond = threading.Condition()
+        self._cond = threading.Condition(threading.Lock())  # never re-entered
         self._controllers: list[Controller] = []
         self._by_key: dict[object, Controller] = {}
         self._ports: list[WirePort] = []
@@ -149,6 +149,8 @@ class Wire:
         self._instant: collections.deque[tuple[Controller, _Frame]] = collections.deque()
         self._draining = False
         self._switch: float | None = None
+        self._rates_cache: frozenset[int] = frozenset()
+        self._rates_at = -1.0
 
     # -- lifetime --------------------------------------------------------------------------
 
@@ -243,6 +245,9 @@ class Wire:
         if not self.timed:
             self._drain()
 
+    def _waiting(self) -> list[Controller]:
+        return [c for c in self._controllers if c.pending]
+
     def busy(self) -> bool:
         """The medium owes a delivery it has not made yet (this machine is behind the
         physics), or a bridged frame waits to be handed to the medium: a timeout must not
@@ -258,6 +263,12 @@ class Wire:
                 return True
         return any(getattr(b, "queue", None) is not None and b.queue.unfinished_tasks
                    for b in list(self._taps.values()))
+
+    def idle(self) -> bool:
+        """Nothing queued for the medium, nothing on it."""
+        with self._cond:
+            return not (self._instant or self._draining or self._due is not None
+                        or any(c.pending for c in self._controllers))
 
     # -- the instant wire ------------------------------------------------------------------
 
@@ -376,7 +387,7 @@ class Wire:
         now = time.time()
         with self._cond:
             ports = list(self._ports)
-        other_rates = {r for r in self.node_rates() if r != rate}
+        other_rates = {r for r in self._rates() if r != rate}
         msg = can.Message(arbitration_id=frame.cob_id, data=frame.data,
                           is_extended_id=False, timestamp=now)
         for p in ports:
@@ -398,10 +409,21 @@ class Wire:
             for r in list(self._receivers):
                 r(rate, frame.cob_id, frame.data)
         tap = self._taps.get(rate)
-        if tap is not None and sender is not self._tap_ctl.get(rate):
+        # python-can's virtual bus lists the queues of its channel: only ours, no listener
+        if tap is not None and sender is not self._tap_ctl.get(rate) and \
+                len(getattr(tap, "channel", (0, 0))) > 1:
             with contextlib.suppress(Exception):
                 tap.send(can.Message(arbitration_id=frame.cob_id, data=frame.data,
                                      is_extended_id=False))
+
+    def _rates(self) -> Collection[int]:
+        """``node_rates()``, asked at most every 10 ms (a reset moves a node's rate; the
+        answer is not needed per frame)."""
+        now = time.monotonic()
+        if now - self._rates_at > 0.01:
+            self._rates_cache = frozenset(self.node_rates())
+            self._rates_at = now
+        return self._rates_cache
 
     def _error_everywhere(self, rate: int) -> None:
         now = time.time()
