@@ -61,3 +61,18 @@ def test_importing_tkcli_loads_no_bus_library() -> None:
     code = ("import sys, tkcli; assert 'can' not in sys.modules and 'canopen' not in "
             "sys.modules; tkcli.connect; assert 'can' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_find_bitrates_and_expect_firmware_through_the_library(sim: Sim) -> None:
+    """-b auto as a call: the 500k bench is found and the bus left open there; the firmware
+    condition of scan --expect-firmware as an argument."""
+    assert sim.sim("init", "--bitrate", "500k").exit_code == 0
+    sim.set("1-6", "heartbeat=0")
+    with tkcli.connect("sim", sim.channel, sim_state=sim.state, environ={}) as bus:
+        found = bus.find_bitrates()
+        assert found.found == [500_000]
+        assert bus.link.bitrate == 500_000
+        result = bus.scan(expect_firmware=">=2.3.0")
+        assert result.found == [1, 2, 3, 4, 5, 6] and result.firmware_outside == []
+        with pytest.raises(tkcli.errors.Mismatch):
+            bus.scan(expect_firmware=">=2.4.0")

@@ -176,13 +176,29 @@ class Bus:
     # -- reading -----------------------------------------------------------------------------
 
     def scan(self, ids: Nodes = "1-127", *, expect: Nodes | None = None,
-             check: bool = True) -> Any:
-        """Every node in ``ids``, identified (DESIGN §5). -> ScanResult"""
+             expect_firmware: str | None = None, check: bool = True) -> Any:
+        """Every node in ``ids``, identified (DESIGN §5); ``expect_firmware``: conditions
+        such as ``">=2.4.0"`` every TK actuator must meet. -> ScanResult"""
+        from tkcli.device.versions import parse_spec
         from tkcli.ops import scan as job
 
         probe = node_list(ids) or list(range(1, 128))
         expected = node_list(expect) if expect is not None else None
-        return self._do(job.plan(self.link, probe, expected), job.run, False, check)
+        spec = parse_spec(expect_firmware) if expect_firmware is not None else None
+        return self._do(job.plan(self.link, probe, expected, spec), job.run, False, check)
+
+    def find_bitrates(self, *, check: bool = True) -> Any:
+        """Which bitrates the nodes use (DESIGN §4, ``-b auto``): listen-only at every rate
+        first, probes only where listening found no error frames. The bus is left open
+        at the first rate found. -> AutoResult"""
+        from tkcli.ops import autobaud as job
+
+        self.link.reopen(self.link.bitrate or job.RATES[0], listen_only=True)
+        result = self._do(job.plan(), job.run, False, check)
+        found = result.found
+        self.link.reopen(found[0] if found else job.RATES[0])
+        self.link.meter.reset()
+        return result
 
     def info(self, nodes: Nodes, *, check: bool = True) -> Any:
         """Everything the nodes tell about themselves. -> InfoResult"""
