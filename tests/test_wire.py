@@ -248,3 +248,18 @@ def test_wrong_bitrate_scan_sees_error_frames_and_exits_4(sim: Sim) -> None:
     r = invoke("-i", "sim", "-c", sim.channel, "-b", "500k", "scan", "--range", "1-10")
     assert r.exit_code == 4
     assert "error frames" in r.stderr and "-b auto" in r.stderr
+
+
+def test_thread_switch_interval_restored_after_overlapping_wires() -> None:
+    """The timed wire shortens the interpreter's switch interval while any runs, and the
+    last one to stop puts the caller's value back."""
+    import sys
+
+    before = sys.getswitchinterval()
+    a, b = Wire("test-switch-a"), Wire("test-switch-b")
+    a.start()
+    b.start()
+    a.stop()
+    assert sys.getswitchinterval() <= 0.001
+    b.stop()
+    assert sys.getswitchinterval() == before

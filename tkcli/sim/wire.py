@@ -148,7 +148,7 @@ class Wire:
         self._due: float | None = None  # end of the frame on the medium, not delivered yet
         self._instant: collections.deque[tuple[Controller, _Frame]] = collections.deque()
         self._draining = False
-        self._switch: float | None = None
+        self._switch = False
         self._rates_cache: frozenset[int] = frozenset()
         self._rates_at = -1.0
 
@@ -170,11 +170,8 @@ class Wire:
             t.start()
             self._threads.append(t)
         if self.timed:
-            # the medium's thread must run when a frame's time is up: with the
-            # interpreter's default 5 ms switch interval a computing thread would hold the
-            # bus idle that long (restored at stop)
-            self._switch = sys.getswitchinterval()
-            sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL))
+            _fast_switching(True)
+            self._switch = True
             t = threading.Thread(target=self._medium_loop, daemon=True, name="tkcli-wire")
             t.start()
             self._threads.append(t)
@@ -188,9 +185,9 @@ class Wire:
             if t.name == "tkcli-wire":
                 t.join(1.0)
         self._threads.clear()
-        if self._switch is not None:
-            sys.setswitchinterval(self._switch)
-            self._switch = None
+        if self._switch:
+            _fast_switching(False)
+            self._switch = False
         self._flush()
         taps, self._taps = self._taps, {}
         for bus in taps.values():
@@ -455,6 +452,28 @@ class Wire:
                 if q is not None:
                     with contextlib.suppress(ValueError):
                         q.task_done()
+
+
+_switch_lock = threading.Lock()
+_switch_users = 0
+_switch_saved = 0.005
+
+
+def _fast_switching(on: bool) -> None:
+    """The medium's thread must run when a frame's time is up: with the interpreter's
+    default 5 ms switch interval a computing thread would hold the bus idle that long.
+    The first timed wire of the process shortens it, the last one to stop restores it."""
+    global _switch_users, _switch_saved
+    with _switch_lock:
+        if on:
+            if _switch_users == 0:
+                _switch_saved = sys.getswitchinterval()
+                sys.setswitchinterval(min(_switch_saved, SWITCH_INTERVAL))
+            _switch_users += 1
+        elif _switch_users > 0:
+            _switch_users -= 1
+            if _switch_users == 0:
+                sys.setswitchinterval(_switch_saved)
 
 
 def _no_buffer_space() -> Exception:
