@@ -11,10 +11,11 @@ from __future__ import annotations
 import errno
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import pytest
-from conftest import Sim, check_schema, invoke
+from conftest import Recorder, Sim, check_schema, invoke
 
 from tkcli.device.canbits import frame_bits
 from tkcli.errors import BusError
@@ -263,3 +264,19 @@ def test_thread_switch_interval_restored_after_overlapping_wires() -> None:
     assert sys.getswitchinterval() <= 0.001
     b.stop()
     assert sys.getswitchinterval() == before
+
+
+def test_a_node_whose_backup_cannot_be_written_gets_no_frame(sim: Sim, recorder: Recorder,
+                                                              isolated: Path) -> None:
+    """Backups are written while the bus serves the nodes already backed up; a node's
+    first write waits for its own backup, so a backup that fails leaves that node
+    untouched (no download at all) and says why."""
+    state = isolated / "state" / "tkcli"
+    state.mkdir(parents=True, exist_ok=True)
+    (state / "backups").write_text("not a directory", encoding="utf-8")
+    r = sim("set-impedance", "1-3", "--kp", "31", "--save", "--yes")
+    assert r.exit_code != 0
+    assert "cannot write the backup of node" in r.stderr
+    for n in (1, 2, 3):
+        assert recorder.downloads(n) == []
+        assert sim.node(n)["ram"]["kp"] == 20.0

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -362,10 +362,19 @@ def run(link: Link, plan: WritePlan, ctx: job.JobContext) -> WriteResult:
         if nw.enabled and nw.writes:
             ctx.tell("warning", f"the drive of node {nw.node_id} is enabled: the new values "
                                 "act on the joint at once", nw.node_id)
-    runnable = backups(plan, outcomes, ctx)
-    programs = {nw.node_id: node_program(link.model, nw, outcomes[nw.node_id])
-                for nw in plan.nodes if nw.node_id in runnable}
-    done = link.run(programs, ctx.stop)
+    # each node's backup is written while the bus serves the nodes already backed up;
+    # a node's first write waits for its own backup (DESIGN §7)
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        programs = {}
+        for nw in plan.nodes:
+            out = outcomes[nw.node_id]
+            program = node_program(link.model, nw, out)
+            if _backed_up(plan, nw, ctx):
+                assert ctx.backup_dir is not None and nw.config is not None
+                future = pool.submit(_write_backup, plan, nw, ctx.backup_dir)
+                program = _after_backup(nw, out, future, ctx, program)
+            programs[nw.node_id] = program
+        done = link.run(programs, ctx.stop)
     for n, res in done.results.items():
         if isinstance(res, TkError) and outcomes[n].status in ("pending", "applied"):
             outcomes[n].status = "interrupted" if isinstance(res, Interrupted) else "failed"
@@ -376,6 +385,38 @@ def run(link: Link, plan: WritePlan, ctx: job.JobContext) -> WriteResult:
     return WriteResult(plan, [outcomes[nw.node_id] for nw in plan.nodes], done.interrupted)
 
 
+def _backed_up(plan: WritePlan, nw: NodeWrites, ctx: job.JobContext) -> bool:
+    return nw.save and nw.config is not None and ctx.backup_dir is not None
+
+
+def _write_backup(plan: WritePlan, nw: NodeWrites, backup_dir: Path) -> Path | OSError:
+    assert nw.config is not None
+    try:
+        return save_backup(plan.model, nw.config, backup_dir, plan.command)
+    except OSError as exc:
+        return exc
+
+
+def _backup_failed(nw: NodeWrites, backup_dir: Path | None, exc: OSError) -> UsageError:
+    return UsageError(f"cannot write the backup of node {nw.node_id} to {backup_dir}: "
+                      f"{exc}; nothing was written to it", node=nw.node_id)
+
+
+def _after_backup(nw: NodeWrites, out: NodeOutcome, backup: Future[Path | OSError],
+                  ctx: job.JobContext, program: sdo.Program[None]) -> sdo.Program[None]:
+    """``program`` once the node's backup file is written; none of it if that failed."""
+    while not backup.done():
+        yield sdo.Pause(0.002)
+    got = backup.result()
+    if isinstance(got, OSError):
+        out.status = "failed"
+        out.error = _backup_failed(nw, ctx.backup_dir, got)
+        return None
+    out.backup = got
+    ctx.tell("backup", f"backup of node {nw.node_id}: {got}", nw.node_id, path=str(got))
+    return (yield from program)
+
+
 def backups(plan: WritePlan, outcomes: Mapping[int, NodeOutcome], ctx: job.JobContext) \
         -> set[int]:
     """Write the backup of every node that will be saved; the nodes that may go on.
@@ -383,36 +424,23 @@ def backups(plan: WritePlan, outcomes: Mapping[int, NodeOutcome], ctx: job.JobCo
     The files are written side by side (each waits for its own fsync, so a 63-node job
     would otherwise spend most of its time on the disk, not on the bus)."""
     backup_dir = ctx.backup_dir
-    todo = [nw for nw in plan.nodes if nw.save and nw.config is not None
-            and backup_dir is not None]
+    todo = [nw for nw in plan.nodes if _backed_up(plan, nw, ctx)]
     written: dict[int, Path | OSError] = {}
     if todo:
         assert backup_dir is not None
-
-        def one(nw: NodeWrites) -> Path | OSError:
-            assert nw.config is not None and backup_dir is not None
-            try:
-                return save_backup(plan.model, nw.config, backup_dir, plan.command)
-            except OSError as exc:
-                return exc
-
         with ThreadPoolExecutor(max_workers=min(8, len(todo))) as pool:
-            written = dict(zip([nw.node_id for nw in todo], pool.map(one, todo)))
+            written = dict(zip([nw.node_id for nw in todo],
+                               pool.map(lambda nw: _write_backup(plan, nw, backup_dir), todo)))
     runnable: set[int] = set()
     for nw in plan.nodes:
         out = outcomes[nw.node_id]
         if nw.node_id in written:
             got = written[nw.node_id]
-            try:
-                if isinstance(got, OSError):
-                    raise got
-                out.backup = got
-            except OSError as exc:
+            if isinstance(got, OSError):
                 out.status = "failed"
-                out.error = UsageError(f"cannot write the backup of node {nw.node_id} to "
-                                       f"{ctx.backup_dir}: {exc}; nothing was written to it",
-                                       node=nw.node_id)
+                out.error = _backup_failed(nw, backup_dir, got)
                 continue
+            out.backup = got
             ctx.tell("backup", f"backup of node {nw.node_id}: {out.backup}", nw.node_id,
                      path=str(out.backup))
         runnable.add(nw.node_id)
