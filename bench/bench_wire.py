@@ -26,6 +26,7 @@ import os
 import statistics
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -71,12 +72,14 @@ def measure(job: str, rate: int, runs: int, tmp: Path) -> dict[str, Any]:
     base = ["-i", "sim", "--sim-state", str(state)]
     args = base + (["scan", "--json"] if job == "scan"
                    else ["apply", str(bus), "--yes", "--save", "--json"])
-    times, floors, frames = [], [], []
+    times, floors, frames, cpu = [], [], [], []
     fresh_state(state, rate)
     tkcli_json(args)  # warm-up: imports, caches
     for _ in range(runs):
         fresh_state(state, rate)
+        c0 = time.process_time()
         doc = tkcli_json(args)
+        cpu.append(time.process_time() - c0)
         if job == "scan":
             assert len(doc["nodes"]) == 63, len(doc["nodes"])
         else:
@@ -89,6 +92,7 @@ def measure(job: str, rate: int, runs: int, tmp: Path) -> dict[str, Any]:
     t, f = statistics.median(times), statistics.median(floors)
     return {"job": job, "bitrate": rate, "runs": runs, "bus_time_s": round(t, 4),
             "floor_s": round(f, 4), "ratio": round(t / f, 3), "frames": frames[0],
+            "cpu_s": round(statistics.median(cpu), 4),
             "target_ratio": TARGET, "ok": t / f <= TARGET}
 
 
@@ -113,11 +117,14 @@ def main(runs: int = 7, rates: tuple[int, ...] = (1_000_000, 250_000)) -> list[d
     print(f"timed wire, 63 nodes, {runs} runs each, medians (python {sys.version.split()[0]}, "
           f"{os.cpu_count()} cores)")
     print(f"{'job':<6} {'bitrate':>7} {'frames':>7} {'floor':>10} {'bus time':>10} "
-          f"{'ratio':>6}  target")
+          f"{'ratio':>6}  target       {'CPU':>10}")
     for r in rows:
         print(f"{r['job']:<6} {format_bitrate(r['bitrate']):>7} {r['frames']:>7} "
               f"{r['floor_s'] * 1000:>7.1f} ms {r['bus_time_s'] * 1000:>7.1f} ms "
-              f"{r['ratio']:>6.2f}  <= {TARGET}  {'OK' if r['ok'] else 'MISSED'}")
+              f"{r['ratio']:>6.2f}  <= {TARGET} {'OK    ' if r['ok'] else 'MISSED'} "
+              f"{r['cpu_s'] * 1000:>7.1f} ms")
+    print("CPU: this process's CPU time for the whole command (tool and simulated bench "
+          "share it); where it nears the floor, a loaded machine decides the ratio")
     return rows
 
 
