@@ -490,13 +490,15 @@ def test_stop_during_apply_stops_at_a_safe_point(sim: Sim, isolated: Path) -> No
         link.observers.append(on_frame)
         result = job.run(link, plan, JobContext(backup_dir=isolated / "b", stop=stop))
     assert result.interrupted
-    first, *rest = result.outcomes
+    # the node whose backup was written first wrote first (backups overlap the bus)
+    (first,) = [o for o in result.outcomes if o.written]
+    rest = [o for o in result.outcomes if o is not first]
     assert first.status == "interrupted" and first.written == ["kp"] and not first.saved
     assert first.changes[0].verified  # its read-back still went out
     assert all(o.status == "interrupted" and o.written == [] for o in rest)
     err = result.failure()
     assert isinstance(err, Interrupted) and err.exit_code == 130
-    assert "node 2: unchanged (nothing written)" in err.message
+    assert f"node {rest[0].node_id}: unchanged (nothing written)" in err.message
     assert [eeprom(sim, n, "kp") for n in (1, 2, 3)] == [20.0] * 3
     assert ram(sim, 1, "kp") != 20.0 and ram(sim, 2, "kp") == 20.0
 

@@ -450,6 +450,9 @@ class Link:
                         cap.since(len(cap.snapshot()), max(0.001, min(left, 0.05)))
                     self.clock.sleep(extra)
                     self.meter.waited(extra)
+                    # a second device's answer must not be missed because this machine is
+                    # busy: on the in-process sim wait until it handled every request
+                    self._until_quiet(self.config.timeout)
                 else:
                     self._settle(cap, extra)
                 got = cap.snapshot()
@@ -462,6 +465,11 @@ class Link:
         for f in got:
             answers.setdefault(f.cob_id - frames.SDO_TX, []).append(f.data)
         return answers
+
+    def _until_quiet(self, limit: float) -> None:
+        end = self.clock.now() + limit
+        while not self.quiet() and self.clock.now() < end:
+            self.clock.sleep(0.001)
 
     def _settle(self, cap: Capture, window: float) -> None:
         """Wait for answers to requests that went to unknown nodes: at least ``window``,
