@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from tkcli.cli.complete import complete_profile_files
 from tkcli.cli.runtime import runtime, save_option, write_options
 from tkcli.cli.types import NODES, NodeList
 
@@ -24,7 +25,7 @@ up, then saved once. Nodes are done in parallel. A node pinned to another serial
 is skipped (exit 7). apply never changes a bitrate: if a node's baud differs from
 the file it stops before writing anything and points at `tkcli set-baud`. Several
 nodes need --yes off a terminal.""")
-@click.argument("file")
+@click.argument("file", shell_complete=complete_profile_files)
 @click.option("--nodes", type=NODES, default=None, metavar="NODES",
               help="Apply only to these nodes of the file; for a gain profile, the nodes "
                    "to apply it to (required; 'all' is every TK actuator found).")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from tkcli.cli.runtime import json_option, runtime
+from tkcli.cli.types import Choice
 
 COMPLETE_VAR = "_TKCLI_COMPLETE"
 SHELLS = ("bash", "zsh", "fish")
@@ -32,7 +33,7 @@ Examples:
   tkcli completion zsh > ~/.zfunc/_tkcli   # with fpath+=(~/.zfunc) before compinit
   tkcli completion fish > ~/.config/fish/completions/tkcli.fish
   eval "$(tkcli completion bash)"       # this shell only""")
-@click.argument("shell", type=click.Choice(SHELLS))
+@click.argument("shell", type=Choice(SHELLS))
 @json_option
 def completion(shell: str) -> None:
     """Print the shell completion script for bash, zsh or fish.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from tkcli.cli.complete import complete_profile_files
 from tkcli.cli.runtime import json_option, runtime
 from tkcli.cli.types import NODES, NodeList
 
@@ -19,7 +20,7 @@ comparison apply uses, so diff finds nothing exactly where apply would write
 nothing. Exit 9 names each node, parameter, device value and file value; a node
 that does not answer, is not a TK actuator, is shared by two devices or holds
 another serial than its pin is a difference too. Exit 4 when no node answered.""")
-@click.argument("file")
+@click.argument("file", shell_complete=complete_profile_files)
 @click.option("--nodes", type=NODES, default=None, metavar="NODES",
               help="Compare only these nodes of the file (needed for a gain profile; "
                    "'all' is every TK actuator found).")

@@ -110,6 +110,7 @@ def _watch(rt: Runtime, nodes: NodeList, duration: float | None, poll: float) ->
     out = rt.out()
     with rt.link() as link:
         plan = fault_watch.plan(link, nodes.as_list(), duration, poll)
+        rt.quiet()  # the stream's own lines from here on
         if not as_json:
             for line in render_watch.header(plan):
                 out.line(line)

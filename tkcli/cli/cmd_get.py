@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from tkcli.cli.complete import complete_params
 from tkcli.cli.runtime import json_option, runtime
 from tkcli.cli.types import NODE
 from tkcli.errors import TkError
@@ -50,7 +51,8 @@ hex, the firmware as MM.mm.pp; --raw gives the value on the wire. TK parameters 
 read only on TK actuators (exit 9 elsewhere); CiA 301 objects (serial, device_name,
 heartbeat, device_type, ...) on any device.""")
 @click.argument("node", type=NODE)
-@click.argument("params", nargs=-1, required=True, metavar="PARAM...", type=ParamName())
+@click.argument("params", nargs=-1, required=True, metavar="PARAM...", type=ParamName(),
+                shell_complete=complete_params)
 @click.option("--raw", is_flag=True, help="The value on the wire: integers for modes, "
                                           "codes, bitrates, firmware; counts for position.")
 @json_option

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from tkcli.cli.complete import complete_modes
 from tkcli.cli.runtime import runtime, save_option, write_options
 from tkcli.cli.types import NODES, NodeList
 
@@ -14,7 +15,8 @@ Examples:
   tkcli -i sim mode 3 impedance       # set (read back)
   tkcli -i sim mode all position --yes""")
 @click.argument("nodes", type=NODES)
-@click.argument("mode_name", metavar="[position|velocity|torque|impedance]", required=False)
+@click.argument("mode_name", metavar="[position|velocity|torque|impedance]", required=False,
+                shell_complete=complete_modes)
 @save_option
 @write_options
 def mode(nodes: NodeList, mode_name: str | None, save: bool, dry_run: bool,

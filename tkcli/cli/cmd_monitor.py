@@ -16,7 +16,8 @@ Examples:
 
 \b
 Units: position rad, velocity rad/s, torque Nm, temperatures °C (converted from the
-CiA 402 values with the scaling of the node's actuator model). Off a terminal, or
+CiA 402 values with the scaling of the node's actuator model). On a terminal a live
+table (with NO_COLOR: plain rows, one per node per sample, no escape codes). Off a terminal, or
 with --json, one JSON object per sample per line (schema tkcli.monitor/1):
   {"schema": "tkcli.monitor/1", "t": 0.02, "seq": 1, "nodes": [{"node_id": 1,
    "position_rad": 0.0, ...}]}
@@ -48,13 +49,17 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool) 
         raise click.UsageError("--csv and --json do not combine; choose one")
     with rt.link() as link:
         plan = job.plan(link, nodes.as_list(), rate, duration)
+        rt.quiet()  # the samples from here on
         ctx = rt.job_context()
         ctx.stop = threading.Event()
         stream = job.run(link, plan, ctx)
-        live = not as_csv and not rt.json and sys.stdout.isatty()
+        # a person at a terminal gets a table: live (rich) unless NO_COLOR, then plain rows
+        table = not as_csv and not rt.json and sys.stdout.isatty()
+        live = table and rt.fancy
         with ctrl_c_stops(ctx.stop), render.sink(plan, as_csv=as_csv, live=live,
+                                                  plain=table and not live,
                                                   out=rt.out()) as out:
             for sample in stream:
                 out.update(sample)
-                rt.emitted = not as_csv and not live
+                rt.emitted = not as_csv and not table
     finish(rt, stream.result, render.summary(stream.result))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from tkcli.cli.runtime import allow_enabled_option, boot_timeout_option, runtime, write_options
-from tkcli.cli.types import NODES, NodeList
+from tkcli.cli.types import NODES, Choice, NodeList
 
 NMT_COMMANDS = ("start", "stop", "preop", "reset", "reset-comm")
 
@@ -22,7 +22,7 @@ found and lists other devices as skipped. --broadcast sends one frame to node 0,
 reaches every device on the bus (also STOPPED ones, which answer no probe). A reset waits
 for the boot-up of each node and reports it. A STOPPED node can be sent start, preop or
 stop by its ID (its heartbeat tells that it is there); a reset needs its identity first.""")
-@click.argument("command", type=click.Choice(NMT_COMMANDS))
+@click.argument("command", type=Choice(NMT_COMMANDS))
 @click.argument("nodes", type=NODES)
 @click.option("--broadcast", is_flag=True,
               help="One frame to node 0: every device on the bus (NODES must be 'all').")

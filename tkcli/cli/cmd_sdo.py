@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from tkcli.cli.runtime import json_option, runtime, write_options
-from tkcli.cli.types import NODE
+from tkcli.cli.types import NODE, Choice, Group
 from tkcli.errors import TkError
 
 if TYPE_CHECKING:
@@ -47,7 +47,7 @@ def type_options(f: Any) -> Any:
     f = click.option("--eds", "eds_path", type=click.Path(path_type=Path), metavar="FILE",
                      help="The EDS of this node's device: the object's type comes from "
                           "it.")(f)
-    return click.option("-t", "--type", "type_name", type=click.Choice(TYPES),
+    return click.option("-t", "--type", "type_name", type=Choice(TYPES),
                         help="The object's type (else from --eds, the TK EDS for a TK "
                              "actuator, or shown as hex).")(f)
 
@@ -64,14 +64,14 @@ def _gate_enable(node: int, value: str, yes: bool, dry_run: bool) -> None:
     from tkcli.errors import UsageError
 
     rt = runtime()
-    if yes or dry_run or rt.interactive:
+    if rt.confirmed(yes) or rt.dry(dry_run) or rt.interactive:
         return
     raise UsageError(f"controlword {value} would ENABLE the drive of node {node} (CiA 402 "
                      "Operation Enabled): this asks for confirmation and this is not a "
                      "terminal; pass --yes to confirm it (nothing was written)", node=node)
 
 
-@click.group(epilog="""\b
+@click.group(cls=Group, epilog="""\b
 Examples:
   tkcli -i sim sdo read 3 0x1018:4
   tkcli -i sim sdo read 3 kp

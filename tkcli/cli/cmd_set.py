@@ -6,6 +6,7 @@ from typing import Any
 
 import click
 
+from tkcli.cli.complete import complete_assignments
 from tkcli.cli.runtime import runtime, save_option, write_options
 from tkcli.cli.types import ASSIGNMENT, NODE
 
@@ -19,7 +20,7 @@ Examples:
 Node ID and bitrate have their own transactions: set-node-id, set-baud.""")
 @click.argument("node", type=NODE)
 @click.argument("assignments", nargs=-1, required=True, metavar="PARAM=VALUE...",
-                type=ASSIGNMENT)
+                type=ASSIGNMENT, shell_complete=complete_assignments)
 @save_option
 @write_options
 def set_(node: int, assignments: tuple[Any, ...], save: bool, dry_run: bool,

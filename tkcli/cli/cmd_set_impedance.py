@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from tkcli.cli.complete import complete_gain_profiles
 from tkcli.cli.runtime import runtime, save_option, write_options
 from tkcli.cli.types import NODES, NodeList
 from tkcli.errors import UsageError
@@ -22,7 +23,7 @@ rated torque of the node's model (an unknown model's own range check decides).""
 @click.option("--kd", metavar="NMS_PER_RAD", help="Damping Kd, 0-50 Nm·s/rad.")
 @click.option("--theta-ref", metavar="RAD", help="Reference angle, -pi to +pi rad.")
 @click.option("--tau-sat", metavar="NM", help="Torque saturation, 0 to the rated torque.")
-@click.option("--profile", metavar="NAME|FILE",
+@click.option("--profile", metavar="NAME|FILE", shell_complete=complete_gain_profiles,
               help="A gain profile: soft, default, stiff, or a tkcli-gains YAML file; "
                    "options given beside it win.")
 @save_option

@@ -9,8 +9,9 @@ from typing import TYPE_CHECKING
 import click
 
 from tkcli.cli.cmd_sim_serve import sim_serve, tk_bitrate
+from tkcli.cli.complete import complete_faults
 from tkcli.cli.runtime import json_option, runtime
-from tkcli.cli.types import NODE, NODES, RATE, Finite, NodeList, NodesType
+from tkcli.cli.types import NODE, NODES, RATE, Finite, Group, NodeList, NodesType
 from tkcli.errors import TkError
 from tkcli.sim.knobs import help_text as knob_help
 
@@ -19,7 +20,7 @@ if TYPE_CHECKING:
     from tkcli.sim.control import Setting
     from tkcli.sim.state import BenchState
 
-@click.group(epilog="""\b
+@click.group(cls=Group, epilog="""\b
 Examples:
   tkcli sim init                      # 6 actuators at IDs 1-6, 1 Mbit/s
   tkcli sim init --factory 4          # a factory batch: 4 actuators all at ID 1
@@ -173,7 +174,7 @@ Examples:
   tkcli sim inject 1-6 0x5000
   tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs""")
 @click.argument("nodes", type=NODES)
-@click.argument("fault", callback=_fault)
+@click.argument("fault", callback=_fault, shell_complete=complete_faults)
 @click.option("--after", type=Finite(0, 3600, unit="s"), default=0.0, metavar="S",
               help="Latch the fault S seconds of simulated time from now (so a running "
                    "tool sees the EMCY).")

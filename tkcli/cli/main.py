@@ -15,8 +15,9 @@ from typing import Any
 import click
 
 from tkcli import __version__
+from tkcli.cli.complete import complete_interfaces
 from tkcli.cli.runtime import Runtime, set_json
-from tkcli.cli.types import RATE, Finite
+from tkcli.cli.types import RATE, Finite, Group
 from tkcli.errors import TkError
 
 # name -> (module:attribute, short help); the short help is here so --help imports nothing
@@ -43,6 +44,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "nmt": ("tkcli.cli.cmd_nmt:nmt", "Send NMT commands (start, stop, preop, reset...)."),
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
+    "batch": ("tkcli.cli.cmd_batch:batch", "Run many tkcli commands in one process, one bus."),
+    "backups": ("tkcli.cli.cmd_backups:backups", "List, show and prune configuration backups."),
 }
 
 
@@ -55,7 +58,7 @@ def available_commands() -> dict[str, tuple[str, str]]:
     return out
 
 
-class LazyGroup(click.Group):
+class LazyGroup(Group):
     def list_commands(self, ctx: click.Context) -> list[str]:
         return list(available_commands())
 
@@ -91,6 +94,7 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.version_option(__version__, "-V", "--version", prog_name="tkcli",
                       message="%(prog)s %(version)s")
 @click.option("-i", "--interface", envvar="TKCLI_INTERFACE", metavar="NAME",
+              shell_complete=complete_interfaces,
               help="python-can interface (socketcan, pcan, kvaser, slcan, remote, ...) or "
                    "'sim' for the virtual actuators. [env: TKCLI_INTERFACE]")
 @click.option("-c", "--channel", envvar="TKCLI_CHANNEL", metavar="CHANNEL",
@@ -140,8 +144,11 @@ def main(argv: list[str] | None = None) -> None:
     sys.exit(code)
 
 
-def run(args: list[str], prog_name: str = "tkcli") -> int:
-    rt = Runtime()
+def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) -> int:
+    """One command line through the click tree and the error boundary: its exit code.
+
+    ``rt`` is the Runtime it runs in (a batch line's: the batch's open bus, --yes...)."""
+    rt = rt or Runtime()
     try:
         cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
         return 0

@@ -20,6 +20,8 @@ from tkcli import paths
 from tkcli.errors import TkError, UsageError
 
 if TYPE_CHECKING:
+    from tkcli.cli.progress import ProgressDisplay
+    from tkcli.cli.shared_link import SharedLink
     from tkcli.device.model import DeviceModel
     from tkcli.link import Link
     from tkcli.ops.job import Event, JobContext
@@ -53,7 +55,18 @@ class Runtime:
     debug: bool = False
     sim_state: Path | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
+    # `tkcli batch` (DESIGN §16): the bus every line shares, and what the batch decides for
+    # each line: --yes, --dry-run, whether a line may prompt (not when the script is stdin)
+    shared: SharedLink | None = None
+    yes_all: bool = False
+    dry_run_all: bool = False
+    can_prompt: bool = True
+    yes_hint: str = "pass --yes to confirm it"
+    pin: tuple[int, int] | None = None  # (node, serial): checked when the bus is got
+    pin_failed: bool = False
     _model: Any = field(default=None, repr=False)
+    _display: ProgressDisplay | None = field(default=None, repr=False)
+    _title: str | None = field(default=None, repr=False)
 
     @property
     def simulated(self) -> bool:
@@ -74,7 +87,15 @@ class Runtime:
     @property
     def interactive(self) -> bool:
         """A person at a terminal who can answer a prompt."""
-        return sys.stdin.isatty() and sys.stdout.isatty()
+        return self.can_prompt and sys.stdin.isatty() and sys.stdout.isatty()
+
+    def confirmed(self, yes: bool) -> bool:
+        """--yes on the command, or on the batch it is a line of."""
+        return yes or self.yes_all
+
+    def dry(self, dry_run: bool) -> bool:
+        """--dry-run on the command, or on the batch it is a line of."""
+        return dry_run or self.dry_run_all
 
     @property
     def fancy(self) -> bool:
@@ -90,13 +111,37 @@ class Runtime:
 
     @contextlib.contextmanager
     def link(self, bitrate: int | None = None) -> Iterator[Link]:
-        """The open bus; with ``-i sim`` the bench of the state file runs meanwhile."""
+        """The open bus; with ``-i sim`` the bench of the state file runs meanwhile. In a
+        batch, the bus the batch holds open (opened for these options if it is not).
+
+        While the bus is open, a job that takes longer than half a second shows its
+        progress on a terminal (until its result is printed)."""
         from tkcli import bus as connect
 
         config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
                                  self.timeout, environ={})
-        with connect.open_link(config, self.model, sim_state=self.sim_state_path) as link:
-            yield link
+        self._arm_progress()
+        try:
+            if self.shared is not None:
+                link = self.shared.get(config, self.sim_state_path)
+                if self.pin is not None:
+                    self._check_pin(link, *self.pin)
+                yield link
+                return
+            with connect.open_link(config, self.model, sim_state=self.sim_state_path) \
+                    as link:
+                yield link
+        finally:
+            self.quiet()
+
+    def _check_pin(self, link: Link, node: int, serial: int) -> None:
+        from tkcli.ops.batch import check_serial
+
+        try:
+            check_serial(link, node, serial)
+        except TkError:
+            self.pin_failed = True
+            raise
 
     def job_context(self) -> JobContext:
         from tkcli.ops.job import JobContext
@@ -104,35 +149,71 @@ class Runtime:
         return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ))
 
     def on_event(self, event: Event) -> None:
+        display = self._display
         if event.kind == "warning":
-            click.echo(f"warning: {event.text}", err=True)
+            self._note(f"warning: {event.text}")
         elif event.kind == "backup":
             if not self.json:
-                click.echo(event.text, err=True)
-        elif self.progress_visible:
-            click.echo(event.text, err=True)
+                self._note(event.text)
+        elif display is None:
+            return  # progress is for a person at a terminal only
+        elif event.kind == "node_done":
+            display.node_done()  # the result prints the node's line, once
+        else:
+            display.step(event.text)
+
+    def _note(self, text: str) -> None:
+        if self._display is not None:
+            self._display.note(text)
+        else:
+            click.echo(text, err=True)
 
     @property
     def progress_visible(self) -> bool:
+        """Progress displays: stderr is a terminal, no --json, no NO_COLOR."""
         return sys.stderr.isatty() and not self.json and "NO_COLOR" not in os.environ
 
     def progress(self, text: str) -> None:
-        if self.progress_visible:
-            click.echo(text, err=True)
+        """What the command is about to do, as the title of its progress display."""
+        self._title = text
+        if self._display is not None:
+            self._display.title(text)
+
+    def _arm_progress(self) -> None:
+        if self._display is not None or not self.progress_visible:
+            return
+        from tkcli.cli.progress import ProgressDisplay
+
+        title = self._title
+        if title is None:
+            ctx = click.get_current_context(silent=True)
+            title = ctx.command_path if ctx is not None else "tkcli"
+        self._display = ProgressDisplay(title)
+        self._display.start()
+
+    def quiet(self) -> None:
+        """Erase the progress display (before a prompt, a result, a stream's output)."""
+        display, self._display = self._display, None
+        if display is not None:
+            display.stop()
 
     # -- confirmation ----------------------------------------------------------------------
 
     def gate(self, needed: bool, yes: bool, dry_run: bool = False) -> None:
         """Off a terminal a change that asks for confirmation needs --yes: refused before
         the bus is opened, so nothing is sent (exit 2)."""
-        if needed and not yes and not dry_run and not self.interactive:
-            raise UsageError("this change asks for confirmation and this is not a terminal: "
-                             "pass --yes to confirm it")
+        if needed and not self.confirmed(yes) and not self.dry(dry_run) \
+                and not self.interactive:
+            where = "this is not a terminal" if self.can_prompt else \
+                "the batch script comes on stdin"
+            raise UsageError(f"this change asks for confirmation and {where}: "
+                             f"{self.yes_hint}")
 
     def confirm(self, question: str, yes: bool) -> None:
         """On a terminal, ask (after the plan is known); --yes skips the question."""
-        if yes or not self.interactive:
+        if self.confirmed(yes) or not self.interactive:
             return
+        self.quiet()
         if not click.confirm(question, default=False, err=True):
             raise UsageError("cancelled; nothing was changed")
 
@@ -143,7 +224,7 @@ class Runtime:
                 dry_run: bool = False, yes: bool = False,
                 question: str | None = None) -> R | None:
         """The dry run of ``plan``, or (confirmed) its run and the rendered Result."""
-        if dry_run:
+        if self.dry(dry_run):
             self.show_plan(command, plan)
             return None
         if question is not None:
@@ -155,6 +236,7 @@ class Runtime:
     def show_plan(self, command: str, plan: Any) -> None:
         from tkcli.render import plan as render_plan
 
+        self.quiet()
         skipped = getattr(plan, "skipped", ())
         if self.json:
             self.emit(render_plan.document(command, plan, skipped))
@@ -163,6 +245,7 @@ class Runtime:
 
     def report(self, doc: dict[str, Any], human: Callable[[Out], None]) -> None:
         """A document that is not a job's Result (sim, completion): JSON or human."""
+        self.quiet()
         if self.json:
             self.emit(doc)
         else:
@@ -178,6 +261,7 @@ class Runtime:
         """Render the Result; its failure (if any) becomes the exit code (DESIGN §6).
 
         With --json a failure's one document is the error, with the result inside it."""
+        self.quiet()
         error = result.failure()
         doc = renderer.document(result)
         if self.json:

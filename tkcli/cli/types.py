@@ -127,11 +127,17 @@ class Finite(_Float):
 
     def convert(self, value: Any, param: click.Parameter | None,
                 ctx: click.Context | None) -> float:
+        from tkcli.device import units
+
         if isinstance(value, float) and math.isfinite(value):
             v = value
         else:
             try:
-                v = float(value)
+                # a unit where it is unambiguous: 500ms or 0.5s for seconds, 50Hz
+                v = units.quantity(value, self.unit) if isinstance(value, str) \
+                    else float(value)
+            except units.UnitError as exc:
+                self.fail(f"{value!r}: {exc}; allowed: {self._range()}", param, ctx)
             except (TypeError, ValueError):
                 self.fail(f"{value!r} is not a number; allowed: {self._range()}", param, ctx)
         if not math.isfinite(v):
@@ -139,7 +145,10 @@ class Finite(_Float):
         too_low = self.low is not None and (v <= self.low if self.low_open else v < self.low)
         too_high = self.high is not None and v > self.high
         if too_low or too_high:
-            self.fail(f"{value} is out of range; allowed: {self._range()}", param, ctx)
+            plain = not isinstance(value, str) or not units.split(value)[1]
+            hint = units.range_hint(v, self.unit, self.low, self.high) if plain else ""
+            self.fail(f"{value} is out of range; allowed: {self._range()}"
+                      + (f"; {hint}" if hint else ""), param, ctx)
         return v
 
 
@@ -159,6 +168,38 @@ class AssignmentType(_Any):
             return parse_assignment(runtime().model, str(value))
         except TkError as exc:
             self.fail(exc.message, param, ctx)
+
+
+class Choice(click.Choice):  # type: ignore[type-arg]
+    """click's Choice, with the choice a typo probably meant (``strt`` -> ``start``)."""
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> Any:
+        try:
+            return super().convert(value, param, ctx)
+        except click.BadParameter:
+            from tkcli.device.names import did_you_mean
+
+            choices = [str(c) for c in self.choices]
+            guess = did_you_mean(str(value), choices)
+            self.fail(f"{value!r} is not one of {', '.join(map(repr, choices))}"
+                      + (f"; {guess}" if guess else ""), param, ctx)
+
+
+class Group(click.Group):
+    """click's Group, with the command a typo probably meant (``scna`` -> ``scan``)."""
+
+    def resolve_command(self, ctx: click.Context, args: list[str]) \
+            -> tuple[str | None, click.Command | None, list[str]]:
+        name = str(args[0]) if args else ""
+        if name and not name.startswith("-") and not ctx.resilient_parsing \
+                and self.get_command(ctx, name) is None:
+            from tkcli.device.names import did_you_mean
+
+            guess = did_you_mean(name, self.list_commands(ctx))
+            if guess:
+                ctx.fail(f"no such command {name!r}; {guess}")
+        return super().resolve_command(ctx, args)
 
 
 NODE = NodeType()

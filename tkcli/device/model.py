@@ -196,13 +196,9 @@ class DeviceModel:
         try:
             return self.params[key]
         except KeyError:
-            import difflib
+            from tkcli.device.names import unknown
 
-            close = difflib.get_close_matches(key, list(self.params), n=1)
-            guess = f"did you mean {close[0]!r}? " if close else ""
-            raise UsageError(
-                f"unknown parameter {name!r}; {guess}known: {', '.join(sorted(self.params))}"
-            ) from None
+            raise UsageError(unknown("parameter", name, sorted(self.params))) from None
 
     def param_at(self, index: int, subindex: int = 0) -> Param | None:
         """The named parameter at an object, if tkcli names it."""
@@ -236,8 +232,11 @@ class DeviceModel:
         try:
             return self.fault(int(t, 0))
         except ValueError:
-            names = ", ".join(f.slug for f in self.faults.values())
-            raise UsageError(f"unknown fault {text!r}; known: {names}, or a code like 0x1000")\
+            from tkcli.device.names import unknown
+
+            slugs = [f.slug for f in self.faults.values()]
+            raise UsageError(unknown("fault", text, slugs,
+                                     listing=", ".join(slugs) + ", or a code like 0x1000"))\
                 from None
 
     def model_for(self, product_code: int | None) -> ActuatorModel | None:
@@ -264,50 +263,100 @@ class DeviceModel:
 
     def parse_value(self, param: Param, text: str | float | int,
                     maximum: float | None = None) -> Value:
-        """Validate a user value against §3; raises UsageError naming the allowed range."""
-        if param.enum == "modes" and isinstance(text, str) and text.strip().lower() in self.modes:
-            return self.modes[text.strip().lower()]
+        """Validate a user value against §3; raises UsageError naming the allowed range.
+
+        A number may carry its unit (``90deg``, ``500ms``, ``35Nm/rad``: see
+        :mod:`tkcli.device.units`); modes go by name, bitrates as ``500k``."""
+        from tkcli.device import units
+
+        if param.enum == "modes" and isinstance(text, str):
+            return self.parse_mode(text, param.name)
         if param.name == "baud" and isinstance(text, str):
             return self.baud_index(text)
         hi = param.maximum if maximum is None else maximum
+        allowed = f"allowed: {self.range_text(param, hi)}"
         if codec.is_float(param.dtype):
             try:
-                value = float(text)
+                value = units.quantity(text, param.unit) if isinstance(text, str) \
+                    else float(text)
+            except units.UnitError as exc:
+                raise UsageError(f"{param.name}={text!r}: {exc}; {allowed}") from None
             except (TypeError, ValueError):
-                raise UsageError(f"{param.name}={text!r} is not a number; "
-                                 f"allowed: {param.range_text(hi)}") from None
+                raise UsageError(f"{param.name}={text!r} is not a number; {allowed}") \
+                    from None
             if not math.isfinite(value):
-                raise UsageError(f"{param.name}={text} is not a finite number; "
-                                 f"allowed: {param.range_text(hi)}")
-            self._check_range(param, value, hi)
+                raise UsageError(f"{param.name}={text} is not a finite number; {allowed}")
+            self._check_range(param, value, hi, plain=_plain(text))
             return value
         if codec.is_int(param.dtype):
-            try:
-                ivalue = int(str(text).strip(), 0)
-            except ValueError:
-                extra = ""
-                if param.enum == "modes":
-                    extra = f" or one of {', '.join(self.modes)}"
-                raise UsageError(f"{param.name}={text!r} is not an integer{extra}; "
-                                 f"allowed: {param.range_text(hi)}") from None
-            if param.enum == "modes":
-                if ivalue not in self.mode_names:
-                    allowed = ", ".join(f"{k} ({v})" for k, v in self.modes.items())
-                    raise UsageError(f"{param.name}={text} is not a control mode; "
-                                     f"allowed: {allowed}")
-                return ivalue
+            ivalue = self._integer(param, text, allowed)
             lo, top = codec.INT_BOUNDS[param.dtype]
             if not lo <= ivalue <= top:
                 raise UsageError(f"{param.name}={text} does not fit {param.dtype}")
-            self._check_range(param, float(ivalue), hi)
+            self._check_range(param, float(ivalue), hi, plain=_plain(text))
             return ivalue
         return str(text)
 
-    def _check_range(self, param: Param, value: float, hi: float | None) -> None:
+    def _integer(self, param: Param, text: str | float | int, allowed: str) -> int:
+        """An integer object's value: decimal, 0x hex, or a number with its unit
+        (``heartbeat=0.5s`` is 500 ms)."""
+        from tkcli.device import units
+
+        if isinstance(text, int):
+            return text
+        t = str(text).strip()
+        try:
+            return int(t, 0)
+        except ValueError:
+            pass
+        try:
+            value = units.quantity(t, param.unit)
+        except units.UnitError as exc:
+            raise UsageError(f"{param.name}={text!r}: {exc}; {allowed}") from None
+        except ValueError:
+            raise UsageError(f"{param.name}={text!r} is not an integer; {allowed}") from None
+        if not math.isfinite(value) or abs(value - round(value)) > 1e-9 * max(1.0, abs(value)):
+            unit = f" of {param.unit}" if param.unit else ""
+            raise UsageError(f"{param.name}={text} is not a whole number{unit}; {allowed}")
+        return round(value)
+
+    def parse_mode(self, text: str, name: str | None = None) -> int:
+        """A control mode by name (``impedance``) or value (``32``); ``name`` is the
+        parameter the user gave it to, for the message."""
+        t = text.strip().lower()
+        if t in self.modes:
+            return self.modes[t]
+        given = f"{name}={text!r}" if name else repr(text)
+        allowed = ", ".join(f"{k} ({v})" for k, v in self.modes.items())
+        try:
+            value = int(t, 0)
+        except ValueError:
+            from tkcli.device.names import did_you_mean
+
+            guess = did_you_mean(t, self.modes)
+            raise UsageError(f"{given} is not a control mode; "
+                             f"{guess + ' ' if guess else ''}allowed: {allowed}") from None
+        if value not in self.mode_names:
+            raise UsageError(f"{given} is not a control mode; allowed: {allowed}")
+        return value
+
+    def range_text(self, param: Param, maximum: float | None = None) -> str:
+        """``-3.14159 to 3.14159 rad (-180° to 180°)``: the range, angles in degrees too."""
+        from tkcli.device import units
+
+        hi = param.maximum if maximum is None else maximum
+        return param.range_text(hi) + units.range_text(param.unit, param.minimum, hi)
+
+    def _check_range(self, param: Param, value: float, hi: float | None, *,
+                     plain: bool = False) -> None:
+        from tkcli.device import units
+
         lo = param.minimum
         if (lo is not None and value < lo) or (hi is not None and value > hi):
+            hint = units.range_hint(value, param.unit, lo, hi) if plain else ""
             raise UsageError(f"{param.name}={_num(value)} is out of range; "
-                             f"allowed: {param.range_text(hi)}")
+                             f"allowed: {self.range_text(param, hi)}"
+                             + (f"; {hint}" if hint else ""))
 
     def display(self, param: Param, value: Value) -> str:
         """A value as a user reads it: modes by name, faults and codes in hex."""
@@ -323,6 +372,13 @@ class DeviceModel:
         if param.hex and isinstance(value, int):
             return f"0x{value:0{2 * (codec.size_of(param.dtype) or 4)}X}"
         return str(value)
+
+
+def _plain(text: object) -> bool:
+    """A number given without a unit (the unit hint of a range error is for those)."""
+    from tkcli.device import units
+
+    return not isinstance(text, str) or not units.split(text)[1]
 
 
 def parse_object_text(text: str) -> tuple[int, int]:

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from tkcli.device.model import DeviceModel, Value
-from tkcli.errors import NoResponse, PartialFailure, TkError, UsageError
+from tkcli.errors import NoResponse, PartialFailure, TkError
 from tkcli.link import Link
 from tkcli.ops import identity, job, write
 from tkcli.ops.identity import Identity, Selection
@@ -15,14 +15,9 @@ run = write.run
 
 
 def parse_mode(model: DeviceModel, text: str) -> int:
-    """``impedance`` or ``32`` -> 32; UsageError naming the modes otherwise."""
-    t = text.strip().lower()
-    if t in model.modes:
-        return model.modes[t]
-    if t.isdigit() and int(t) in model.mode_names:
-        return int(t)
-    allowed = ", ".join(f"{k} ({v})" for k, v in model.modes.items())
-    raise UsageError(f"unknown control mode {text!r}; allowed: {allowed}")
+    """``impedance`` or ``32`` -> 32; UsageError naming the modes (and the one a typo
+    probably meant) otherwise."""
+    return model.parse_mode(text)
 
 
 def plan(link: Link, nodes: Sequence[int] | None, value: int, save: bool) -> write.WritePlan:

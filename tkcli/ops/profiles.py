@@ -264,7 +264,11 @@ def _header(doc: _Doc, expected: str) -> dict[Any, tuple[yaml.Node, yaml.Node]]:
 
 
 def _unknown(doc: _Doc, knode: yaml.Node, key: str, allowed: tuple[str, ...]) -> ProfileError:
-    return _error(doc.source, _line(knode), key, f"unknown key; allowed: {', '.join(allowed)}")
+    from tkcli.device.names import did_you_mean
+
+    guess = did_you_mean(key.rsplit(".", 1)[-1], allowed)
+    return _error(doc.source, _line(knode), key,
+                  f"unknown key; {guess + ' ' if guess else ''}allowed: {', '.join(allowed)}")
 
 
 def _text(doc: _Doc, vnode: yaml.Node, key: str) -> str:
@@ -287,7 +291,7 @@ def _gains(doc: _Doc, vnode: yaml.Node, prefix: str, model: DeviceModel,
         if isinstance(raw, bool) or not isinstance(raw, (int, float)):
             raise _error(doc.source, _line(node), key,
                          f"expected a number, found {raw!r}; "
-                         f"allowed: {model.param(k).range_text()}")
+                         f"allowed: {model.range_text(model.param(k))}")
         values[k] = float(_checked(doc, node, key, model, k, raw))
         lines[k] = _line(node)
     return values
@@ -357,9 +361,13 @@ def load_gain_profile(name_or_path: str, model: DeviceModel) -> GainProfile:
         res = base.joinpath(f"{name_or_path}.yaml")
         names = builtin_profiles()
         if name_or_path not in names:
+            from tkcli.device.names import did_you_mean
+
+            guess = did_you_mean(name_or_path, names)
             raise ProfileError(
-                f"no gain profile named {name_or_path!r}; built-in: {', '.join(names)}, "
-                "or give a file path", file=name_or_path, line=None, key=None)
+                f"no gain profile named {name_or_path!r}; {guess + ' ' if guess else ''}"
+                f"built-in: {', '.join(names)}, or give a file path", file=name_or_path,
+                line=None, key=None)
         return parse_gain_profile(res.read_text(encoding="utf-8"),
                                   f"built-in profile {name_or_path}", model)
     return parse_gain_profile(_read(path), str(path), model)

@@ -105,6 +105,34 @@ class LiveTable:
         self._live.update(t)
 
 
+class PlainRows:
+    """A terminal with NO_COLOR: aligned text rows, one per node per sample; no colour,
+    boxes or cursor movements."""
+
+    # t, seq and the numbers right-aligned; mode padded; the fault last, as it comes
+    WIDTHS = (8, 6, 4, 12, 14, 9, 10, 10)
+
+    def __init__(self, plan: MonitorPlan, out: Any) -> None:
+        self.plan = plan
+        self.out = out
+
+    def __enter__(self) -> PlainRows:
+        self.out.line(self._row(["t s", "seq", *TABLE_HEADER]))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def _row(self, cells: list[str]) -> str:
+        n = len(self.WIDTHS)
+        numbers = [c.rjust(w) for c, w in zip(cells[:n], self.WIDTHS)]
+        return "  ".join([*numbers, cells[n].ljust(9), *cells[n + 1:]]).rstrip()
+
+    def update(self, sample: Sample) -> None:
+        for row in table_rows(self.plan.model, sample):
+            self.out.line(self._row([f"{sample.t:.2f}", str(sample.seq), *row]))
+
+
 class Lines:
     """Off a terminal or with --json: one compact JSON object per sample per line."""
 
@@ -139,15 +167,17 @@ class Csv(Lines):
         self.count += 1
 
 
-def sink(plan: MonitorPlan, *, as_csv: bool, live: bool, out: Any) -> Lines | Csv | LiveTable:
-    """Where the samples go: CSV rows, a live table on a terminal, or JSON lines."""
+def sink(plan: MonitorPlan, *, as_csv: bool, live: bool, out: Any, plain: bool = False) \
+        -> Lines | Csv | LiveTable | PlainRows:
+    """Where the samples go: CSV rows, a live table on a terminal (plain rows with
+    NO_COLOR), or JSON lines."""
     if as_csv:
         return Csv(plan)
-    if live:
+    if live or plain:
         from tkcli.render.common import bus_line
 
         out.line(bus_line(plan.bus, plan.simulated))
-        return LiveTable(plan.model, plan.rate)
+        return LiveTable(plan.model, plan.rate) if live else PlainRows(plan, out)
     return Lines(plan)
 
 

@@ -1,0 +1,104 @@
+"""tkcli batch."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from tkcli.cli.complete import complete_files
+from tkcli.cli.runtime import dry_run_option, json_option, runtime, yes_option
+
+
+@click.command("batch", epilog="""\b
+Examples:
+  tkcli -i sim batch commission.tk             # one command per line, one process
+  tkcli -i sim batch commission.tk --dry-run   # every line planned, nothing written
+  tkcli -i sim batch - --yes < steps.tk        # from stdin: lines that ask need --yes
+  tkcli -i sim batch steps.tk --keep-going --json
+
+\b
+A script (# comments, blank lines, shell quoting; a leading 'tkcli' is allowed):
+  scan --expect 1-6
+  set-node-id 1 11 --yes --expect-serial 24110001
+  set-impedance 11 --profile stiff --save
+  set-baud all 500k --yes         # the lines after it follow the nodes to 500k
+  -b 500k scan                    # a line's own bus options win for that line
+  sim inject 12 over-current      # sim lines see the state file as it is now
+
+\b
+Every line is parsed first (a typo stops the batch before anything is sent), then
+run in order on one open bus, with the batch's bus options before the line's own.
+Confirmations are those of the single commands: on a terminal they ask; --yes here
+confirms every line; a script on stdin cannot answer, so lines that ask need --yes.
+The batch stops at the first failing line and exits with its code; with --keep-going
+it runs on (never past a failed set-node-id or set-baud, nor a --expect-serial that
+does not hold) and exits as DESIGN §6 sums up parts: the lines' code when all failed
+alike, 8/9 when those are the only failures, else 7. --dry-run plans every line
+against the bus as it is now: a line does not see what earlier lines would change.""")
+@click.argument("script", metavar="FILE|-", shell_complete=complete_files)
+@click.option("--keep-going", is_flag=True,
+              help="Run the lines after a failed one (not after a failed node-ID or "
+                   "bitrate change, nor a pin that did not hold); exit with the sum of "
+                   "all (DESIGN §6).")
+@dry_run_option
+@yes_option
+@json_option
+def batch(script: str, keep_going: bool, dry_run: bool, yes: bool) -> None:
+    """Run a script of tkcli commands, one per line, in one process on one open bus.
+
+    Each line is a tkcli command line without the word tkcli, run exactly as the
+    command alone would run (same checks, confirmations, safety rules, exit code),
+    without the start-up of a new process per line. With --json: one JSON object per
+    line (schema tkcli.batch/1: line, command, exit_code, result = the line's own
+    document), then a summary object. A line may pin the node it means with
+    --expect-serial S. After a `set-baud all` line the batch follows the nodes to
+    their new bitrate and says so.
+    """
+    from tkcli.cli import batch as runner
+    from tkcli.ops import batch as job
+    from tkcli.render import batch as render
+    from tkcli.render.output import dump_json
+
+    rt = runtime()
+    if script == "-":
+        source = "stdin"
+        data = sys.stdin.buffer.read(job.MAX_BYTES + 1)
+        if len(data) > job.MAX_BYTES:
+            raise click.UsageError(f"the script on stdin is larger than "
+                                   f"{job.MAX_BYTES // (1024 * 1024)} MiB")
+        text = job.decode(data, source)
+    else:
+        source = script
+        text = job.read_script(Path(script))
+    lines = job.parse_script(text, source)
+    plan = runner.Batch(rt, yes=yes, dry_run=dry_run, keep_going=keep_going,
+                        from_stdin=script == "-", bitrate=rt.bitrate)
+    parsed = runner.parse_lines(plan, lines, source)
+    out = rt.out()
+    if dry_run and not rt.json:
+        out.line(render.DRY_RUN_NOTE)
+
+    def on_line(outcome: job.LineOutcome) -> None:
+        if rt.json:
+            dump_json(render.line_document(outcome, dry_run), compact=True)
+            rt.emitted = True
+        elif outcome.skipped is not None:
+            out.line(render.header(outcome.parsed))
+            out.line(f"not run: {outcome.skipped}")
+        if outcome.followed is not None:
+            out.note(runner.follow_text(outcome.parsed.line, outcome.followed))
+
+    def before(line: job.Parsed) -> None:
+        if not rt.json:
+            out.line(render.header(line))
+
+    result = runner.run(plan, parsed, source, on_line, before)
+    if rt.json:
+        dump_json(render.summary_document(result), compact=True)
+        rt.emitted = True
+    error = result.failure()
+    if error is not None:
+        raise error
+    out.note(result.summary())
