@@ -60,10 +60,11 @@ class Result:
         return self.stdout.splitlines()
 
 
-def invoke(*args: str | int) -> Result:
-    """Run the real CLI entry point (error boundary included) with captured streams."""
+def invoke(*args: str | int, input: str | None = None) -> Result:
+    """Run the real CLI entry point (error boundary included) with captured streams;
+    ``input`` is its stdin."""
     runner = CliRunner()
-    with runner.isolation() as (out, err, _):
+    with runner.isolation(input=input) as (out, err, _):
         code = run([str(a) for a in args])
     return Result(code, out.getvalue().decode(), err.getvalue().decode())
 
@@ -152,8 +153,8 @@ class Sim:
     channel: str
     state: Path
 
-    def __call__(self, *args: str | int) -> Result:
-        return invoke("-i", "sim", "-c", self.channel, *args)
+    def __call__(self, *args: str | int, input: str | None = None) -> Result:
+        return invoke("-i", "sim", "-c", self.channel, *args, input=input)
 
     def sim(self, *args: str | int) -> Result:
         return invoke("sim", *args)

@@ -183,11 +183,11 @@ def run(batch: Batch, lines: list[Parsed], source: str,
             result.outcomes.append(outcome)
             on_line(outcome)
             code = outcome.exit_code
-            if code is None:
-                continue
-            if code == 130:
+            if outcome.interrupted:
                 result.interrupted = True
                 break
+            if code is None:
+                continue
             if batch.dry_run:
                 continue  # every line is planned; none changes what the next one sees
             if job.stops(parsed.command, code, keep_going=batch.keep_going,
@@ -219,7 +219,7 @@ def _one(batch: Batch, shared: SharedLink, parsed: Parsed,
     with _captured(batch.rt.json) as out:
         code = run_line(args, rt=rt)
     outcome = LineOutcome(parsed, code, _documents(out.getvalue()) if batch.rt.json else None,
-                          pin_failed=rt.pin_failed)
+                          pin_failed=rt.pin_failed, interrupted=rt.interrupted or code == 130)
     if code == 3:
         shared.close()  # a bus that failed is opened afresh for the next line
     moved = None if batch.dry_run else shared.moved()

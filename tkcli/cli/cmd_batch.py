@@ -34,14 +34,15 @@ Confirmations are those of the single commands: on a terminal they ask; --yes he
 confirms every line; a script on stdin cannot answer, so lines that ask need --yes.
 The batch stops at the first failing line and exits with its code; with --keep-going
 it runs on (never past a failed set-node-id or set-baud, nor a --expect-serial that
-does not hold) and exits as DESIGN §6 sums up parts: the lines' code when all failed
-alike, 8/9 when those are the only failures, else 7. --dry-run plans every line
-against the bus as it is now: a line does not see what earlier lines would change.""")
+does not hold) and exits 0 when every line did, else with the lines' code when all
+that failed failed alike and no line succeeded, 8 or 9 when faults or mismatches are
+the only failures, else 7. Ctrl-C ends the line in flight as that command would and
+exits 130. --dry-run plans every line against the bus as it is now (sim lines and
+streams are not run): a line does not see what earlier lines would change.""")
 @click.argument("script", metavar="FILE|-", shell_complete=complete_files)
 @click.option("--keep-going", is_flag=True,
               help="Run the lines after a failed one (not after a failed node-ID or "
-                   "bitrate change, nor a pin that did not hold); exit with the sum of "
-                   "all (DESIGN §6).")
+                   "bitrate change, nor a pin that did not hold).")
 @dry_run_option
 @yes_option
 @json_option

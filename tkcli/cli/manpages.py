@@ -123,11 +123,17 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "sim advance": _SIM,
     "sim serve": (0, 1, 2, 3),  # Ctrl-C or SIGTERM is its normal stop: exit 0
     "completion": (0, 1, 2),
+    "batch": (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 130),  # a line's code, or the lines' summed up
+    "backups list": (0, 1, 2, 130),
+    "backups show": (0, 1, 2, 130),
+    "backups prune": (0, 1, 2, 7, 130),
 }
 
 # Documents a command prints besides the one its page is named after (schema file names);
 # tkcli.plan/1 (--dry-run) and tkcli.error/1 (failure) are said on every page they apply to.
 EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {}
+# commands whose --dry-run prints their own document (dry_run: true), not tkcli.plan/1
+OWN_DRY_RUN = frozenset({"batch", "backups prune"})
 
 
 @dataclass(frozen=True)
@@ -338,7 +344,8 @@ def _json_section(page: Page) -> list[str]:
             out += [".TP", f"\\fB{esc(key)}\\fR" + ("" if always else " (optional)"),
                     line(text)]
     dry = any(isinstance(p, click.Option) and p.name == "dry_run"
-              for p in page.command.get_params(page.ctx))
+              for p in page.command.get_params(page.ctx)) \
+        and " ".join(page.path[1:]) not in OWN_DRY_RUN
     tail = "With \\fB\\-\\-dry\\-run\\fR the document is the plan, schema " \
            "\\fBtkcli.plan/1\\fR. " if dry else ""
     out += [".PP", tail + "On failure it is \\fBtkcli.error/1\\fR: {\\(dqerror\\(dq: "

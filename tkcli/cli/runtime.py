@@ -64,6 +64,7 @@ class Runtime:
     yes_hint: str = "pass --yes to confirm it"
     pin: tuple[int, int] | None = None  # (node, serial): checked when the bus is got
     pin_failed: bool = False
+    interrupted: bool = False  # Ctrl-C ended the command (a stream ends normally on it)
     _model: Any = field(default=None, repr=False)
     _display: ProgressDisplay | None = field(default=None, repr=False)
     _title: str | None = field(default=None, repr=False)

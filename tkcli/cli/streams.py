@@ -42,7 +42,11 @@ def emit_line(rt: Runtime, doc: dict[str, Any]) -> None:
 
 
 def finish(rt: Runtime, result: HasFailure, summary: str) -> None:
-    """The summary on stderr; the Result's failure (if any) becomes the exit code."""
+    """The summary on stderr; the Result's failure (if any) becomes the exit code.
+
+    A stream ended by Ctrl-C ends normally, and says so to whoever runs it (a batch stops
+    after it)."""
+    rt.interrupted = rt.interrupted or bool(getattr(result, "interrupted", False))
     rt.out().note(summary)
     error = result.failure()
     if error is not None:

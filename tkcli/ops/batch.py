@@ -45,7 +45,7 @@ class ScriptLine:
     """One command of a script."""
 
     number: int  # its line in the file, from 1
-    text: str  # as written, without a trailing comment
+    text: str  # as written (shell-quoted), without a leading tkcli and a trailing comment
     words: tuple[str, ...]  # the command's words (no leading tkcli, no --expect-serial)
     serial: int | None = None  # --expect-serial: the node the line means has this serial
 
@@ -72,6 +72,7 @@ class LineOutcome:
     skipped: str | None = None
     followed: int | None = None  # the batch follows the nodes to this bitrate after it
     pin_failed: bool = False  # its --expect-serial did not hold: nothing of it ran
+    interrupted: bool = False  # Ctrl-C ended it (a stream ends normally on it, exit 0)
 
 
 @dataclass
@@ -188,10 +189,10 @@ def parse_script(text: str, source: str) -> list[ScriptLine]:
             continue
         if words[0] == "tkcli":
             words = words[1:]
+        shown = " ".join(shlex.quote(w) for w in words)
         words, serial = _pin(words, f"{source}, line {number}")
         if not words:
             raise UsageError(f"{source}, line {number}: no command: {raw.strip()}")
-        shown = " ".join(shlex.quote(w) for w in shlex.split(raw, comments=True))
         out.append(ScriptLine(number, shown, tuple(words), serial))
     return out
 
