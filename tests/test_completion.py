@@ -123,3 +123,64 @@ def test_bash_script_in_a_real_bash() -> None:
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["scan"]
+
+
+def _in_bash(*lines: str) -> list[list[str]]:
+    """Source the bash script in a real bash and press TAB after each command line (the
+    last word is the one being completed); the words bash would offer, per line."""
+    bash = shutil.which("bash")
+    exe = Path(sys.executable).with_name("tkcli")
+    if bash is None or not exe.exists():
+        pytest.skip("needs bash and the installed tkcli entry point")
+    prog = [invoke("completion", "bash").stdout]
+    for text in lines:
+        words = text.split(" ")
+        quoted = " ".join(f"'{w}'" for w in words)
+        prog.append(f"COMP_WORDS=({quoted}); COMP_CWORD={len(words) - 1}; COMPREPLY=()\n"
+                    "_tkcli_completion tkcli 2>/dev/null\n"
+                    "printf '%s\\n' \"${COMPREPLY[@]}\" '--'\n")
+    env = dict(os.environ, PATH=f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    proc = subprocess.run([bash, "--norc", "--noprofile", "-c", "\n".join(prog)], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out: list[list[str]] = [[]]
+    for word in proc.stdout.splitlines():
+        if word == "--":
+            out.append([])
+        elif word:
+            out[-1].append(word)
+    return out[:-1]
+
+
+def test_value_completion_in_a_real_bash() -> None:
+    """Parameter names, modes, profiles, fault names and interfaces complete in bash."""
+    got = _in_bash("tkcli -i sim get 3 k", "tkcli set 3 ta", "tkcli mode 3 ",
+                   "tkcli set-impedance 3 --profile s", "tkcli apply st",
+                   "tkcli sim inject 3 over-", "tkcli -i so", "tkcli -i s")
+    assert got[0] == ["kd", "kp"]
+    assert got[1] == ["tau_sat="]
+    assert got[2] == ["position", "velocity", "torque", "impedance"]
+    assert got[3] == ["soft", "stiff"]
+    assert got[4] == ["stiff"]
+    assert got[5] == ["over-temperature", "over-voltage", "over-current"]
+    assert "socketcan" in got[6] and all(w.startswith("so") for w in got[6])
+    assert "sim" in got[7] and "slcan" in got[7]
+
+
+def test_file_arguments_complete_as_files() -> None:
+    """FILE arguments ask the shell for file names (bash: compopt -o default); a profile
+    name that matches comes with it."""
+    assert _complete("bash", "tkcli batch ", 2) == ["file,"]
+    assert _complete("bash", "tkcli diff ./b", 2) == ["file,./b"]
+    assert _complete("bash", "tkcli apply so", 2) == ["file,so", "plain,soft"]
+    assert _complete("bash", "tkcli dump all -o ", 4) == ["file,"]
+    assert _complete("bash", "tkcli --sim-state ", 2) == ["file,"]
+
+
+def test_backup_names_complete(isolated: Path) -> None:
+    d = isolated / "state" / "tkcli" / "backups"
+    d.mkdir(parents=True)
+    (d / "24110079-20250301T101500.000000Z.yaml").write_text("format: tkcli-bus\n")
+    (d / "24110116-20250302T101500.000000Z.yaml").write_text("format: tkcli-bus\n")
+    words = _complete("bash", "tkcli backups show 2411007", 3)
+    assert words == ["file,2411007", "plain,24110079-20250301T101500.000000Z.yaml"]

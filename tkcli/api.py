@@ -299,4 +299,41 @@ def connect(interface: str | None = None, channel: str | None = None,
         yield Bus(link, ctx)
 
 
-__all__ = ["Bus", "TkError", "connect", "node_list"]
+def _backup_dir(backup_dir: str | Path | None, environ: Mapping[str, str] | None) -> Path:
+    if backup_dir is not None:
+        return Path(backup_dir)
+    return paths.backup_dir(dict(os.environ if environ is None else environ))
+
+
+def backups(*, serial: int | None = None, backup_dir: str | Path | None = None,
+            environ: Mapping[str, str] | None = None) -> Any:
+    """The configuration backups (of one serial), newest first. No bus needed.
+    -> backups.ListResult (``.backups``: BackupFile with path, serial, time, node_id,
+    reason)"""
+    from tkcli.ops import backups as job
+
+    return job.list_backups(_backup_dir(backup_dir, environ), serial)
+
+
+def prune_backups(*, keep: int | None = None, older_than_days: float | None = None,
+                  include_newest: bool = False, dry_run: bool = False,
+                  backup_dir: str | Path | None = None,
+                  environ: Mapping[str, str] | None = None, check: bool = True) -> Any:
+    """Delete the backups no rule keeps: ``keep`` the newest N of each serial, those
+    younger than ``older_than_days``; the newest of each serial stays unless
+    ``include_newest``. -> backups.PruneResult (``dry_run``: the PrunePlan)"""
+    from tkcli.ops import backups as job
+
+    plan = job.plan_prune(_backup_dir(backup_dir, environ), keep=keep,
+                          older_than_days=older_than_days, include_newest=include_newest)
+    if dry_run:
+        return plan
+    result = job.run_prune(plan)
+    failure = result.failure()
+    if check and failure is not None:
+        failure.result = result
+        raise failure
+    return result
+
+
+__all__ = ["Bus", "TkError", "backups", "connect", "node_list", "prune_backups"]

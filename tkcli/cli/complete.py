@@ -25,10 +25,12 @@ def _matching(names: list[str], incomplete: str, help_of: dict[str, str] | None 
     return [CompletionItem(n, help=helps.get(n)) for n in names if n.startswith(incomplete)]
 
 
-def _model() -> DeviceModel:
-    from tkcli.cli.runtime import runtime
+def _model(ctx: click.Context) -> DeviceModel:
+    """The device model (completion runs outside any command: no Runtime may exist)."""
+    from tkcli.cli.runtime import Runtime
 
-    return runtime().model
+    rt = ctx.find_object(Runtime) or Runtime()
+    return rt.model
 
 
 def complete_files(ctx: click.Context, param: click.Parameter, incomplete: str) \
@@ -39,7 +41,7 @@ def complete_files(ctx: click.Context, param: click.Parameter, incomplete: str) 
 def complete_params(ctx: click.Context, param: click.Parameter, incomplete: str) \
         -> list[CompletionItem]:
     """Every named parameter (``get 3 k`` -> kd, kp)."""
-    model = _model()
+    model = _model(ctx)
     params = model.params
     return _matching(sorted(params), incomplete.lower(),
                      {n: f"{p.help} [{p.unit}]" if p.unit else p.help
@@ -52,7 +54,7 @@ def complete_assignments(ctx: click.Context, param: click.Parameter, incomplete:
     (where the shell keeps the word whole)."""
     from tkcli.ops.params import settable_names
 
-    model = _model()
+    model = _model(ctx)
     name, sep, value = incomplete.partition("=")
     if sep:
         p = model.params.get(name.lower())
@@ -65,7 +67,7 @@ def complete_assignments(ctx: click.Context, param: click.Parameter, incomplete:
 
 def complete_modes(ctx: click.Context, param: click.Parameter, incomplete: str) \
         -> list[CompletionItem]:
-    model = _model()
+    model = _model(ctx)
     return _matching(list(model.modes), incomplete.lower(),
                      {m: f"0x2020 = {v}" for m, v in model.modes.items()})
 
@@ -93,7 +95,7 @@ def complete_profile_files(ctx: click.Context, param: click.Parameter, incomplet
 
 def complete_faults(ctx: click.Context, param: click.Parameter, incomplete: str) \
         -> list[CompletionItem]:
-    model = _model()
+    model = _model(ctx)
     faults = list(model.faults.values())
     return _matching([f.slug for f in faults], incomplete.lower(),
                      {f.slug: f"{f.hex} {f.name}" for f in faults})
