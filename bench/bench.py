@@ -1,6 +1,6 @@
 """The DESIGN §11 figures, each beside its baseline from the same run.
 
-    python bench/bench.py [--runs N] [--skip-apply]
+    python bench/bench.py [--runs N] [--skip-apply] [--skip-batch]
 
 Whole-process timings are medians of N interleaved runs (each target run right after its
 baseline run, so machine noise hits both alike). The baseline for start-up and scan is
@@ -61,6 +61,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=15)
     ap.add_argument("--skip-apply", action="store_true")
+    ap.add_argument("--skip-batch", action="store_true",
+                    help="skip bench_batch.py (60 commands, batch vs separate: minutes)")
     ap.add_argument("--json", action="store_true", help="also print the figures as JSON")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="tkcli-bench-"))
@@ -100,6 +102,11 @@ def main() -> None:
             print("apply benchmark: bench/bench_apply.py not found, skipped")
         else:
             figures["apply"] = bench_apply.main()
+    if not args.skip_batch:
+        sys.path.insert(0, str(Path(__file__).parent))
+        import bench_batch  # type: ignore[import-not-found]
+
+        figures["batch"] = bench_batch.main()
     if args.json:
         print(json.dumps(figures, indent=2, default=str))
 
