@@ -9,6 +9,7 @@ import select
 import subprocess
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 from conftest import Sim
 
@@ -22,9 +23,11 @@ class Screen:
     stderr: bytes
 
 
-def _terminal(sim: Sim, *args: str, env: dict[str, str] | None = None) -> Screen:
+def _terminal(sim: Sim, *args: str, env: dict[str, str] | None = None,
+              answers: tuple[bytes, ...] = ()) -> Screen:
     """The CLI in a subprocess whose stdin, stdout and stderr are terminals (stdout and
-    stderr two of their own, so the test can tell them apart)."""
+    stderr two of their own, so the test can tell them apart); each confirmation it asks
+    for (on stderr) gets the next of ``answers`` typed in."""
     out_m, out_s = pty.openpty()
     err_m, err_s = pty.openpty()
     proc = subprocess.Popen([sys.executable, "-m", "tkcli", "-i", "sim", "-c", sim.channel,
@@ -33,6 +36,7 @@ def _terminal(sim: Sim, *args: str, env: dict[str, str] | None = None) -> Screen
     os.close(out_s)
     os.close(err_s)
     got = {out_m: b"", err_m: b""}
+    pending = list(answers)
     open_fds = [out_m, err_m]
     while open_fds:
         ready, _, _ = select.select(open_fds, [], [], 60)
@@ -44,6 +48,9 @@ def _terminal(sim: Sim, *args: str, env: dict[str, str] | None = None) -> Screen
                 chunk = b""
             if chunk:
                 got[fd] += chunk
+                asked = got[err_m].count(b"[y/N]")
+                if fd == err_m and asked > len(answers) - len(pending):
+                    os.write(out_m, pending.pop(0) + b"\n")
             else:
                 open_fds.remove(fd)
                 os.close(fd)
@@ -74,7 +81,7 @@ def test_no_progress_with_no_color_or_json(sim: Sim) -> None:
     assert as_json.stderr == b""
 
 
-def test_apply_on_a_terminal_reports_each_node_once(sim: Sim, tmp_path: object) -> None:
+def test_apply_on_a_terminal_reports_each_node_once(sim: Sim) -> None:
     """Progress counts the nodes; the outcome of each is printed once, by the result (was
     twice: a progress line, then the result)."""
     sim.set("1-3", "latency_ms=60")
@@ -109,3 +116,17 @@ def test_no_color_everywhere_on_a_terminal(sim: Sim) -> None:
                  ("set", "3", "kp=3", "--dry-run")):
         screen = _terminal(sim, *args, env={"NO_COLOR": "1"})
         assert ESC not in screen.stdout + screen.stderr, args
+
+
+def test_batch_lines_ask_on_a_terminal_as_alone(sim: Sim, tmp_path: Path) -> None:
+    """From a file on a terminal each line that asks asks; 'n' cancels that line (exit 2)
+    and stops the batch, as the command alone would have stopped a script."""
+    script = tmp_path / "steps.tk"
+    script.write_text("set-impedance 1-2 --kp 30\nmode 1-2 torque\nset 3 kp=33\n")
+    screen = _terminal(sim, "batch", str(script), answers=(b"y", b"n"))
+    assert screen.code == 2, screen.stderr
+    assert screen.stderr.count(b"[y/N]") == 2
+    assert b"cancelled; nothing was changed" in screen.stderr
+    assert sim.node(1)["ram"]["kp"] == 30.0
+    assert sim.node(1)["ram"]["control_mode"] == 8  # still position
+    assert sim.node(3)["ram"]["kp"] == 20.0  # line 3 did not run

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -74,8 +75,13 @@ class Batch:
         if parsed.line.serial is not None:
             assert parsed.node is not None
             pin = (parsed.node, parsed.line.serial)
+        # decided before a line's stdout is collected (--json): a person at the terminal
+        # answers the line's question on stderr, as for the command alone
+        terminal = sys.stdin.isatty() and sys.stdout.isatty()
         rt = Runtime(json=self.rt.json, shared=shared, yes_all=self.yes,
-                     dry_run_all=self.dry_run, can_prompt=not self.from_stdin,
+                     dry_run_all=self.dry_run, can_prompt=terminal and not self.from_stdin,
+                     no_prompt="the batch script comes on stdin" if self.from_stdin
+                     else "this is not a terminal",
                      yes_hint="pass --yes on the line, or to `tkcli batch` for every line",
                      pin=pin)
         rt.progress(f"line {parsed.line.number}: {parsed.line.text}")

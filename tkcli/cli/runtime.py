@@ -56,11 +56,13 @@ class Runtime:
     sim_state: Path | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     # `tkcli batch` (DESIGN §16): the bus every line shares, and what the batch decides for
-    # each line: --yes, --dry-run, whether a line may prompt (not when the script is stdin)
+    # each line: --yes, --dry-run, whether a line may prompt (None: a terminal decides;
+    # never when the script comes on stdin) and why it may not
     shared: SharedLink | None = None
     yes_all: bool = False
     dry_run_all: bool = False
-    can_prompt: bool = True
+    can_prompt: bool | None = None
+    no_prompt: str = "this is not a terminal"
     yes_hint: str = "pass --yes to confirm it"
     pin: tuple[int, int] | None = None  # (node, serial): checked when the bus is got
     pin_failed: bool = False
@@ -88,7 +90,9 @@ class Runtime:
     @property
     def interactive(self) -> bool:
         """A person at a terminal who can answer a prompt."""
-        return self.can_prompt and sys.stdin.isatty() and sys.stdout.isatty()
+        if self.can_prompt is not None:
+            return self.can_prompt
+        return sys.stdin.isatty() and sys.stdout.isatty()
 
     def confirmed(self, yes: bool) -> bool:
         """--yes on the command, or on the batch it is a line of."""
@@ -205,9 +209,7 @@ class Runtime:
         the bus is opened, so nothing is sent (exit 2)."""
         if needed and not self.confirmed(yes) and not self.dry(dry_run) \
                 and not self.interactive:
-            where = "this is not a terminal" if self.can_prompt else \
-                "the batch script comes on stdin"
-            raise UsageError(f"this change asks for confirmation and {where}: "
+            raise UsageError(f"this change asks for confirmation and {self.no_prompt}: "
                              f"{self.yes_hint}")
 
     def confirm(self, question: str, yes: bool) -> None:
