@@ -198,11 +198,17 @@ def test_group_pages_have_no_exit_status(pages: dict[str, str]) -> None:
 
 
 def test_exit_status_table_covers_every_command() -> None:
-    """Every command of tkcli (and each subcommand of sim and sdo) has its codes, which are
-    codes of tkcli.errors, always with success, internal error and usage."""
-    from tkcli.cli.cmd_sim import sim
+    """Every command of tkcli (and each subcommand of a group: sim, sdo, backups) has its
+    codes, which are codes of tkcli.errors, always with success, internal error and usage."""
+    from tkcli.cli.main import cli
 
-    groups = {"sim": sim.list_commands(click.Context(sim)), "sdo": ["read", "write"]}
+    ctx = click.Context(cli)
+    groups = {}
+    for name in COMMANDS:
+        cmd = cli.get_command(ctx, name)
+        if isinstance(cmd, click.Group):
+            groups[name] = cmd.list_commands(click.Context(cmd))
+    assert {"sim", "sdo", "backups"} <= set(groups)
     expected = {f"{name} {sub}" for name, subs in groups.items() for sub in subs}
     expected |= set(COMMANDS) - set(groups)
     assert set(manpages.EXIT_STATUS) == expected
