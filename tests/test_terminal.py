@@ -58,10 +58,10 @@ def _terminal(sim: Sim, *args: str, env: dict[str, str] | None = None,
 
 
 def test_progress_of_a_long_job_on_a_terminal(sim: Sim) -> None:
-    """`info` of a slow node (40 ms per answer: about 40 transactions, so well over the
+    """`info` of a slow node (25 ms per answer, about 30 transactions, so well over the
     half second after which progress shows) shows rich progress on stderr while it runs,
     erases it, and prints the result."""
-    sim.set("1", "latency_ms=40")
+    sim.set("1", "latency_ms=25")
     screen = _terminal(sim, "info", "1")
     assert screen.code == 0, screen.stderr
     assert b"tkcli info" in screen.stderr  # the progress display
@@ -71,7 +71,7 @@ def test_progress_of_a_long_job_on_a_terminal(sim: Sim) -> None:
 
 
 def test_no_progress_with_no_color_or_json(sim: Sim) -> None:
-    sim.set("1", "latency_ms=40")
+    sim.set("1", "latency_ms=25")
     plain = _terminal(sim, "info", "1", env={"NO_COLOR": "1"})
     assert plain.code == 0
     assert plain.stderr == b""

@@ -27,7 +27,6 @@ import click
 from tkcli.cli.runtime import Runtime
 from tkcli.cli.shared_link import SharedLink
 from tkcli.cli.types import NodeList, NodesType, NodeType
-from tkcli.device.model import format_bitrate
 from tkcli.errors import UsageError
 from tkcli.ops import batch as job
 from tkcli.ops.batch import BatchResult, LineOutcome, Parsed, ScriptLine
@@ -264,8 +263,3 @@ def _documents(text: str) -> Any:
         except ValueError:
             return body
     return docs
-
-
-def follow_text(line: ScriptLine, rate: int) -> str:
-    return (f"batch: the nodes run at {format_bitrate(rate)}bit/s after line {line.number}; "
-            f"the lines after it use -b {format_bitrate(rate)} (unless they give -b)")

@@ -60,7 +60,6 @@ def batch(script: str, keep_going: bool, dry_run: bool, yes: bool) -> None:
     from tkcli.cli import batch as runner
     from tkcli.ops import batch as job
     from tkcli.render import batch as render
-    from tkcli.render.output import dump_json
 
     rt = runtime()
     if script == "-":
@@ -77,29 +76,14 @@ def batch(script: str, keep_going: bool, dry_run: bool, yes: bool) -> None:
     plan = runner.Batch(rt, yes=yes, dry_run=dry_run, keep_going=keep_going,
                         from_stdin=script == "-", bitrate=rt.bitrate)
     parsed = runner.parse_lines(plan, lines, source)
-    out = rt.out()
-    if dry_run and not rt.json:
-        out.line(render.DRY_RUN_NOTE)
 
-    def on_line(outcome: job.LineOutcome) -> None:
-        if rt.json:
-            dump_json(render.line_document(outcome, dry_run), compact=True)
-            rt.emitted = True
-        elif outcome.skipped is not None:
-            out.line(render.header(outcome.parsed))
-            out.line(f"not run: {outcome.skipped}")
-        if outcome.followed is not None:
-            out.note(runner.follow_text(outcome.parsed.line, outcome.followed))
+    def emitted() -> None:
+        rt.emitted = True  # an error after this goes to stderr only
 
-    def before(line: job.Parsed) -> None:
-        if not rt.json:
-            out.line(render.header(line))
-
-    result = runner.run(plan, parsed, source, on_line, before)
-    if rt.json:
-        dump_json(render.summary_document(result), compact=True)
-        rt.emitted = True
+    report = render.Report(rt.out(), as_json=rt.json, dry_run=dry_run, emitted=emitted)
+    result = runner.run(plan, parsed, source, report.after, report.before)
+    report.end(result)
     error = result.failure()
     if error is not None:
         raise error
-    out.note(result.summary())
+    rt.out().note(result.summary())
