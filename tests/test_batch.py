@@ -307,3 +307,17 @@ def test_ctrl_c_stops_the_batch(sim: Sim, tmp_path: Path) -> None:
     assert proc.returncode == 130, err
     assert "interrupted during line 1" in err and "not run: line(s) 2" in err
     assert sim.node(3)["ram"]["kp"] == 20.0
+
+
+def test_stream_lines_and_odd_scripts(sim: Sim, tmp_path: Path) -> None:
+    """A stream's result is the list of its objects; an empty script does nothing (exit
+    0); a directory is not a script (exit 2)."""
+    path = _script(tmp_path, "monitor 1 --rate 20 --duration 0.1\n")
+    r = sim("batch", path, "--json")
+    assert r.exit_code == 0, r.stderr
+    samples = _lines(r.stdout)[0]["result"]
+    assert isinstance(samples, list) and samples[0]["schema"] == "tkcli.monitor/1"
+    empty = sim("batch", _script(tmp_path, "# nothing yet\n\n", "empty.tk"))
+    assert empty.exit_code == 0 and "0 line(s)" in empty.stderr
+    r = sim("batch", tmp_path)
+    assert r.exit_code == 2 and "is a directory" in r.stderr

@@ -62,16 +62,9 @@ def batch(script: str, keep_going: bool, dry_run: bool, yes: bool) -> None:
     from tkcli.render import batch as render
 
     rt = runtime()
-    if script == "-":
-        source = "stdin"
-        data = sys.stdin.buffer.read(job.MAX_BYTES + 1)
-        if len(data) > job.MAX_BYTES:
-            raise click.UsageError(f"the script on stdin is larger than "
-                                   f"{job.MAX_BYTES // (1024 * 1024)} MiB")
-        text = job.decode(data, source)
-    else:
-        source = script
-        text = job.read_script(Path(script))
+    source = "stdin" if script == "-" else script
+    text = job.read_stream(sys.stdin.buffer, source) if script == "-" \
+        else job.read_script(Path(script))
     lines = job.parse_script(text, source)
     plan = runner.Batch(rt, yes=yes, dry_run=dry_run, keep_going=keep_going,
                         from_stdin=script == "-", bitrate=rt.bitrate)

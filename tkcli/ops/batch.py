@@ -17,7 +17,7 @@ import stat
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from tkcli.errors import (
     BusError,
@@ -167,6 +167,15 @@ def read_script(path: Path) -> str:
     if len(data) > MAX_BYTES:
         raise refused(f"is larger than {MAX_BYTES // (1024 * 1024)} MiB")
     return decode(data, str(path))
+
+
+def read_stream(stream: BinaryIO, source: str) -> str:
+    """The text of a script that comes on a stream (stdin), of at most MAX_BYTES."""
+    data = stream.read(MAX_BYTES + 1)
+    if len(data) > MAX_BYTES:
+        raise UsageError(f"the script on {source} is larger than "
+                         f"{MAX_BYTES // (1024 * 1024)} MiB")
+    return decode(data, source)
 
 
 def decode(data: bytes, source: str) -> str:
