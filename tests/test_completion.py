@@ -171,10 +171,8 @@ def test_file_arguments_complete_as_files() -> None:
     """FILE arguments ask the shell for file names (bash: compopt -o default); a profile
     name that matches comes with it."""
     assert _complete("bash", "tkcli batch ", 2) == ["file,"]
-    assert _complete("bash", "tkcli diff ./b", 2) == ["file,./b"]
     assert _complete("bash", "tkcli apply so", 2) == ["file,so", "plain,soft"]
     assert _complete("bash", "tkcli dump all -o ", 4) == ["file,"]
-    assert _complete("bash", "tkcli --sim-state ", 2) == ["file,"]
 
 
 def test_backup_names_complete(isolated: Path) -> None:

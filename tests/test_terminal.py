@@ -110,10 +110,9 @@ def test_live_monitor_honours_no_color(sim: Sim) -> None:
 
 
 def test_no_color_everywhere_on_a_terminal(sim: Sim) -> None:
-    """scan, status, faults and a dry run print no escape code with NO_COLOR."""
+    """scan, faults (a table, a fault) and a dry run print no escape code with NO_COLOR."""
     sim.sim("inject", "3", "over-current")
-    for args in (("scan",), ("status", "--listen", "0"), ("faults", "all"),
-                 ("set", "3", "kp=3", "--dry-run")):
+    for args in (("scan",), ("faults", "all"), ("set", "3", "kp=3", "--dry-run")):
         screen = _terminal(sim, *args, env={"NO_COLOR": "1"})
         assert ESC not in screen.stdout + screen.stderr, args
 

@@ -18,8 +18,10 @@ if TYPE_CHECKING:  # click >= 8.2 makes ParamType generic; older click cannot su
     _Float = click.ParamType[float]
     _Nodes = click.ParamType["NodeList"]
     _Any = click.ParamType[Any]
+    _Choice = click.Choice[Any]
 else:
     _Int = _Float = _Nodes = _Any = click.ParamType
+    _Choice = click.Choice
 
 
 @dataclass(frozen=True)
@@ -170,7 +172,7 @@ class AssignmentType(_Any):
             self.fail(exc.message, param, ctx)
 
 
-class Choice(click.Choice):  # type: ignore[type-arg]
+class Choice(_Choice):
     """click's Choice, with the choice a typo probably meant (``strt`` -> ``start``)."""
 
     def convert(self, value: Any, param: click.Parameter | None,
