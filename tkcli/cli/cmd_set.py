@@ -16,8 +16,12 @@ Examples:
   tkcli -i sim set 3 kp=35 kd=2
   tkcli -i sim set 3 control_mode=impedance heartbeat=500 --save
   tkcli -i sim set 3 kp=35 --dry-run
+  tkcli -i sim set 3 theta_ref=90deg heartbeat=0.5s
 
-Node ID and bitrate have their own transactions: set-node-id, set-baud.""")
+A value may carry its unit: the parameter's own (kp=35Nm/rad), degrees for an angle
+(theta_ref=90deg or 90°), ms or s for a time (heartbeat=500ms or 0.5s); a plain number
+is in the parameter's own unit (SI: rad, Nm...; heartbeat in ms). Node ID and bitrate
+have their own transactions: set-node-id, set-baud.""")
 @click.argument("node", type=NODE)
 @click.argument("assignments", nargs=-1, required=True, metavar="PARAM=VALUE...",
                 type=ASSIGNMENT, shell_complete=complete_assignments)

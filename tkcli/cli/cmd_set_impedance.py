@@ -17,7 +17,8 @@ Examples:
   tkcli -i sim set-impedance 3 --tau-sat 30 --dry-run
 
 Ranges: kp 0-500 Nm/rad, kd 0-50 Nm·s/rad, theta_ref -pi..+pi rad, tau_sat 0 to the
-rated torque of the node's model (an unknown model's own range check decides).""")
+rated torque of the node's model (an unknown model's own range check decides). A value
+may carry its unit: --theta-ref 45deg, --kp 35Nm/rad, --tau-sat 30Nm.""")
 @click.argument("nodes", type=NODES)
 @click.option("--kp", metavar="NM_PER_RAD", help="Stiffness Kp, 0-500 Nm/rad.")
 @click.option("--kd", metavar="NMS_PER_RAD", help="Damping Kd, 0-50 Nm·s/rad.")
