@@ -61,6 +61,8 @@ class Batch:
             out += ["-c", rt.channel]
         if self.bitrate:
             out += ["-b", str(self.bitrate)]
+        elif rt.auto_bitrate:
+            out += ["-b", "auto"]  # until a line found the rate: then that rate
         if rt.timeout is not None:
             out += ["--timeout", repr(rt.timeout)]
         if rt.sim_state is not None:
@@ -227,7 +229,10 @@ def _one(batch: Batch, shared: SharedLink, parsed: Parsed,
                           pin_failed=rt.pin_failed, interrupted=rt.interrupted or code == 130)
     if code == 3:
         shared.close()  # a bus that failed is opened afresh for the next line
-    moved = None if batch.dry_run else shared.moved()
+    # the nodes moved (set-baud all) or -b auto found their rate: the later lines use it
+    moved = shared.moved() if parsed.command == "set-baud" or rt.rate_found else None
+    if moved is None and rt.rate_found and shared.link is not None:
+        moved = rt.rate_found
     if moved is not None:
         batch.bitrate = moved
         shared.followed(moved)

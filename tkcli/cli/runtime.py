@@ -55,6 +55,9 @@ class Runtime:
     debug: bool = False
     sim_state: Path | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
+    auto_bitrate: bool = False  # -b auto: find the rate (listen-only first) before the job
+    autobaud: Any = None  # what -b auto found (tkcli.ops.autobaud.AutoResult)
+    rate_found: int | None = None  # the one rate -b auto chose (a batch follows it)
     # `tkcli batch` (DESIGN §16): the bus every line shares, and what the batch decides for
     # each line: --yes, --dry-run, whether a line may prompt (None: a terminal decides;
     # never when the script comes on stdin) and why it may not
@@ -115,26 +118,43 @@ class Runtime:
     # -- bus -------------------------------------------------------------------------------
 
     @contextlib.contextmanager
-    def link(self, bitrate: int | None = None) -> Iterator[Link]:
+    def link(self, bitrate: int | None = None, *, find_rates: bool = False) \
+            -> Iterator[Link]:
         """The open bus; with ``-i sim`` the bench of the state file runs meanwhile. In a
         batch, the bus the batch holds open (opened for these options if it is not).
+
+        With ``-b auto`` (or ``find_rates``: scan --all-bitrates) the rate is found first
+        (DESIGN §4, :mod:`tkcli.ops.autobaud`) and the link opened there; nodes at several
+        rates are a usage error unless ``find_rates`` (the caller then visits each).
 
         While the bus is open, a job that takes longer than half a second shows its
         progress on a terminal (until its result is printed)."""
         from tkcli import bus as connect
 
-        config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
+        auto = (self.auto_bitrate and bitrate is None) or find_rates
+        config = connect.resolve(self.interface, self.channel,
+                                 bitrate or (None if auto else self.bitrate),
                                  self.timeout, environ={})
+        if auto:
+            from tkcli.link.link import listen_only_kwargs
+            from tkcli.ops import autobaud
+
+            listen_only_kwargs(config.interface, config.simulated)  # refuse before opening
+            if not config.simulated and config.bitrate is None:
+                config = config.with_bitrate(autobaud.RATES[0])
         self._arm_progress()
         try:
-            if self.shared is not None:
-                link = self.shared.get(config, self.sim_state_path)
+            with contextlib.ExitStack() as stack:
+                if self.shared is not None:
+                    link = self.shared.get(config, self.sim_state_path, listen_only=auto)
+                else:
+                    link = stack.enter_context(connect.open_link(
+                        config, self.model, sim_state=self.sim_state_path,
+                        listen_only=auto))
+                if auto:
+                    self._find_rate(link, find_rates)
                 if self.pin is not None:
                     self._check_pin(link, *self.pin)
-                yield link
-                return
-            with connect.open_link(config, self.model, sim_state=self.sim_state_path) \
-                    as link:
                 yield link
         finally:
             self.quiet()
@@ -147,6 +167,28 @@ class Runtime:
         except TkError:
             self.pin_failed = True
             raise
+
+    def _find_rate(self, link: Link, many: bool) -> None:
+        from tkcli.device.model import format_bitrate
+        from tkcli.ops import autobaud
+
+        result = autobaud.run(link, autobaud.plan(), self.job_context())
+        self.autobaud = result
+        if not self.json:
+            self._note(result.text())
+        if many:
+            failure = result.failure()
+            if failure is not None:
+                raise failure
+            rate = result.found[0]
+        else:
+            rate = result.one_rate()
+            self.rate_found = rate
+            if not self.json:
+                self._note(f"-b auto: using {format_bitrate(rate)}bit/s (next time: -b "
+                           f"{format_bitrate(rate)})")
+        link.reopen(rate)
+        link.meter.reset()
 
     def job_context(self) -> JobContext:
         from tkcli.ops.job import JobContext
@@ -231,7 +273,8 @@ class Runtime:
             self.show_plan(command, plan)
             return None
         if question is not None:
-            self.confirm(question, yes)
+            with link.meter.paused():  # a person's time is no bus time
+                self.confirm(question, yes)
         result = run(link, plan, self.job_context())
         self.finish(result, renderer)
         return result
