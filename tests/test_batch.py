@@ -321,3 +321,16 @@ def test_stream_lines_and_odd_scripts(sim: Sim, tmp_path: Path) -> None:
     assert empty.exit_code == 0 and "0 line(s)" in empty.stderr
     r = sim("batch", tmp_path)
     assert r.exit_code == 2 and "is a directory" in r.stderr
+
+
+def test_b_auto_finds_the_rate_once(sim: Sim, tmp_path: Path) -> None:
+    """`-b auto batch`: the first line that opens the bus finds the rate (listen-only
+    first), and the lines after it use that rate, as after a set-baud all."""
+    assert sim.sim("init", "--bitrate", "500k").exit_code == 0
+    path = _script(tmp_path, "set 3 kp=33\nget 3 kp\n")
+    r = sim("-b", "auto", "batch", path, "--json")
+    assert r.exit_code == 0, r.stderr
+    docs = _lines(r.stdout)
+    assert docs[0]["followed_bitrate"] == 500_000
+    assert docs[1]["result"]["bus"].endswith("@ 500kbit/s)")
+    assert docs[1]["result"]["params"]["kp"]["value"] == 33.0
