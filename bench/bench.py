@@ -1,6 +1,6 @@
 """The DESIGN §11 figures, each beside its baseline from the same run.
 
-    python bench/bench.py [--runs N] [--skip-apply]
+    python bench/bench.py [--runs N] [--skip-apply] [--skip-batch]
 
 Whole-process timings are medians of N interleaved runs (each target run right after its
 baseline run, so machine noise hits both alike). The baseline for start-up and scan is
@@ -61,14 +61,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=15)
     ap.add_argument("--skip-apply", action="store_true")
+    ap.add_argument("--skip-batch", action="store_true",
+                    help="skip bench_batch.py (60 commands, batch vs separate: minutes)")
     ap.add_argument("--json", action="store_true", help="also print the figures as JSON")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="tkcli-bench-"))
     env = {k: v for k, v in os.environ.items() if not k.startswith(("TKCLI_", "CAN_"))}
     env.update(XDG_STATE_HOME=str(tmp / "state"), XDG_CONFIG_HOME=str(tmp / "config"),
                NO_COLOR="1")
-    subprocess.run([*TKCLI, "sim", "init", "--nodes", "1-63"], env=env, check=True,
-                   stdout=subprocess.DEVNULL)
+    # the instant wire: these targets are for tkcli itself (bench_wire.py holds the timed
+    # wire against its floor)
+    subprocess.run([*TKCLI, "sim", "init", "--nodes", "1-63", "--wire", "instant"], env=env,
+                   check=True, stdout=subprocess.DEVNULL)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, {args.runs} runs each; "
           "medians")
     rows = [
@@ -100,6 +104,11 @@ def main() -> None:
             print("apply benchmark: bench/bench_apply.py not found, skipped")
         else:
             figures["apply"] = bench_apply.main()
+    if not args.skip_batch:
+        sys.path.insert(0, str(Path(__file__).parent))
+        import bench_batch  # type: ignore[import-not-found]
+
+        figures["batch"] = bench_batch.main()
     if args.json:
         print(json.dumps(figures, indent=2, default=str))
 

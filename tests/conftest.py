@@ -16,12 +16,18 @@ from typing import TYPE_CHECKING, Any
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import HealthCheck, settings
 
 from tkcli.cli.main import run
 
 if TYPE_CHECKING:
     from tkcli.link import Link
     from tkcli.ops.job import Event, JobContext
+
+# the suite must pass on a loaded 2-core machine: no per-example deadline, no "too slow"
+settings.register_profile("tkcli", deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("tkcli")
 
 _channels = itertools.count(1)
 BITRATES = (250_000, 500_000, 1_000_000)
@@ -60,10 +66,11 @@ class Result:
         return self.stdout.splitlines()
 
 
-def invoke(*args: str | int) -> Result:
-    """Run the real CLI entry point (error boundary included) with captured streams."""
+def invoke(*args: str | int, input: str | None = None) -> Result:
+    """Run the real CLI entry point (error boundary included) with captured streams;
+    ``input`` is its stdin."""
     runner = CliRunner()
-    with runner.isolation() as (out, err, _):
+    with runner.isolation(input=input) as (out, err, _):
         code = run([str(a) for a in args])
     return Result(code, out.getvalue().decode(), err.getvalue().decode())
 
@@ -152,8 +159,8 @@ class Sim:
     channel: str
     state: Path
 
-    def __call__(self, *args: str | int) -> Result:
-        return invoke("-i", "sim", "-c", self.channel, *args)
+    def __call__(self, *args: str | int, input: str | None = None) -> Result:
+        return invoke("-i", "sim", "-c", self.channel, *args, input=input)
 
     def sim(self, *args: str | int) -> Result:
         return invoke("sim", *args)

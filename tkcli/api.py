@@ -176,13 +176,29 @@ class Bus:
     # -- reading -----------------------------------------------------------------------------
 
     def scan(self, ids: Nodes = "1-127", *, expect: Nodes | None = None,
-             check: bool = True) -> Any:
-        """Every node in ``ids``, identified (DESIGN §5). -> ScanResult"""
+             expect_firmware: str | None = None, check: bool = True) -> Any:
+        """Every node in ``ids``, identified (DESIGN §5); ``expect_firmware``: conditions
+        such as ``">=2.4.0"`` every TK actuator must meet. -> ScanResult"""
+        from tkcli.device.versions import parse_spec
         from tkcli.ops import scan as job
 
         probe = node_list(ids) or list(range(1, 128))
         expected = node_list(expect) if expect is not None else None
-        return self._do(job.plan(self.link, probe, expected), job.run, False, check)
+        spec = parse_spec(expect_firmware) if expect_firmware is not None else None
+        return self._do(job.plan(self.link, probe, expected, spec), job.run, False, check)
+
+    def find_bitrates(self, *, check: bool = True) -> Any:
+        """Which bitrates the nodes use (DESIGN §4, ``-b auto``): listen-only at every rate
+        first, probes only where listening found no error frames. The bus is left open
+        at the first rate found. -> AutoResult"""
+        from tkcli.ops import autobaud as job
+
+        self.link.reopen(self.link.bitrate or job.RATES[0], listen_only=True)
+        result = self._do(job.plan(), job.run, False, check)
+        found = result.found
+        self.link.reopen(found[0] if found else job.RATES[0])
+        self.link.meter.reset()
+        return result
 
     def info(self, nodes: Nodes, *, check: bool = True) -> Any:
         """Everything the nodes tell about themselves. -> InfoResult"""
@@ -299,4 +315,41 @@ def connect(interface: str | None = None, channel: str | None = None,
         yield Bus(link, ctx)
 
 
-__all__ = ["Bus", "TkError", "connect", "node_list"]
+def _backup_dir(backup_dir: str | Path | None, environ: Mapping[str, str] | None) -> Path:
+    if backup_dir is not None:
+        return Path(backup_dir)
+    return paths.backup_dir(dict(os.environ if environ is None else environ))
+
+
+def backups(*, serial: int | None = None, backup_dir: str | Path | None = None,
+            environ: Mapping[str, str] | None = None) -> Any:
+    """The configuration backups (of one serial), newest first. No bus needed.
+    -> backups.ListResult (``.backups``: BackupFile with path, serial, time, node_id,
+    reason)"""
+    from tkcli.ops import backups as job
+
+    return job.list_backups(_backup_dir(backup_dir, environ), serial)
+
+
+def prune_backups(*, keep: int | None = None, older_than_days: float | None = None,
+                  include_newest: bool = False, dry_run: bool = False,
+                  backup_dir: str | Path | None = None,
+                  environ: Mapping[str, str] | None = None, check: bool = True) -> Any:
+    """Delete the backups no rule keeps: ``keep`` the newest N of each serial, those
+    younger than ``older_than_days``; the newest of each serial stays unless
+    ``include_newest``. -> backups.PruneResult (``dry_run``: the PrunePlan)"""
+    from tkcli.ops import backups as job
+
+    plan = job.plan_prune(_backup_dir(backup_dir, environ), keep=keep,
+                          older_than_days=older_than_days, include_newest=include_newest)
+    if dry_run:
+        return plan
+    result = job.run_prune(plan)
+    failure = result.failure()
+    if check and failure is not None:
+        failure.result = result
+        raise failure
+    return result
+
+
+__all__ = ["Bus", "TkError", "backups", "connect", "node_list", "prune_backups"]

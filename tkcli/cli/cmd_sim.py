@@ -9,8 +9,9 @@ from typing import TYPE_CHECKING
 import click
 
 from tkcli.cli.cmd_sim_serve import sim_serve, tk_bitrate
+from tkcli.cli.complete import complete_faults
 from tkcli.cli.runtime import json_option, runtime
-from tkcli.cli.types import NODE, NODES, RATE, Finite, NodeList, NodesType
+from tkcli.cli.types import NODE, NODES, RATE, Finite, Group, NodeList, NodesType
 from tkcli.errors import TkError
 from tkcli.sim.knobs import help_text as knob_help
 
@@ -19,7 +20,7 @@ if TYPE_CHECKING:
     from tkcli.sim.control import Setting
     from tkcli.sim.state import BenchState
 
-@click.group(epilog="""\b
+@click.group(cls=Group, epilog="""\b
 Examples:
   tkcli sim init                      # 6 actuators at IDs 1-6, 1 Mbit/s
   tkcli sim init --factory 4          # a factory batch: 4 actuators all at ID 1
@@ -85,7 +86,8 @@ Examples:
   tkcli sim init --nodes 1-63
   tkcli sim init --bitrate 500k
   tkcli sim init --factory 8
-  tkcli sim init --generic 20 --duplicate 3""")
+  tkcli sim init --generic 20 --duplicate 3
+  tkcli sim init --nodes 1-63 --wire instant""")
 @click.option("--nodes", type=NodesType(allow_all=False), default="1-6", show_default=True,
               metavar="NODES", help="Node IDs of the simulated actuators.")
 @click.option("--bitrate", type=RATE, default="1M", show_default=True, metavar="RATE",
@@ -100,9 +102,14 @@ Examples:
               show_default=True,
               help="session: simulated time runs only while a tool talks to the bench "
                    "(deterministic scripts); wall: it follows the wall clock.")
+@click.option("--wire", type=click.Choice(["timed", "instant"]), default="timed",
+              show_default=True,
+              help="timed: every frame takes its bit time on the simulated bus, frames "
+                   "arbitrate and collide as on a real bus; instant: no bus time (fast "
+                   "tests).")
 @json_option
 def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[int, ...],
-             duplicate: tuple[int, ...], clock: str) -> None:
+             duplicate: tuple[int, ...], clock: str, wire: str) -> None:
     """Start a fresh bench (replaces the state file)."""
     from tkcli.render import sim as render_sim
     from tkcli.sim import store
@@ -111,6 +118,7 @@ def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[
     rt = runtime()
     bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, list(generic),
                        list(duplicate), clock)
+    bench.wire = wire
     path = rt.sim_state_path
     runtime_begin()
     with store.locked(path):
@@ -182,7 +190,7 @@ Examples:
   tkcli sim inject 1-6 0x5000
   tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs""")
 @click.argument("nodes", type=NODES)
-@click.argument("fault", callback=_fault)
+@click.argument("fault", callback=_fault, shell_complete=complete_faults)
 @click.option("--after", type=Finite(0, 3600, unit="s"), default=0.0, metavar="S",
               help="Latch the fault S seconds of simulated time from now (so a running "
                    "tool sees the EMCY).")
