@@ -32,6 +32,7 @@ READERS = [
     ("diff", "{}"),
     ("set-impedance", "1", "--profile", "{}"),
     ("sdo", "read", "3", "0x2010", "--eds", "{}"),
+    ("batch", "{}"),
 ]
 
 

@@ -549,6 +549,21 @@ def test_knob_has_history_object(sim: Sim) -> None:
     assert sim.node(3)["has_history_object"] is False
 
 
+def test_knob_load_resets_id(sim: Sim) -> None:
+    """load_resets_id=true: after 0x1011 'load' and a reset node 3 boots at the factory ID 1
+    (1 Mbit/s), node ID and bitrate in EEPROM too; without it a load keeps them (node 4)."""
+    assert sim.sim("init", "--nodes", "3-6").exit_code == 0
+    sim.set(3, "load_resets_id=true")
+    with running(sim) as rig:
+        for n in (3, 4):
+            assert rig.wire.sdo(n, LOAD_BYTES) == confirm(0x1011, 1)
+            rig.wire.send(0x000, bytes([0x81, n]))
+        rig.wire.settle(ping=4)
+    a = sim.node(1)
+    assert a["load_resets_id"] is True and a["eeprom"]["node_id"] == 1
+    assert sim.node(4)["eeprom"]["node_id"] == 4
+
+
 def test_knob_winding_temp(sim: Sim) -> None:
     """winding_temp=91: 0x2030 reads 91.0 and over-temperature (0x1000) latches at once."""
     sim.set(3, "winding_temp=91")

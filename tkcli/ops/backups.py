@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from tkcli.errors import PartialFailure, TkError, UsageError
+from tkcli.files import read_text
 
 _NAME = re.compile(r"^(?:(?P<serial>\d+)|node(?P<node>\d+))-"
                    r"(?P<stamp>\d{8}T\d{6}(?:\.\d{1,6})?)Z\.yaml$")
@@ -62,8 +63,8 @@ def backup_file(path: Path) -> BackupFile | None:
     reason = None
     try:
         size = path.stat().st_size
-        head = path.read_text(encoding="utf-8")[:2000] if size <= MAX_BYTES else ""
-    except (OSError, UnicodeDecodeError):
+        head = read_text(path, limit=MAX_BYTES)[:2000] if size <= MAX_BYTES else ""
+    except (OSError, UsageError):  # not a regular UTF-8 file: listed without its reason
         size, head = 0, ""
     for line in head.splitlines():
         if line.startswith("comment:"):
@@ -157,12 +158,10 @@ def show(backup_dir: Path, name: str) -> ShowResult:
     b = backup_file(path)
     if b is None:
         raise UsageError(f"{path}: not a backup file (named <serial>-<UTC time>.yaml)")
+    text = read_text(path, limit=MAX_BYTES)  # a regular file of a backup's size, or exit 2
     try:
-        if path.stat().st_size > MAX_BYTES:
-            raise UsageError(f"{path}: larger than a backup can be")
-        text = path.read_text(encoding="utf-8")
         doc = yaml.safe_load(text)
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+    except yaml.YAMLError as exc:
         raise UsageError(f"{path}: cannot read this backup: {exc}") from None
     if not isinstance(doc, dict):
         raise UsageError(f"{path}: not a bus file")

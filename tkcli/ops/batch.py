@@ -13,7 +13,6 @@ the script, the serial pin, and the exit code of the whole batch (DESIGN §6).
 from __future__ import annotations
 
 import shlex
-import stat
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -147,26 +146,14 @@ def _numbers(numbers: list[int]) -> str:
 
 def read_script(path: Path) -> str:
     """The text of a script file: a regular UTF-8 file of at most MAX_BYTES (a FIFO or a
-    device would block; those come through ``-``, stdin)."""
-    def refused(why: str) -> UsageError:
-        return UsageError(f"{path}: {why}", hint="give a text file with one tkcli command "
-                                                 "per line, or - for stdin")
+    device is refused; those come through ``-``, stdin)."""
+    from tkcli.files import read_text
 
     try:
-        mode = path.stat().st_mode
-        if stat.S_ISDIR(mode):
-            raise refused("is a directory, not a script")
-        if not stat.S_ISREG(mode):
-            raise refused("is not a regular file (a FIFO, socket or device)")
-        with path.open("rb") as fh:
-            data = fh.read(MAX_BYTES + 1)
-    except FileNotFoundError:
-        raise refused("no such file") from None
-    except OSError as exc:
-        raise refused(f"cannot read: {exc.strerror or exc}") from None
-    if len(data) > MAX_BYTES:
-        raise refused(f"is larger than {MAX_BYTES // (1024 * 1024)} MiB")
-    return decode(data, str(path))
+        return read_text(path, limit=MAX_BYTES)
+    except UsageError as exc:
+        raise UsageError(exc.message, hint="give a text file with one tkcli command per "
+                                           "line, or - for stdin") from None
 
 
 def read_stream(stream: BinaryIO, source: str) -> str:
