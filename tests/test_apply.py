@@ -500,7 +500,8 @@ def test_stop_during_apply_stops_at_a_safe_point(sim: Sim, isolated: Path) -> No
     assert isinstance(err, Interrupted) and err.exit_code == 130
     assert f"node {rest[0].node_id}: unchanged (nothing written)" in err.message
     assert [eeprom(sim, n, "kp") for n in (1, 2, 3)] == [20.0] * 3
-    assert ram(sim, 1, "kp") != 20.0 and ram(sim, 2, "kp") == 20.0
+    assert ram(sim, first.node_id, "kp") != 20.0
+    assert all(ram(sim, o.node_id, "kp") == 20.0 for o in rest)
 
 
 # -- the identity guard ------------------------------------------------------------------------
