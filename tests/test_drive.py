@@ -76,14 +76,15 @@ def test_latch_sets_objects_and_history(sim: Sim) -> None:
     sim.sim("inject", "3", "over-voltage")
     sim.set(3, "supply_voltage=48")
     assert _read(sim, 3, 0x2040) == 0x2000
-    assert _read(sim, 3, 0x603F) == 0x2000
+    assert _read(sim, 3, 0x603F) == 0x3210  # CiA 402: DC link over-voltage (§3.2)
     assert _read(sim, 3, 0x1001, dtype="u8") == 0x05  # generic + voltage
     assert _read(sim, 3, 0x6041) & 0x4F == 0x08  # FAULT
     _cw(sim, 0, 0x80)
     sim.sim("inject", "3", "encoder")
     assert _read(sim, 3, 0x1003, 0, "u8") == 2
-    assert _read(sim, 3, 0x1003, 1, "u32") == 0x4000
-    assert _read(sim, 3, 0x1003, 2, "u32") == 0x2000
+    # the TK code in the high half, the CiA code in the low half
+    assert _read(sim, 3, 0x1003, 1, "u32") == 0x4000_7305
+    assert _read(sim, 3, 0x1003, 2, "u32") == 0x2000_3210
     assert [f["code"] for f in sim.node(3)["history"]] == [0x4000, 0x2000]
 
 
@@ -95,7 +96,8 @@ def test_emcy_on_latch_and_on_reset(sim: Sim, recorder: Recorder) -> None:
     assert sim("faults", "3", "--watch", "--duration", "0.5", "--poll", "0").exit_code == 8
     emcy = [d for _, cob, d in recorder.frames if cob == 0x83]
     assert len(emcy) == 1 and len(emcy[0]) == 8
-    assert struct.unpack_from("<HB", emcy[0]) == (0x3000, 0x03)
+    # the CiA 402 code (over-current, output side), the error register, the TK code
+    assert struct.unpack_from("<HBH", emcy[0]) == (0x2310, 0x03, 0x3000)
     recorder.clear()
     assert sim("faults", "3", "--clear").exit_code == 0
     emcy = [d for _, cob, d in recorder.frames if cob == 0x83]

@@ -124,7 +124,8 @@ def test_all_json_has_an_entry_per_node(sim: Sim) -> None:
     assert by[4]["drive_state"] == "fault" and by[4]["error_register"] == 0x81
     assert by[4]["error_register_hex"] == "0x81"
     assert by[4]["error_register_bits"] == ["generic", "manufacturer"]
-    assert by[4]["error_code_hex"] == "0x4000" and by[4]["last_fault"] == 0x4000
+    assert by[4]["error_code_hex"] == "0x7305" and by[4]["last_fault"] == 0x4000
+    assert by[4]["error_code_class"] == "additional modules"  # CiA 402: sensor
     assert not by[1]["faulted"] and by[1]["fault"] is None
     assert doc["skipped"] == []
 
@@ -627,7 +628,7 @@ def test_watch_decodes_an_emcy_raised_while_it_runs(sim: Sim) -> None:
     assert result.interrupted and result.elapsed_s < 30
     (ev,) = events
     assert ev.node_id == 3 and ev.code == 0x3000 and ev.faulted
-    assert ev.emcy is not None and ev.emcy.code == 0x3000 and ev.emcy.form == "tk"
+    assert ev.emcy is not None and ev.emcy.code == 0x2310 and ev.emcy.form == "standard"
     assert ev.error_register == 0x03
     err = result.failure()
     assert err is not None and err.exit_code == 8
@@ -637,7 +638,7 @@ def test_watch_decodes_an_emcy_raised_while_it_runs(sim: Sim) -> None:
     check_schema(doc)
     assert doc["fault"]["recovery"] == "Reduce peak torque command; check wiring"
     assert doc["error_register_bits"] == ["generic", "current"]
-    assert "EMCY 0x3000" in event_line(MODEL, ev) and "recovery: Reduce peak" in \
+    assert "EMCY 0x2310 (current)" in event_line(MODEL, ev) and "recovery: Reduce peak" in \
         event_line(MODEL, ev)
 
 

@@ -378,7 +378,8 @@ def test_injected_fault_sends_emcy_on_the_served_bus(live: Any) -> None:
         emcy = [f for f in rec.frames if f[1] == 0x83]
     finally:
         rec.close()
-    assert [f[2][:3] for f in emcy] == [bytes([0x00, 0x30, 0x03])]
+    # the CiA code 0x2310, the error register, the TK code 0x3000 (DESIGN §3.2)
+    assert [f[2][:5] for f in emcy] == [bytes([0x10, 0x23, 0x03, 0x00, 0x30])]
     assert _act(live, 3).fault == 0x3000
 
 

@@ -6,6 +6,8 @@ The TK fault code (the fault table of the device model) travels in two forms:
   little endian; 0x1003 high 16 bits);
 - TK form, of firmware that puts the TK code itself in the EMCY error code: taken only
   when the manufacturer bytes are zero and the code is in the TK table.
+A standard code of the table without the TK code beside it (firmware that leaves the
+manufacturer field empty) is mapped back to its TK fault through the table.
 """
 
 from __future__ import annotations
@@ -46,6 +48,17 @@ def error_class(code: int) -> str:
     return "unknown class"
 
 
+def code_class(model: DeviceModel, code: int | None) -> str | None:
+    """What kind of code 0x603F (or a 0x1003 low half) holds: the CiA 301 class of a
+    standard code, ``TK code`` for firmware that puts the TK code itself there, None for
+    0 or nothing read."""
+    if not code:
+        return None
+    if code in model.faults:
+        return "TK code"
+    return error_class(code)
+
+
 def error_register_bits(value: int) -> list[str]:
     return [name for bit, name in enumerate(ERROR_REGISTER_BITS) if value & (1 << bit)]
 
@@ -78,11 +91,16 @@ def decode_emcy(model: DeviceModel, data: bytes) -> Emcy | None:
         return Emcy(code, reg, extra, tk, STANDARD)
     if not any(extra) and code in model.faults:
         return Emcy(code, reg, extra, code, TK_FORM)
+    if code in model.fault_of_emcy:
+        return Emcy(code, reg, extra, model.fault_of_emcy[code].code, STANDARD)
     return Emcy(code, reg, extra, 0, OTHER)
 
 
-def history_code(entry: int) -> int:
+def history_code(entry: int, model: DeviceModel | None = None) -> int:
     """The TK fault code of one 0x1003 entry: the manufacturer half (high 16 bits) where
-    the device fills it, else the error code (low 16 bits) of firmware in the TK form."""
+    the device fills it, else the error code (low 16 bits): a TK code of firmware in the
+    TK form, or (given the model) a standard code of the table mapped back."""
     high, low = entry >> 16 & 0xFFFF, entry & 0xFFFF
-    return high or low
+    if high:
+        return high
+    return model.fault_of_code(low).code if model is not None else low

@@ -62,10 +62,17 @@ class Fault:
     recovery: str
     error_register: int
     known: bool = True
+    # the CiA 301/402 emergency code of the cause (EMCY, 0x603F, 0x1003 low half; §3.2)
+    emcy: int = 0xFF00
+    emcy_name: str = "device specific"
 
     @property
     def hex(self) -> str:
         return f"0x{self.code:04X}"
+
+    @property
+    def emcy_hex(self) -> str:
+        return f"0x{self.emcy:04X}"
 
 
 @dataclass(frozen=True)
@@ -163,11 +170,15 @@ class DeviceModel:
         self.mode_names: dict[int, str] = {v: k for k, v in self.modes.items()}
         self.baud_table: dict[int, int] = {int(k): v for k, v in data["baud"].items()}
         self.limits: dict[str, float] = dict(data["limits"])
+        self.emcy_unknown = int(data["emcy_unknown"], 0)
         self.faults: dict[int, Fault] = {}
         for code_text, f in data["faults"].items():
             code = int(code_text, 0)
             self.faults[code] = Fault(code, f["slug"], f["name"], f["cause"], f["recovery"],
-                                      int(f["error_register"]))
+                                      int(f["error_register"]), emcy=int(f["emcy"], 0),
+                                      emcy_name=f["emcy_name"])
+        # the standard code back to its TK fault (the two sets of codes are disjoint)
+        self.fault_of_emcy: dict[int, Fault] = {f.emcy: f for f in self.faults.values()}
         self.params: dict[str, Param] = {}
         for name, p in data["params"].items():
             index, sub = parse_object_text(p["object"])
@@ -226,19 +237,32 @@ class DeviceModel:
         if code in self.faults:
             return self.faults[code]
         return Fault(code, "unknown", "Unknown fault", "not in the TK fault table",
-                     "see the actuator's documentation for this code", 0, known=False)
+                     "see the actuator's documentation for this code", 0, known=False,
+                     emcy=self.emcy_unknown)
+
+    def fault_of_code(self, code: int) -> Fault:
+        """The TK fault an error code names in either form (DESIGN §3.2): a TK code itself
+        (0x2040; 0x603F of firmware in the TK form), or a standard CiA 301/402 code of the
+        table (0x603F, the low half of 0x1003) mapped back; else the unknown ``code``."""
+        return self.faults.get(code) or self.fault_of_emcy.get(code) or self.fault(code)
 
     def fault_by_name(self, text: str) -> Fault:
+        """A fault by slug, name or code; a code is a TK fault code 0x0001-0xFFFF (a U16:
+        0x2040 cannot hold more, and 0 means no fault)."""
         t = text.strip().lower()
         for f in self.faults.values():
             if t in (f.slug, f.name.lower(), f.hex.lower()):
                 return f
+        names = ", ".join(f.slug for f in self.faults.values())
         try:
-            return self.fault(int(t, 0))
+            code = int(t, 0)
         except ValueError:
-            names = ", ".join(f.slug for f in self.faults.values())
             raise UsageError(f"unknown fault {text!r}; known: {names}, or a code like 0x1000")\
                 from None
+        if not 0 < code <= 0xFFFF:
+            raise UsageError(f"fault code {text} is out of range; allowed: 0x0001 to 0xFFFF "
+                             f"(0 means no fault), or one of {names}")
+        return self.fault(code)
 
     def model_for(self, product_code: int | None) -> ActuatorModel | None:
         if product_code is None:
@@ -319,7 +343,12 @@ class DeviceModel:
             rate = self.baud_table.get(value)
             return f"{value} ({format_bitrate(rate)})" if rate else f"{value} (invalid)"
         if param.enum == "faults" and isinstance(value, int):
-            return "none" if value == 0 else f"0x{value:04X} {self.fault(value).name}"
+            if value == 0:
+                return "none"
+            f = self.fault_of_code(value)
+            if f.known and f.code != value:
+                return f"0x{value:04X} {f.emcy_name} (TK {f.hex} {f.name})"
+            return f"0x{value:04X} {f.name}"
         if param.hex and isinstance(value, int):
             return f"0x{value:0{2 * (codec.size_of(param.dtype) or 4)}X}"
         return str(value)

@@ -76,6 +76,9 @@ class NodeFaults:
     history_note: str | None = None
     live: Live = field(default_factory=Live)
     error: TkError | None = None  # the node could not be read at all
+    # the TK fault 0x603F names: its standard CiA code mapped back through the fault
+    # table, or the TK code itself (firmware in the TK form); None when not read
+    error_code_tk: int | None = None
 
     @property
     def drive_state(self) -> str | None:
@@ -91,7 +94,7 @@ class NodeFaults:
         names it (or the code is the unknown 0x0000)."""
         if not self.faulted:
             return 0
-        return self.last_fault or self.error_code or 0
+        return self.last_fault or self.error_code_tk or 0
 
     @property
     def stale_code(self) -> int:
@@ -149,14 +152,17 @@ def read_program(model: DeviceModel, ident: Identity) -> sdo.Program[NodeFaults]
     errors = [v for v in essential if isinstance(v, TkError)]
     if len(errors) == len(essential):
         return NodeFaults(n, ident.serial, ident.model_name, error=errors[0])
-    history, note = yield from _history_program(n)
+    history, note = yield from _history_program(model, n)
+    error_code = _int(got["error_code"])
     return NodeFaults(
         n, ident.serial, ident.model_name, _int(got["statusword"]), _int(got["last_fault"]),
-        _int(got["error_code"]), _int(got["error_register"]), history, note,
-        live_of(model, got, ident.model))
+        error_code, _int(got["error_register"]), history, note,
+        live_of(model, got, ident.model),
+        error_code_tk=None if error_code is None else model.fault_of_code(error_code).code)
 
 
-def _history_program(n: int) -> sdo.Program[tuple[tuple[int, ...] | None, str | None]]:
+def _history_program(model: DeviceModel, n: int) \
+        -> sdo.Program[tuple[tuple[int, ...] | None, str | None]]:
     raw = yield upload(HISTORY_COUNT)
     if isinstance(raw, DeviceRefused) and raw.details.get("abort_code") == NO_OBJECT:
         return None, "no history object (0x1003) on this device"
@@ -172,7 +178,7 @@ def _history_program(n: int) -> sdo.Program[tuple[tuple[int, ...] | None, str | 
         if not isinstance(value, int):
             why = value.message if isinstance(value, TkError) else "not a number"
             return tuple(entries), f"history incomplete: {why}"
-        entries.append(history_code(value))
+        entries.append(history_code(value, model))
     return tuple(entries), None
 
 

@@ -101,7 +101,7 @@ def reading(model: DeviceModel, param: Param, got: Value | TkError,
             value, unit = (format_bitrate(rate) if rate else "unknown"), None
         elif param.enum == "faults":
             value, unit = _hex(param, got), None
-            fault = model.fault(got) if got else None
+            fault = model.fault_of_code(got) if got else None
         elif param.name == "firmware_version":
             value, unit = format_firmware(got), None
         elif param.hex:

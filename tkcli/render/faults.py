@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from tkcli.device import cia402
-from tkcli.device.emcy import error_register_bits
+from tkcli.device.emcy import code_class, error_register_bits
 from tkcli.device.model import DeviceModel
 from tkcli.ops.faults import (
     OVER_TEMPERATURE,
@@ -51,7 +51,8 @@ def node_doc(model: DeviceModel, nf: NodeFaults) -> dict[str, Any]:
                          "fault": active_fault(model, nf.faulted, nf.active_code)}
     d.update(state_fields(nf.statusword))
     d.update(last_fault=nf.last_fault, last_fault_hex=hex_or_none(nf.last_fault),
-             error_code=nf.error_code, error_code_hex=hex_or_none(nf.error_code))
+             error_code=nf.error_code, error_code_hex=hex_or_none(nf.error_code),
+             error_code_class=code_class(model, nf.error_code))
     d.update(register_fields(nf.error_register))
     d.update(live_fields(nf.live))
     d["history"] = None if nf.history is None else [fault_doc(model.fault(c))
@@ -89,6 +90,19 @@ def beside(model: DeviceModel, live: Live, code: int) -> str | None:
     return None
 
 
+def error_code_text(model: DeviceModel, nf: NodeFaults) -> str | None:
+    """0x603F as a CiA 301 master reads it: the standard code and its class, or the note
+    that the device put the TK code itself there."""
+    code = nf.error_code
+    if not code:
+        return None
+    if code in model.faults:
+        return f"0x{code:04X} (the TK code itself, not a CiA 301/402 code)"
+    f = model.fault_of_code(code)
+    name = f": {f.emcy_name}" if f.known else ""
+    return f"0x{code:04X} {code_class(model, code)}{name}"
+
+
 def history_text(model: DeviceModel, nf: NodeFaults) -> str:
     if nf.history is None:
         return f"{nf.history_note or 'not available'}; 0x2040 alone shown"
@@ -111,6 +125,9 @@ def node_lines(model: DeviceModel, nf: NodeFaults) -> list[str]:
         extra = beside(model, nf.live, f.code)
         if extra:
             lines.append(f"  now:      {extra}")
+        standard = error_code_text(model, nf)
+        if standard:
+            lines.append(f"  0x603F:   {standard}")
     else:
         lines.append(f"node {n}: ok, no active fault ({state}, statusword {sw})")
         if nf.stale_code:

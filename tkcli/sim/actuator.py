@@ -13,7 +13,7 @@ from typing import Any
 
 from tkcli.device import codec
 from tkcli.device.model import DeviceModel, Param, format_firmware
-from tkcli.sim import drive
+from tkcli.sim import cia301, drive
 from tkcli.sim.state import EEPROM_KEYS, RESTORE_KEYS, ActuatorState, factory_eeprom, rated_torque
 
 SAVE = 0x65766173  # "save"
@@ -75,6 +75,10 @@ class SimActuator:
         self.node = node
 
     def on_sdo_request(self, data: bytes) -> None:
+        refused = cia301.protocol_abort(self.od, data)
+        if refused is not None:
+            self._send(0x580 + self.state.node_id, refused)
+            return
         self.node.sdo.on_request(0x600 + self.state.node_id, bytearray(data), 0.0)
 
     # -- object values -------------------------------------------------------------------
@@ -96,7 +100,9 @@ class SimActuator:
                 raise _Abort(0x06090011)
             if subindex > len(a.history):
                 raise _Abort(0x08000024)
-            return a.history[subindex - 1]
+            return cia301.history_entry(self.model, a.history[subindex - 1])
+        if index == 0x603F:
+            return cia301.emcy_code(self.model, a.fault)
         if index in (0x1010, 0x1011) and subindex == 1:
             return 1  # capability: saves/restores on command
         if p is None:
@@ -184,8 +190,9 @@ class SimActuator:
             self.build_node()
 
     def emcy(self, code: int) -> None:
+        """The EMCY of TK fault ``code`` in the standard form (0: the error reset)."""
         a = self.state
-        self._send(0x80 + a.node_id, struct.pack("<HB5s", code, a.error_register, b"\0" * 5))
+        self._send(0x80 + a.node_id, cia301.emcy_payload(self.model, code, a.error_register))
 
 
 def reset_node_state(a: ActuatorState, model: DeviceModel) -> None:
@@ -250,7 +257,6 @@ _GETTERS: dict[str, _Getter] = {
     "housing_temp": lambda a, m: round(a.housing_temp, 1),
     "supply_voltage": lambda a, m: round(a.supply_voltage, 1),
     "last_fault": lambda a, m: a.fault,
-    "error_code": lambda a, m: a.fault,
     "error_register": lambda a, m: a.error_register,
     "controlword": lambda a, m: a.controlword,
     "statusword": lambda a, m: drive.statusword(a),

@@ -1,0 +1,67 @@
+"""Where the virtual actuator answers as CiA 301 says and canopen's LocalNode does not.
+
+- Emergency codes (DESIGN §3.2): the EMCY error code, 0x603F and the low half of a 0x1003
+  entry carry the standard CiA 301/402 code of the cause (the ``emcy`` of the fault table
+  in ``tk.json``); the TK fault code travels in the manufacturer field (EMCY bytes 3-4,
+  little endian) and in the high half of the 0x1003 entry.
+- SDO protocol answers LocalNode gets wrong (canopen-notes §4.6): a sub-index other than
+  0 of a plain variable is abort 0x06090011 (LocalNode ignores the sub-index and answers
+  the variable); a block upload or block download request is abort 0x05040001 (LocalNode
+  falls back to a normal upload answer, which a block client cannot take).
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+from tkcli.device.model import DeviceModel
+
+SUB_INDEX_DOES_NOT_EXIST = 0x06090011
+COMMAND_SPECIFIER_NOT_VALID = 0x05040001
+BLOCK_UPLOAD, BLOCK_DOWNLOAD = 0xA0, 0xC0  # client command specifiers (bits 5-7)
+INITIATE_DOWNLOAD, INITIATE_UPLOAD = 0x20, 0x40
+
+
+def emcy_code(model: DeviceModel, tk_code: int) -> int:
+    """The standard code of a TK fault (0 stays 0: no error)."""
+    return model.fault(tk_code).emcy if tk_code else 0
+
+
+def emcy_payload(model: DeviceModel, tk_code: int, error_register: int) -> bytes:
+    """The 8 bytes of the EMCY of ``tk_code``; 0 is the error reset (all zeros but the
+    error register)."""
+    if not tk_code:
+        return struct.pack("<HB5x", 0, error_register)
+    return struct.pack("<HBH3x", emcy_code(model, tk_code), error_register, tk_code)
+
+
+def history_entry(model: DeviceModel, tk_code: int) -> int:
+    """One 0x1003 entry: the TK code in the high half, its standard code in the low half.
+    A value that is already a whole entry (above 16 bits) is kept."""
+    if tk_code > 0xFFFF:
+        return tk_code
+    return tk_code << 16 | emcy_code(model, tk_code)
+
+
+def abort_frame(index: int, sub: int, code: int) -> bytes:
+    return struct.pack("<BHBI", 0x80, index, sub, code)
+
+
+def protocol_abort(od: Any, request: bytes) -> bytes | None:
+    """The abort frame for a request LocalNode would answer wrongly, else None."""
+    if len(request) < 4:
+        return None
+    ccs = request[0] & 0xE0
+    index, sub = struct.unpack_from("<HB", request, 1)
+    if ccs in (BLOCK_UPLOAD, BLOCK_DOWNLOAD):
+        return abort_frame(index, sub, COMMAND_SPECIFIER_NOT_VALID)
+    if ccs in (INITIATE_UPLOAD, INITIATE_DOWNLOAD) and sub != 0 and _is_variable(od, index):
+        return abort_frame(index, sub, SUB_INDEX_DOES_NOT_EXIST)
+    return None
+
+
+def _is_variable(od: Any, index: int) -> bool:
+    import canopen.objectdictionary as odmod
+
+    return index in od and isinstance(od[index], odmod.ODVariable)
