@@ -99,6 +99,7 @@ def test_emcy_on_latch_and_on_reset(sim: Sim, recorder: Recorder) -> None:
     # the CiA 402 code (over-current, output side), the error register, the TK code
     assert struct.unpack_from("<HBH", emcy[0]) == (0x2310, 0x03, 0x3000)
     recorder.clear()
+    sim.set(3, "overcurrent=false")  # the cause removed, a fault reset clears it
     assert sim("faults", "3", "--clear").exit_code == 0
     emcy = [d for _, cob, d in recorder.frames if cob == 0x83]
     assert [struct.unpack_from("<HB", d) for d in emcy] == [(0x0000, 0x00)]
@@ -158,19 +159,19 @@ def test_enable_ignored_in_fault(sim: Sim) -> None:
     assert _state(sim) == "fault"
 
 
-def test_fieldbus_timeout_needs_enabled_and_operational(sim: Sim) -> None:
-    """OPERATIONAL but disabled: no watchdog; enabled too: 0x5000 after > 500 ms."""
+def test_fieldbus_timeout_needs_an_enabled_drive(sim: Sim) -> None:
+    """Disabled: no watchdog (in OPERATIONAL too); enabled without a controller: 0x5000
+    after > 500 ms, whatever the NMT state (DESIGN §8)."""
     with _bus(sim) as link:
         link.nmt(3, "start")
     assert sim.node(3)["nmt_state"] == "operational"
     sim.sim("advance", "1")
     assert sim("faults", "3").exit_code == 0
-    sim.set(3, "enabled=true")
-    # well within 500 ms (the session clock also runs while the next command starts up)
-    sim.sim("advance", "0.1")
-    assert sim("faults", "3").exit_code == 0
+    for node in (3, 4):  # 3 in OPERATIONAL, 4 in PRE-OPERATIONAL
+        sim.set(node, "enabled=true", "controller=false")
     sim.sim("advance", "1")
-    r = sim("faults", "3")
-    assert r.exit_code == 8 and "0x5000 Fieldbus timeout" in r.stdout
+    for node in (3, 4):
+        r = sim("faults", str(node))
+        assert r.exit_code == 8 and "0x5000 Fieldbus timeout" in r.stdout
     # the fault reset's first write is a valid command: it clears the timeout too
     assert sim("faults", "3", "--clear").exit_code == 0

@@ -132,6 +132,7 @@ def test_all_json_has_an_entry_per_node(sim: Sim) -> None:
 
 def test_history_newest_first(sim: Sim) -> None:
     sim.sim("inject", "3", "over-current")
+    sim.set(3, "overcurrent=false")  # the cause removed first
     assert sim("faults", "3", "--clear").exit_code == 0
     sim.sim("inject", "3", "encoder")
     r = sim("faults", "3")
@@ -258,7 +259,7 @@ def test_shared_id_is_refused_naming_both_serials(sim: Sim) -> None:
 
 def test_clear_frame_exact(sim: Sim, recorder: Recorder) -> None:
     """--clear with the cause gone: W6040=0000, W6040=009B, 0x6041 polled, W6040=0000."""
-    sim.sim("inject", "3", "over-current")
+    sim.sim("inject", "3", "over-current", "--latch-only")
     recorder.clear()
     r = sim("faults", "3", "--clear")
     assert r.exit_code == 0, r.stderr
@@ -278,8 +279,8 @@ def test_clear_frame_exact(sim: Sim, recorder: Recorder) -> None:
 
 
 @pytest.mark.parametrize("setup, args", [
-    (("inject", "3", "over-current"), ("3",)),
-    (("inject", "2,4", "encoder"), ("1-4",)),
+    (("inject", "3", "over-current", "--latch-only"), ("3",)),
+    (("inject", "2,4", "encoder"), ("1-4", "--reset-timeout", "0.05")),
     (("inject", "5", "over-voltage"), ("all",)),
     (("set", "3", "winding_temp=91"), ("3", "--reset-timeout", "0.05")),
 ])
@@ -386,23 +387,22 @@ def _bus(sim: Sim) -> Iterator[Any]:
         yield link
 
 
-def test_fieldbus_timeout_and_reset_by_next_command(sim: Sim) -> None:
-    """Enabled + NMT OPERATIONAL + 1 s without a command: 0x5000; the next valid command
-    (a write of Kp) resets it, as the reference says."""
-    with _bus(sim) as link:
-        link.nmt(3, "start")
-    sim.set(3, "enabled=true")
+def test_fieldbus_timeout_is_not_cleared_by_a_parameter_write(sim: Sim) -> None:
+    """Enabled, its controller gone, 1 s without a command: 0x5000 (in PRE-OPERATIONAL too,
+    DESIGN §8). An SDO parameter write is no command: `set 3 kp=30` does not clear it."""
+    sim.set(3, "enabled=true", "controller=false")
+    assert sim.node(3)["nmt_state"] == "pre-operational"
     sim.sim("advance", "1")
     r = sim("faults", "3")
     assert r.exit_code == 8 and "FAULT 0x5000 Fieldbus timeout" in r.stdout
+    assert "0x603F:   0x8100 monitoring / communication" in r.stdout
     assert sim("set", "3", "kp=30").exit_code == 0
-    assert sim("faults", "3").exit_code == 0
+    assert sim("faults", "3").exit_code == 8
+    assert sim.node(3)["fault"]["hex"] == "0x5000"
 
 
 def test_clearing_a_fieldbus_timeout_says_the_write_did_it(sim: Sim) -> None:
-    with _bus(sim) as link:
-        link.nmt(3, "start")
-    sim.set(3, "enabled=true")
+    sim.set(3, "enabled=true", "controller=false")
     sim.sim("advance", "1")
     r = sim("faults", "3", "--clear")
     assert r.exit_code == 0, r.stderr
@@ -411,11 +411,14 @@ def test_clearing_a_fieldbus_timeout_says_the_write_did_it(sim: Sim) -> None:
     assert sim.node(3)["drive_state"] == "switch_on_disabled"
 
 
-def test_no_fieldbus_timeout_in_preoperational(sim: Sim) -> None:
-    """The watchdog is armed only in NMT OPERATIONAL: an enabled pre-op node keeps going."""
+def test_no_fieldbus_timeout_while_a_controller_commands(sim: Sim) -> None:
+    """`sim set enabled=true` stands for a controller that keeps commanding the drive:
+    its watchdog stays fed however long the sim runs."""
     sim.set(3, "enabled=true")
-    sim.sim("advance", "1")
+    assert sim.node(3)["controller"] is True
+    sim.sim("advance", "60")
     assert sim("faults", "3").exit_code == 0
+    assert sim.node(3)["drive_state"] == "operation_enabled"
 
 
 def test_clear_healthy_node_writes_nothing(sim: Sim, recorder: Recorder) -> None:
@@ -430,7 +433,7 @@ def test_clear_healthy_node_writes_nothing(sim: Sim, recorder: Recorder) -> None
 
 def test_clear_never_enables(sim: Sim) -> None:
     """After a clear on several nodes, none is Operation Enabled."""
-    sim.sim("inject", "1-3", "over-current")
+    sim.sim("inject", "1-3", "over-current", "--latch-only")
     r = sim("faults", "1-3", "--clear", "--json")
     assert r.exit_code == 0, r.stderr
     doc = _doc(r)
@@ -441,7 +444,7 @@ def test_clear_never_enables(sim: Sim) -> None:
 def test_clear_mixed_nodes(sim: Sim) -> None:
     """--clear on two nodes: one cleared, one with its cause present -> exit 8, each
     reported."""
-    sim.sim("inject", "2", "over-current")
+    sim.sim("inject", "2", "over-current", "--latch-only")
     sim.set(3, "encoder_ok=false")
     r = sim("faults", "2,3", "--clear", "--reset-timeout", "0.05")
     assert r.exit_code == 8
@@ -483,7 +486,7 @@ def test_clear_foreign_device_by_id_is_refused(sim: Sim, recorder: Recorder,
 
 def test_clear_all_skips_a_foreign_device(sim: Sim, recorder: Recorder,
                                           foreign: Foreign) -> None:
-    sim.sim("inject", "3", "over-current")
+    sim.sim("inject", "3", "over-current", "--latch-only")
     before = foreign.value(0x6040)
     r = sim("faults", "all", "--clear", "--json")
     assert r.exit_code == 0, r.stderr
@@ -559,7 +562,7 @@ def test_stop_before_the_edge_sends_no_edge(sim: Sim, recorder: Recorder) -> Non
 
 
 def test_stop_after_the_job_finished_is_its_normal_result(sim: Sim) -> None:
-    sim.sim("inject", "3", "over-current")
+    sim.sim("inject", "3", "over-current", "--latch-only")
     result = _clear_until(sim, "node 3: cleared")
     assert result.nodes[0].status == "cleared"
     assert result.failure() is None

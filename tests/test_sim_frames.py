@@ -605,3 +605,280 @@ def test_knob_load_torque(sim: Sim) -> None:
     assert tk is not None
     assert counts == pytest.approx(tk.position_from_si(0.2), rel=0.02)
     assert sim.node(3)["load_torque_nm"] == 20.0
+
+
+def test_knob_controller(sim: Sim) -> None:
+    """controller=true (what enabled=true sets): the enabled drive's watchdog stays fed;
+    controller=false: 0x5000 latches once 500 ms pass without a command."""
+    sim.set(3, "enabled=true")
+    assert sim.node(3)["controller"] is True
+    with running(sim) as rig:
+        rig.clock.advance(2, step=0.05)
+    assert sim.node(3)["fault"] is None
+    sim.set(3, "controller=false")
+    with running(sim) as rig:
+        rig.clock.advance(0.4, step=0.05)
+        assert sim_state(rig, 3) == 0x27  # still Operation Enabled at 400 ms
+        rig.clock.advance(0.2, step=0.05)
+        emcy = [d for cob, d in rig.wire.frames() if cob == 0x83]
+    assert emcy == [struct.pack("<HBH3x", 0x8100, 0x11, 0x5000)]
+    assert sim.node(3)["fault"]["hex"] == "0x5000"
+
+
+# -- CiA 301 answers of an independent master's requests (DESIGN §8) -------------------------
+
+
+def sim_state(rig: Rig, node: int) -> int:
+    """The CiA 402 state bits of the node's statusword (mask 0x6F)."""
+    return value_int(rig.wire.sdo(node, upload(0x6041, 0)), "<H") & 0x6F
+
+
+@pytest.mark.parametrize(("request_", "answer"), [
+    # a sub-index of a plain variable does not exist (upload and download)
+    (upload(0x2010, 1), abort(0x2010, 1, 0x06090011)),
+    (download(0x2010, 1, "<f", 30.0), abort(0x2010, 1, 0x06090011)),
+    (upload(0x6041, 2), abort(0x6041, 2, 0x06090011)),
+    # block upload and block download initiate: not supported, in both directions
+    (bytes([0xA4, 0x08, 0x10, 0x00, 0x7F, 0x00, 0, 0]), abort(0x1008, 0, 0x05040001)),
+    (bytes([0xC6, 0x10, 0x20, 0x00, 0x04, 0x00, 0, 0]), abort(0x2010, 0, 0x05040001)),
+    # 0x6502: CSP, CSV and CST supported (bits 7, 8, 9)
+    (upload(0x6502, 0), bytes([0x43, 0x02, 0x65, 0x00, 0x80, 0x03, 0x00, 0x00])),
+])
+def test_cia301_answers(rig: Rig, request_: bytes, answer: bytes) -> None:
+    assert rig.wire.sdo(3, request_) == answer
+
+
+# -- the fieldbus watchdog (DESIGN §8): what is a command ---------------------------------------
+
+
+def _enable_by_controlword(wire: Wire, node: int) -> None:
+    for cw in (0x06, 0x07, 0x0F):
+        assert wire.sdo(node, download(0x6040, 0, "<H", cw)) == confirm(0x6040, 0)
+
+
+def test_watchdog_ignores_sdo_reads_parameter_writes_sync_and_heartbeats(sim: Sim) -> None:
+    """A drive enabled by a master that then sends only SDO reads, Kp writes, SYNC and its
+    own heartbeat latches 0x5000 after 500 ms, in PRE-OPERATIONAL as in OPERATIONAL."""
+    for node in (3, 4):
+        sim.set(node, "enabled=true", "controller=false")
+    with running(sim) as rig:
+        wire = rig.wire
+        wire.send(0x000, bytes([0x01, 4]))
+        for _ in range(8):
+            for node in (3, 4):
+                wire.sdo(node, upload(0x6041, 0))
+                wire.sdo(node, download(0x2010, 0, "<f", 30.0))
+            wire.send(0x080, b"")
+            wire.send(0x77F, b"\x05")  # a master's heartbeat
+            rig.clock.advance(0.1)
+    for node, nmt in ((3, "pre-operational"), (4, "operational")):
+        a = sim.node(node)
+        assert a["nmt_state"] == nmt and a["fault"]["hex"] == "0x5000", node
+        assert a["ram"]["kp"] == 30.0
+
+
+def test_watchdog_fed_by_controlword_writes(sim: Sim) -> None:
+    """Enabled through the controlword and written every 100 ms: no timeout in 1 s; 600 ms
+    without a write: 0x5000."""
+    with running(sim) as rig:
+        wire = rig.wire
+        _enable_by_controlword(wire, 3)
+        for _ in range(10):
+            wire.sdo(3, download(0x6040, 0, "<H", 0x0F))
+            rig.clock.advance(0.1)
+        assert sim_state(rig, 3) == 0x27
+        rig.clock.advance(0.6)
+        assert sim_state(rig, 3) & 0x0F == 0x08  # FAULT
+    assert sim.node(3)["fault"]["hex"] == "0x5000"
+
+
+def test_watchdog_fed_by_rpdo_targets(sim: Sim) -> None:
+    """In OPERATIONAL, enabled through RPDO1 and fed by RPDO2 (controlword + target
+    position) at each SYNC every 100 ms: no timeout in 1 s."""
+    with running(sim) as rig:
+        wire = rig.wire
+        wire.send(0x000, bytes([0x01, 3]))
+        for cw in (0x06, 0x07, 0x0F):
+            wire.send(0x203, struct.pack("<Hb", cw, 8))
+        wire.settle(ping=1)
+        assert sim_state(rig, 3) == 0x27
+        for _ in range(10):
+            wire.send(0x303, struct.pack("<Hi", 0x0F, 0))
+            wire.send(0x080, b"")
+            rig.clock.advance(0.1)
+        assert sim_state(rig, 3) == 0x27
+    a = sim.node(3)
+    assert a["fault"] is None and a["controller"] is False
+
+
+# -- PDOs and SYNC ------------------------------------------------------------------------------
+
+
+def test_pdos_only_in_operational(rig: Rig) -> None:
+    """PRE-OPERATIONAL: RPDOs ignored, no TPDO at SYNC. OPERATIONAL: TPDO1 once at the
+    start, on each change (RPDO1 acts at once), TPDO2-4 at each SYNC."""
+    wire = rig.wire
+    wire.send(0x203, struct.pack("<Hb", 0x06, 9))
+    wire.send(0x080, b"")
+    seen = wire.settle(ping=1)
+    assert [f for f in seen if 0x180 < f[0] < 0x580] == []
+    assert sim_state(rig, 3) & 0x4F == 0x40  # the RPDO was not taken
+    sw = value_int(wire.sdo(3, upload(0x6041, 0)), "<H")
+    wire.send(0x000, bytes([0x01, 3]))
+    assert (0x183, struct.pack("<Hb", sw, 8)) in wire.settle(ping=1)
+    wire.send(0x203, struct.pack("<Hb", 0x06, 9))
+    seen = wire.settle(ping=1)
+    sw = value_int(wire.sdo(3, upload(0x6041, 0)), "<H")
+    assert sw & 0x6F == 0x21  # Ready To Switch On
+    assert (0x183, struct.pack("<Hb", sw, 9)) in seen  # CSV shown at once
+    wire.send(0x080, b"")
+    seen = wire.settle(ping=1)
+    tpdos = {cob: d for cob, d in seen if 0x180 < cob < 0x500}
+    assert tpdos == {0x283: struct.pack("<Hi", sw, 0), 0x383: struct.pack("<Hi", sw, 0),
+                     0x483: struct.pack("<Hh", sw, 0)}  # the other nodes: pre-operational
+
+
+def test_tpdo1_event_timer(rig: Rig) -> None:
+    """TPDO1 (event-driven) repeats every 100 ms of its event timer without a change."""
+    wire = rig.wire
+    wire.send(0x000, bytes([0x01, 2]))
+    wire.settle(ping=1)
+    wire.frames()
+    rig.clock.advance(0.5)
+    assert 4 <= [cob for cob, _ in wire.frames()].count(0x182) <= 5
+
+
+def test_synchronous_rpdo_is_taken_at_the_next_sync(rig: Rig) -> None:
+    wire = rig.wire
+    wire.send(0x000, bytes([0x01, 3]))
+    wire.send(0x303, struct.pack("<Hi", 0x06, 0))
+    wire.settle(ping=1)
+    assert sim_state(rig, 3) & 0x4F == 0x40
+    wire.send(0x080, b"")
+    wire.settle(ping=1)
+    assert sim_state(rig, 3) == 0x21
+
+
+def test_rpdo_length_errors(rig: Rig) -> None:
+    """Shorter than its mapping: not taken, EMCY 0x8210; longer: taken, EMCY 0x8220."""
+    wire = rig.wire
+    wire.send(0x000, bytes([0x01, 3]))
+    wire.settle(ping=1)
+    wire.send(0x203, struct.pack("<H", 0x06))
+    seen = wire.settle(ping=1)
+    assert [d[:2] for cob, d in seen if cob == 0x83] == [b"\x10\x82"]
+    assert sim_state(rig, 3) & 0x4F == 0x40
+    wire.send(0x203, struct.pack("<HbB", 0x06, 8, 0))
+    seen = wire.settle(ping=1)
+    assert [d[:2] for cob, d in seen if cob == 0x83] == [b"\x20\x82"]
+    assert sim_state(rig, 3) == 0x21
+
+
+def _w32(wire: Wire, node: int, index: int, sub: int, value: int) -> bytes | None:
+    return wire.sdo(node, download(index, sub, "<I", value))
+
+
+def _w8(wire: Wire, node: int, index: int, sub: int, value: int) -> bytes | None:
+    return wire.sdo(node, download(index, sub, "<B", value))
+
+
+def test_pdo_configuration_aborts(rig: Rig) -> None:
+    """The CiA 301 rules of changing a PDO, each with its abort code."""
+    w = rig.wire
+    # a valid PDO's mapping and count are fixed
+    assert _w32(w, 3, 0x1A03, 1, 0x20300020) == abort(0x1A03, 1, 0x06010000)
+    assert _w8(w, 3, 0x1A03, 0, 0) == abort(0x1A03, 0, 0x06010000)
+    # a valid PDO's CAN-ID, inhibit time; 29-bit IDs; RTR transmission types
+    assert _w32(w, 3, 0x1803, 1, 0x4A3) == abort(0x1803, 1, 0x06090030)
+    assert _w32(w, 3, 0x1803, 1, 0x20000483) == abort(0x1803, 1, 0x06090030)
+    assert w.sdo(3, download(0x1803, 3, "<H", 10)) == abort(0x1803, 3, 0x06090030)
+    assert _w8(w, 3, 0x1803, 2, 252) == abort(0x1803, 2, 0x06090030)
+    assert _w8(w, 3, 0x1403, 2, 241) == abort(0x1403, 2, 0x06090030)
+    assert _w8(w, 3, 0x1803, 0, 6) == abort(0x1803, 0, 0x06010002)
+    assert w.sdo(3, upload(0x1803, 4)) == abort(0x1803, 4, 0x06090011)
+    assert _w32(w, 3, 0x1005, 0, 0x40000080) == abort(0x1005, 0, 0x06090030)
+    # not valid: the count to 0 first, then entries
+    assert _w32(w, 3, 0x1803, 1, 0x80000483) == confirm(0x1803, 1)
+    assert _w32(w, 3, 0x1803, 1, 0x80000701) == confirm(0x1803, 1)  # not valid: any ID
+    assert _w32(w, 3, 0x1803, 1, 0x00000701) == abort(0x1803, 1, 0x06090030)  # restricted
+    assert _w32(w, 3, 0x1A03, 1, 0x20300020) == abort(0x1A03, 1, 0x06010000)
+    assert _w8(w, 3, 0x1A03, 0, 0) == confirm(0x1A03, 0)
+    assert _w32(w, 3, 0x1A03, 1, 0x20100020) == abort(0x1A03, 1, 0x06040041)  # Kp
+    assert _w32(w, 3, 0x1A03, 1, 0x60640010) == abort(0x1A03, 1, 0x06040041)  # length
+    assert _w32(w, 3, 0x1A03, 1, 0x20990020) == abort(0x1A03, 1, 0x06020000)
+    assert _w32(w, 3, 0x1A03, 1, 0x10180120) == abort(0x1A03, 1, 0x06040041)
+    assert _w8(w, 3, 0x1A03, 0, 9) == abort(0x1A03, 0, 0x06040042)
+    for sub in (1, 2, 3):
+        assert _w32(w, 3, 0x1A03, sub, 0x60640020) == confirm(0x1A03, sub)
+    assert _w8(w, 3, 0x1A03, 0, 3) == abort(0x1A03, 0, 0x06040042)  # 96 bits
+    # an RPDO maps only what a master may write
+    assert _w32(w, 3, 0x1403, 1, 0x80000503) == confirm(0x1403, 1)
+    assert _w8(w, 3, 0x1603, 0, 0) == confirm(0x1603, 0)
+    assert _w32(w, 3, 0x1603, 1, 0x60410010) == abort(0x1603, 1, 0x06040041)
+    assert _w32(w, 3, 0x1603, 1, 0x20120020) == confirm(0x1603, 1)  # theta_ref
+    # in OPERATIONAL the configuration is read only
+    w.send(0x000, bytes([0x01, 3]))
+    w.settle(ping=1)
+    assert _w8(w, 3, 0x1800, 2, 1) == abort(0x1800, 2, 0x08000022)
+    assert value_int(w.sdo(3, upload(0x1800, 2)), "<B") == 255
+
+
+def _remap_tpdo4(w: Wire, node: int) -> None:
+    """TPDO4: winding temperature (REAL32) every 2nd SYNC."""
+    cob = 0x480 + node
+    assert _w32(w, node, 0x1803, 1, 0x80000000 | cob) == confirm(0x1803, 1)
+    assert _w8(w, node, 0x1A03, 0, 0) == confirm(0x1A03, 0)
+    assert _w32(w, node, 0x1A03, 1, 0x20300020) == confirm(0x1A03, 1)
+    assert _w8(w, node, 0x1A03, 0, 1) == confirm(0x1A03, 0)
+    assert _w8(w, node, 0x1803, 2, 2) == confirm(0x1803, 2)
+    assert _w32(w, node, 0x1803, 1, cob) == confirm(0x1803, 1)
+
+
+def test_pdo_mapping_saved_reset_and_restored(rig: Rig) -> None:
+    """A changed mapping is active at once, lost at a reset unless saved (0x1010), kept
+    after a saved reset, and back to the EDS default after 'load' (0x1011) and a reset."""
+    w = rig.wire
+
+    def mapped() -> int:
+        return value_int(w.sdo(3, upload(0x1A03, 1)))
+
+    def reset() -> None:
+        w.send(0x000, bytes([0x81, 3]))
+        assert (0x703, b"\x00") in w.settle(ping=1)
+
+    _remap_tpdo4(w, 3)
+    assert mapped() == 0x20300020
+    reset()
+    assert mapped() == 0x60410010
+    _remap_tpdo4(w, 3)
+    assert w.sdo(3, SAVE_BYTES) == CONFIRM_SAVE
+    reset()
+    assert mapped() == 0x20300020
+    assert value_int(w.sdo(3, upload(0x1803, 2)), "<B") == 2
+    w.send(0x000, bytes([0x01, 3]))
+    w.settle(ping=1)
+    sent = []
+    for _ in range(4):
+        w.send(0x080, b"")
+        sent += [d for cob, d in w.settle(ping=1) if cob == 0x483]
+    assert sent == [struct.pack("<f", 25.0)] * 2  # every 2nd SYNC
+    w.send(0x000, bytes([0x80, 3]))
+    assert w.sdo(3, LOAD_BYTES) == confirm(0x1011, 1)
+    reset()
+    assert mapped() == 0x60410010
+
+
+def test_default_cob_ids_follow_the_node_id(rig: Rig) -> None:
+    """The pre-defined COB-IDs are $NODEID-relative: node 6 moved to 40 sends TPDO1 on
+    0x1A8; a COB-ID set by hand stays."""
+    w = rig.wire
+    assert value_int(w.sdo(6, upload(0x1800, 1))) == 0x186
+    assert _w32(w, 6, 0x1801, 1, 0x80000286) == confirm(0x1801, 1)
+    assert _w32(w, 6, 0x1801, 1, 0x2A6) == confirm(0x1801, 1)
+    assert w.sdo(6, download(0x2001, 0, "<B", 40)) == confirm(0x2001, 0)
+    assert w.sdo(6, SAVE_BYTES) == CONFIRM_SAVE
+    w.send(0x000, bytes([0x81, 6]))
+    assert (0x728, b"\x00") in w.settle(ping=1)
+    assert value_int(w.sdo(40, upload(0x1800, 1))) == 0x1A8
+    assert value_int(w.sdo(40, upload(0x1400, 1))) == 0x228
+    assert value_int(w.sdo(40, upload(0x1801, 1))) == 0x2A6

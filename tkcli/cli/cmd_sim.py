@@ -87,7 +87,7 @@ Examples:
 @click.option("--generic", type=NODE, multiple=True, metavar="ID",
               help="Add a generic CiA 301 device (not a TK actuator) at ID.")
 @click.option("--duplicate", type=NODE, multiple=True, metavar="ID",
-              help="Add a second actuator at an ID that is already used.")
+              help="Add a second actuator at an ID an actuator of the bench already has.")
 @click.option("--clock", type=click.Choice(["session", "wall"]), default="session",
               show_default=True,
               help="session: simulated time runs only while a tool talks to the bench "
@@ -101,8 +101,11 @@ def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[
     from tkcli.sim.control import init_bench, now
 
     rt = runtime()
-    bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, list(generic),
-                       list(duplicate), clock)
+    try:
+        bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory,
+                           list(generic), list(duplicate), clock)
+    except TkError as exc:  # IDs that do not fit together: bad input
+        raise click.UsageError(exc.message, click.get_current_context()) from None
     path = rt.sim_state_path
     with store.locked(path):
         store.save(path, bench)
@@ -139,6 +142,12 @@ All values are checked first; when one is wrong nothing changes. A cause set her
 (winding_temp=91, supply_voltage=30, overcurrent=true, encoder_ok=false, position=4)
 latches its fault at once, as the drive would.
 
+The fieldbus watchdog (0x5000) runs while a drive is enabled, in every NMT state: a
+controlword write or a received RPDO is a command and feeds it; SDO parameter writes,
+SYNC and heartbeats are not. `enabled=true` stands for a controller that enabled the drive
+and keeps commanding it (controller=true); `enabled=true controller=false` is one that
+went away: 500 ms later the drive latches 0x5000.
+
 {knob_help()}
 """
 
@@ -169,27 +178,44 @@ def sim_set(nodes: NodeList, settings: list[Setting]) -> None:
 
 @sim.command("inject", epilog="""\b
 Examples:
-  tkcli sim inject 3 over-temperature
+  tkcli sim inject 3 over-temperature        # the winding at 90 °C: cool down to clear
   tkcli sim inject 1-6 0x5000
-  tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs""")
+  tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs
+  tkcli sim inject 3 over-current --latch-only   # the bare code: a fault reset clears it
+
+\b
+What each fault sets, and what removes it again (so that `faults --clear` works):
+  over-temperature  winding_temp=90     cools below 85 °C (tkcli sim advance 60)
+  over-voltage      supply_voltage=62   tkcli sim set N supply_voltage=48
+  under-voltage     supply_voltage=30   tkcli sim set N supply_voltage=48
+  over-current      overcurrent=true    tkcli sim set N overcurrent=false
+  encoder           encoder_ok=lost     tkcli sim power-cycle N
+  position-limit    position=3.242      tkcli sim set N position=0
+  fieldbus-timeout  (no lasting cause)  the next command or a fault reset
+  a code like 0x7777, or --latch-only: the bare code, which a fault reset clears""")
 @click.argument("nodes", type=NODES)
 @click.argument("fault", callback=_fault)
 @click.option("--after", type=Finite(0, 3600, unit="s"), default=0.0, metavar="S",
               help="Latch the fault S seconds of simulated time from now (so a running "
                    "tool sees the EMCY).")
+@click.option("--latch-only", is_flag=True,
+              help="Latch the bare fault code without setting its physical cause.")
 @json_option
-def sim_inject(nodes: NodeList, fault: Fault, after: float) -> None:
-    """Latch a fault: over-temperature, over-voltage, under-voltage, over-current,
-    encoder, fieldbus-timeout, position-limit, or a code like 0x1000."""
+def sim_inject(nodes: NodeList, fault: Fault, after: float, latch_only: bool) -> None:
+    """Latch a fault by setting its physical cause: over-temperature, over-voltage,
+    under-voltage, over-current, encoder, fieldbus-timeout, position-limit, or a TK
+    fault code 0x0001-0xFFFF."""
     from tkcli.render import sim as render_sim
     from tkcli.sim.control import inject, select
 
     rt = runtime()
     with _bench() as bench:
         targets = select(bench, nodes.as_list())
-        inject(rt.model, bench, targets, fault, after)
-    rt.report(render_sim.inject_document(rt.sim_state_path, targets, fault, after),
-              lambda out: render_sim.inject_human(targets, fault, after, out))
+        inject(rt.model, bench, targets, fault, after, latch_only)
+    rt.report(render_sim.inject_document(rt.model, rt.sim_state_path, targets, fault, after,
+                                         latch_only),
+              lambda out: render_sim.inject_human(rt.model, targets, fault, after,
+                                                  latch_only, out))
 
 
 @sim.command("power-cycle", epilog="""\b

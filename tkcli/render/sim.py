@@ -68,9 +68,10 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
         "fault": fault_or_none(model, a.fault),
         "error_register": a.error_register, "error_register_hex": _hex(a.error_register, 2),
         "history": [fault_doc(model.fault(code & 0xFFFF)) for code in a.history],
-        "pending_faults": [{"due_in_s": round(max(0.0, due - now), 6),
-                            "fault": fault_doc(model.fault(int(code)))}
-                           for due, code in a.pending_faults],
+        "pending_faults": [{"due_in_s": round(max(0.0, entry[0] - now), 6),
+                            "fault": fault_doc(model.fault(int(entry[1]))),
+                            "cause": bool(entry[2:] and entry[2])}
+                           for entry in a.pending_faults],
         "winding_temp_c": round(a.winding_temp, 2),
         "housing_temp_c": round(a.housing_temp, 2),
         "ambient_temp_c": round(a.ambient_temp, 2),
@@ -85,7 +86,7 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
         if knob.group != PHYSICS and key != "enabled" and key not in doc:
             doc[key] = getattr(a, key)
     doc.update(restore_pending=a.restore_pending, ram=_typed(model, a.ram),
-               eeprom=_typed(model, a.eeprom))
+               eeprom=_typed(model, a.eeprom), pdo=dict(a.pdo), pdo_saved=dict(a.pdo_saved))
     return doc
 
 
@@ -124,7 +125,7 @@ def knobs_text(a: ActuatorState, now: float) -> str:
             text = str(value).lower() if isinstance(value, bool) else f"{value:g}" \
                 if isinstance(value, float) else str(value)
             words.append(f"{key}={text}")
-    for due, code in a.pending_faults:
+    for due, code, *_ in a.pending_faults:
         words.append(f"0x{int(code):04X} due in {max(0.0, due - now):g} s")
     return " ".join(words)
 
@@ -170,18 +171,34 @@ def set_human(targets: list[ActuatorState], settings: list[Setting], out: Out) -
              f"{_ids(targets)}")
 
 
-def inject_document(path: Path, targets: list[ActuatorState], fault: Fault,
-                    after: float) -> dict[str, Any]:
+def _cause(model: DeviceModel, fault: Fault, latch_only: bool) -> str | None:
+    from tkcli.sim import causes
+
+    return None if latch_only else causes.setting(model, fault.code)
+
+
+def inject_document(model: DeviceModel, path: Path, targets: list[ActuatorState],
+                    fault: Fault, after: float, latch_only: bool = False) -> dict[str, Any]:
+    from tkcli.sim import causes
+
     doc = sim_head("inject", path)
+    cause = _cause(model, fault, latch_only)
     doc.update(nodes=_target_docs(targets), fault=fault_doc(fault), after_s=after,
-               latched=after <= 0)
+               latched=after <= 0, latch_only=latch_only, cause=cause,
+               remedy=causes.remedy(fault.code) if cause else None)
     return doc
 
 
-def inject_human(targets: list[ActuatorState], fault: Fault, after: float, out: Out) -> None:
+def inject_human(model: DeviceModel, targets: list[ActuatorState], fault: Fault,
+                 after: float, latch_only: bool, out: Out) -> None:
+    from tkcli.sim import causes
+
     name = fault.name if fault.known else "unknown fault"
     when = "latched" if after <= 0 else f"due in {after:g} s (simulated time)"
-    out.line(f"sim: {fault.hex} {name} {when} on node(s) {_ids(targets)}")
+    cause = _cause(model, fault, latch_only)
+    what = f"; cause {cause} (to clear it: {causes.remedy(fault.code)})" if cause else \
+        " (the bare code: a fault reset clears it)"
+    out.line(f"sim: {fault.hex} {name} {when} on node(s) {_ids(targets)}{what}")
 
 
 def power_cycle_document(path: Path, moves: list[Move]) -> dict[str, Any]:

@@ -12,8 +12,8 @@ from collections.abc import Callable
 from typing import Any
 
 from tkcli.device import codec
-from tkcli.device.model import DeviceModel, Param, format_firmware
-from tkcli.sim import cia301, drive
+from tkcli.device.model import ActuatorModel, DeviceModel, Param, format_firmware
+from tkcli.sim import cia301, drive, pdo
 from tkcli.sim.state import EEPROM_KEYS, RESTORE_KEYS, ActuatorState, factory_eeprom, rated_torque
 
 SAVE = 0x65766173  # "save"
@@ -22,10 +22,9 @@ LOAD = 0x64616F6C  # "load"
 GENERIC_OBJECTS = {0x1000, 0x1001, 0x1008, 0x1009, 0x100A, 0x1017, 0x1018}
 
 
-class _Abort(Exception):
-    def __init__(self, code: int) -> None:
-        super().__init__(code)
-        self.code = code
+_Abort = cia301.Refused
+
+TARGETS = {0x607A: "<i", 0x60FF: "<i", 0x6071: "<h"}  # CiA 402 targets of modes 8, 9, 10
 
 
 class SimActuator:
@@ -103,6 +102,10 @@ class SimActuator:
             return cia301.history_entry(self.model, a.history[subindex - 1])
         if index == 0x603F:
             return cia301.emcy_code(self.model, a.fault)
+        if pdo.configurable(index):
+            return pdo.table_for(self.od).get(a, index, subindex)
+        if index in TARGETS:
+            return _target(a, self.model.model_for(a.product_code), index)
         if index in (0x1010, 0x1011) and subindex == 1:
             return 1  # capability: saves/restores on command
         if p is None:
@@ -114,7 +117,9 @@ class SimActuator:
             return None
         return getter(a, self.model.model_for(a.product_code))
 
-    def write(self, index: int, subindex: int, data: bytes) -> None:
+    def write(self, index: int, subindex: int, data: bytes, from_pdo: bool = False) -> None:
+        """A write from a master: an SDO download, or (``from_pdo``) one object of a
+        received RPDO (mapped objects only, so never a save, restore or configuration)."""
         a = self.state
         if a.kind == "generic" and index not in GENERIC_OBJECTS:
             raise _Abort(0x06020000)
@@ -127,15 +132,23 @@ class SimActuator:
                 raise _Abort(0x06060000)  # the store failed (CiA 301)
             for key in EEPROM_KEYS:
                 a.eeprom[key] = a.ram[key]
+            a.pdo_saved = dict(a.pdo)
             return
         if index == 0x1011 and subindex == 1:
             if struct.unpack("<I", data)[0] != LOAD:
                 raise _Abort(0x08000020)
             a.restore_pending = True
             return
-        if a.ignore_next_write:
+        if a.ignore_next_write and not from_pdo:
             a.ignore_next_write = False
             return  # confirmed, not taken: the read-back shows the old value
+        if pdo.configurable(index):
+            pdo.table_for(self.od).write(a, index, subindex, int.from_bytes(data, "little"))
+            return
+        if index in TARGETS:
+            _set_target(a, self.model.model_for(a.product_code), index,
+                        struct.unpack(TARGETS[index], data)[0])
+            return
         if index == 0x1003:
             if not a.has_history_object:
                 raise _Abort(0x06020000)
@@ -198,6 +211,7 @@ class SimActuator:
 def reset_node_state(a: ActuatorState, model: DeviceModel) -> None:
     """NMT reset node / power-on: reload EEPROM; pending node ID and bitrate take effect."""
     if a.restore_pending:
+        a.pdo_saved = {}  # the PDO defaults of the EDS
         factory = factory_eeprom(model, rated_torque(model, a) or 80.0,
                                  int(a.eeprom["node_id"]), int(a.eeprom["baud"]))
         for key in RESTORE_KEYS:
@@ -217,6 +231,7 @@ def reset_comm_state(a: ActuatorState) -> None:
     """NMT reset communication: a written node ID and bitrate become active."""
     a.nmt = "pre-operational"
     a.node_id, a.baud = int(a.ram["node_id"]), int(a.ram["baud"])
+    a.pdo = dict(a.pdo_saved)  # the communication parameters as stored
     if a.mute == "on-reset":
         a.mute = True
 
@@ -224,6 +239,9 @@ def reset_comm_state(a: ActuatorState) -> None:
 def power_cycle_state(a: ActuatorState, model: DeviceModel) -> None:
     """Off and on: RAM from EEPROM; a latched fault is gone unless its cause remains."""
     a.powered = True
+    if a.encoder_ok == "lost":
+        a.encoder_ok = True  # the link comes back at power-on (a broken encoder does not)
+    a.controller = False
     if a.drive_state == "fault":
         drive.clear_fault(a)
     reset_node_state(a, model)
@@ -266,6 +284,30 @@ _GETTERS: dict[str, _Getter] = {
     "velocity": lambda a, m: m.velocity_from_si(a.velocity) if m else 0,
     "torque": lambda a, m: max(-32768, min(32767, m.torque_from_si(a.torque))) if m else 0,
 }
+
+
+def _target(a: ActuatorState, m: ActuatorModel | None, index: int) -> int:
+    if m is None:
+        return 0
+    if index == 0x607A:
+        return max(-2**31, min(2**31 - 1, m.position_from_si(a.target_position)))
+    if index == 0x60FF:
+        return max(-2**31, min(2**31 - 1, m.velocity_from_si(a.target_velocity)))
+    return max(-32768, min(32767, m.torque_from_si(a.target_torque)))
+
+
+def _set_target(a: ActuatorState, m: ActuatorModel | None, index: int, raw: int) -> None:
+    """A target of a cyclic-sync mode (by RPDO or SDO); CSP holds the new position."""
+    if m is None:
+        return
+    if index == 0x607A:
+        a.target_position = m.position_to_si(raw)
+        if a.enabled and int(a.ram.get("control_mode", 8)) == 8:
+            a.hold_position = a.target_position
+    elif index == 0x60FF:
+        a.target_velocity = m.velocity_to_si(raw)
+    else:
+        a.target_torque = m.torque_to_si(raw)
 
 
 def _as_type(p: Param, value: float) -> int | float:

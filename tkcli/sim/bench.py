@@ -18,6 +18,7 @@ from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import DeviceModel, sim_channel
 from tkcli.sim import drive
 from tkcli.sim.actuator import SimActuator
+from tkcli.sim.pdo import PdoEngine
 from tkcli.sim.state import ActuatorState, BenchState
 
 NMT_STATE_BYTE = {"pre-operational": 0x7F, "operational": 0x05, "stopped": 0x04}
@@ -62,6 +63,7 @@ class Bench:
         self._next_hb: dict[int, float] = {}
         self._t: dict[int, float] = {}
         self._hb_period: dict[int, float] = {}
+        self.pdo = PdoEngine()
         self.actuators: list[SimActuator] = [
             SimActuator(a, model, self._od, self._sender(a), self.clock)
             for a in state.actuators]
@@ -201,6 +203,7 @@ class Bench:
                             continue
                         self._nmt(act, data[0])
                 return
+            self.pdo.on_frame(self, rate, cob_id, data)
             if 0x601 <= cob_id <= 0x67F and len(data) == 8:
                 node_id = cob_id - 0x600
                 for act in self.actuators:
@@ -229,7 +232,6 @@ class Bench:
             self.boot(act)
             return
         before = (a.drive_state, a.fault)
-        a.last_command = now  # any SDO traffic from a master feeds the fieldbus watchdog
         if a.refuse_next_save == "silent" and data[:4] == b"\x23\x10\x10\x01":
             a.refuse_next_save = False
             mute, a.mute = a.mute, True  # stored, but the answer is lost
@@ -241,13 +243,17 @@ class Bench:
         act.on_sdo_request(data)
         if before != (a.drive_state, a.fault) and before[0] == "fault" and a.fault == 0:
             act.emcy(0x0000)  # error reset
+        self.pdo.check(self, act)
 
     def _nmt(self, act: SimActuator, cs: int) -> None:
         a = act.state
         if cs == 0x01:
-            a.nmt = "operational"
-            a.last_command = self.clock()
-        elif cs == 0x02:
+            if a.nmt != "operational":
+                a.nmt = "operational"
+                self.pdo.started(self, act)  # PDOs from now on
+            return
+        self.pdo.forget(act)
+        if cs == 0x02:
             a.nmt = "stopped"
         elif cs == 0x80:
             a.nmt = "pre-operational"
@@ -284,6 +290,7 @@ class Bench:
                         if act.state.enabled or act.state.pending_faults \
                                 or t - self._t.get(act.state.uid, 0.0) > 0.1:
                             self._advance(act, t)
+                    self.pdo.tick(self)
                 wait = TICK
                 if self._delayed:
                     wait = min(wait, max(0.0, self._delayed[0][0] - self.rt.now()))

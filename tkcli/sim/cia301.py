@@ -23,6 +23,14 @@ BLOCK_UPLOAD, BLOCK_DOWNLOAD = 0xA0, 0xC0  # client command specifiers (bits 5-7
 INITIATE_DOWNLOAD, INITIATE_UPLOAD = 0x20, 0x40
 
 
+class Refused(Exception):
+    """A request the device refuses: the SDO abort code it answers with."""
+
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
 def emcy_code(model: DeviceModel, tk_code: int) -> int:
     """The standard code of a TK fault (0 stays 0: no error)."""
     return model.fault(tk_code).emcy if tk_code else 0

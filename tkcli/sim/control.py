@@ -6,8 +6,9 @@ import math
 from dataclasses import dataclass
 
 from tkcli.device.model import DeviceModel, Fault
+from tkcli.device.nodes import format_nodes
 from tkcli.errors import UsageError
-from tkcli.sim import drive
+from tkcli.sim import causes, drive
 from tkcli.sim.actuator import power_cycle_state
 from tkcli.sim.bench import wall_time
 from tkcli.sim.knobs import FALSE_WORDS, KNOBS, SAVED, TRUE_WORDS
@@ -29,6 +30,7 @@ def init_bench(model: DeviceModel, nodes: list[int], bitrate: int, factory: int 
                generic: list[int], duplicate: list[int], clock: str = "session") \
         -> BenchState:
     ids = [FACTORY_NODE_ID] * factory if factory else list(nodes)
+    check_init(ids, generic, duplicate)
     bench = new_bench(model, ids, bitrate, generic)
     baud = next(i for i, r in model.baud_table.items() if r == bitrate)
     for nid in duplicate:
@@ -36,6 +38,21 @@ def init_bench(model: DeviceModel, nodes: list[int], bitrate: int, factory: int 
     bench.clock = clock
     bench.sim_time = wall_time() if clock == "wall" else 0.0
     return bench
+
+
+def check_init(ids: list[int], generic: list[int], duplicate: list[int]) -> None:
+    """A generic device needs a free ID; a duplicate an ID the bench has (UsageError)."""
+    taken = sorted(set(ids) & set(generic))
+    if taken:
+        raise UsageError(f"--generic {', '.join(map(str, taken))}: the ID is already an "
+                         "actuator's; give a free ID (a second device at a used ID is "
+                         "--duplicate)")
+    if len(set(generic)) != len(generic):
+        raise UsageError("--generic names one ID twice; give each generic device its own ID")
+    missing = sorted(set(duplicate) - set(ids))
+    if missing:
+        raise UsageError(f"--duplicate {', '.join(map(str, missing))}: no actuator of the "
+                         f"bench has that ID; allowed: {format_nodes(sorted(set(ids)))}")
 
 
 def default_bench(model: DeviceModel) -> BenchState:
@@ -103,14 +120,21 @@ def parse_setting(model: DeviceModel, item: str) -> Setting:
 def apply_settings(model: DeviceModel, targets: list[ActuatorState],
                    settings: list[Setting], now: float) -> None:
     """Apply validated settings; a fault whose cause they create latches at once."""
+    explicit = {key for key, _ in settings}
     for a in targets:
         for key, value in settings:
             if key == "enabled":
                 if value and a.drive_state != "fault":
                     drive.enable_drive(a)
                     a.last_command = now
+                    # a controller that enables a drive keeps commanding it
+                    a.controller = a.controller or "controller" not in explicit
                 elif not value:
                     drive.disable_drive(a)
+                    a.controller = False
+            elif key == "controller":
+                a.controller = bool(value)
+                a.last_command = now  # its last command was just now
             elif key in KNOBS:
                 setattr(a, key, value)
             else:
@@ -125,13 +149,17 @@ def apply_settings(model: DeviceModel, targets: list[ActuatorState],
 
 
 def inject(model: DeviceModel, bench: BenchState, targets: list[ActuatorState], fault: Fault,
-           after: float = 0.0) -> None:
-    """Latch ``fault`` now, or ``after`` seconds of simulated time from now."""
+           after: float = 0.0, latch_only: bool = False) -> None:
+    """Set the physical cause of ``fault``, which latches it (tkcli.sim.causes), now or
+    ``after`` seconds of simulated time from now; ``latch_only``: the bare code."""
+    cause = not latch_only and causes.has_cause(fault.code)
     for a in targets:
         if after > 0:
-            a.pending_faults.append([bench.sim_time + after, fault.code])
-        else:
-            drive.latch(a, model, fault.code)
+            a.pending_faults.append([bench.sim_time + after, fault.code, int(cause)])
+            continue
+        if cause:
+            causes.set_cause(a, model, fault.code)
+        drive.latch(a, model, fault.code)
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,13 @@ import math
 
 from tkcli.device.cia402 import encode_state
 from tkcli.device.model import DeviceModel
+from tkcli.sim import causes
 from tkcli.sim.state import ActuatorState
 
-# objects whose valid write counts as a command (feeds the watchdog, resets a timeout fault)
-COMMAND_OBJECTS = {0x6040, 0x6060, 0x2010, 0x2011, 0x2012, 0x2013, 0x2020}
+# the SDO writes that count as a command (feed the watchdog, reset a timeout fault): the
+# controlword only; a received RPDO counts too (tkcli.sim.pdo). SDO parameter writes, SYNC
+# and heartbeats do not (DESIGN §8)
+COMMAND_OBJECTS = {0x6040}
 FIELDBUS_TIMEOUT = 0x5000
 STEP = 0.002  # physics step, s
 MAX_SIMULATED_GAP = 5.0  # beyond this, a disabled joint is at rest and only cools
@@ -30,6 +33,12 @@ def on_controlword(a: ActuatorState, model: DeviceModel, cw: int) -> None:
     """Apply a controlword write: the transitions of CiA 402 (fault reset on a rising edge)."""
     prev, a.controlword = a.controlword, cw
     s = a.drive_state
+    _transition(a, model, cw, prev, s)
+    if s != "operation_enabled" and a.enabled:
+        a.controller = False  # the master that enabled it commands it from now on
+
+
+def _transition(a: ActuatorState, model: DeviceModel, cw: int, prev: int, s: str) -> None:
     if s == "fault":
         if cw & 0x80 and not prev & 0x80:
             if cause_present(a, model, a.fault):
@@ -118,7 +127,7 @@ def active_causes(a: ActuatorState, model: DeviceModel) -> list[int]:
         causes.append(0x2001)
     if a.overcurrent:
         causes.append(0x3000)
-    if not a.encoder_ok:
+    if a.encoder_ok is not True:
         causes.append(0x4000)
     if abs(a.position) > lim["position_limit_rad"]:
         causes.append(0x6000)
@@ -135,11 +144,14 @@ def on_command(a: ActuatorState, now: float) -> None:
 def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[int]:
     """Run the joint from sim time t0 to t1; returns newly latched fault codes."""
     new: list[int] = []
-    for due, code in list(a.pending_faults):
+    for entry in list(a.pending_faults):
+        due, code = entry[0], int(entry[1])
         if due <= t1:
-            a.pending_faults.remove([due, code])
-            if latch(a, model, int(code)):
-                new.append(int(code))
+            a.pending_faults.remove(entry)
+            if len(entry) > 2 and entry[2]:
+                causes.set_cause(a, model, code)  # the cause, which latches the fault
+            if latch(a, model, code):
+                new.append(code)
     gap = t1 - t0
     if gap <= 0 or not a.powered or a.kind != "tk":
         return new
@@ -177,8 +189,10 @@ def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[
                 k = math.exp(-(gap - span) / tau_th)
                 a.winding_temp = target + (a.winding_temp - target) * k
         a.housing_temp += (a.winding_temp - a.housing_temp) * min(1.0, gap / (4 * tau_th))
-        watchdog = model.limits["fieldbus_timeout_s"]
-        if a.nmt == "operational" and t1 - a.last_command > watchdog \
+        # the fieldbus watchdog runs while the drive is enabled, in any NMT state
+        if a.controller:
+            a.last_command = t1
+        elif t1 - a.last_command > model.limits["fieldbus_timeout_s"] \
                 and latch(a, model, FIELDBUS_TIMEOUT):
             new.append(FIELDBUS_TIMEOUT)
     return new + latch_causes(a, model)
@@ -210,9 +224,9 @@ def _control_torque(a: ActuatorState) -> float:
     elif mode == 8:
         tau = kp * (a.hold_position - a.position) - kd * a.velocity
     elif mode == 9:
-        tau = -kd * a.velocity
+        tau = kd * (a.target_velocity - a.velocity)
     else:
-        tau = 0.0
+        tau = a.target_torque
     sat = a.ram.get("tau_sat", 0.0)
     return max(-sat, min(sat, tau))
 

@@ -57,9 +57,16 @@ KNOBS: dict[str, Knob] = {
                         "joint holds it and its winding heats)", -200, 200),
     "overcurrent": Knob("bool", CAUSES, "true: phase current above the rated peak "
                         "(over-current)"),
-    "encoder_ok": Knob("bool", CAUSES, "false: encoder communication lost (encoder fault)"),
+    "encoder_ok": Knob("bool", CAUSES, "false: the encoder is broken or unplugged (encoder "
+                       "fault, also after a power-cycle); lost: its link is lost until the "
+                       "next power-cycle (what `sim inject encoder` sets)", words=("lost",)),
     "enabled": Knob("bool", CAUSES, "true: the drive in Operation Enabled, as if a "
-                    "controller had enabled it (not in FAULT); false: disabled"),
+                    "controller had enabled it (not in FAULT) and kept commanding it "
+                    "(controller=true, unless given); false: disabled"),
+    "controller": Knob("bool", CAUSES, "true: an external master commands the enabled drive "
+                       "every cycle, so its fieldbus watchdog stays fed; false: nobody does "
+                       "(an enabled drive latches 0x5000 500 ms after its last command: a "
+                       "controlword write or an RPDO)"),
     "powered": Knob("bool", BUS, "false: switched off (silent); true: on again, without "
                     "the reboot of sim power-cycle"),
     "latency_ms": Knob("float", BUS, "delay before each SDO answer, ms", 0, 1000),

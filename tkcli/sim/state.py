@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -57,10 +58,20 @@ class ActuatorState:
     housing_temp: float = 25.0
     ambient_temp: float = 25.0
     supply_voltage: float = 48.0
-    encoder_ok: bool = True
+    # True; False: encoder broken or unplugged; "lost": its link lost until a power-cycle
+    encoder_ok: bool | str = True
     overcurrent: bool = False
     load_torque: float = 0.0  # external torque on the output (gravity, a held load), Nm
     last_command: float = 0.0
+    # an external master commands the enabled drive every cycle (its watchdog stays fed)
+    controller: bool = False
+    # CiA 402 targets of the cyclic-sync modes (0x607A, 0x60FF, 0x6071), SI units
+    target_position: float = 0.0
+    target_velocity: float = 0.0
+    target_torque: float = 0.0
+    # PDO configuration where it differs from the EDS defaults (tkcli.sim.pdo): active, saved
+    pdo: dict[str, int] = field(default_factory=dict)
+    pdo_saved: dict[str, int] = field(default_factory=dict)
     pending_faults: list[list[float]] = field(default_factory=list)  # [due sim time, code]
     # test and reliability knobs
     latency_ms: float = 0.0
@@ -187,14 +198,37 @@ def _codes(where: str, v: Any) -> list[int]:
 
 
 def _pending(where: str, v: Any) -> list[list[float]]:
+    """[due time, fault code] (latch the bare code) or [due time, fault code, 1] (set the
+    fault's physical cause, which latches it)."""
     if not isinstance(v, list):
         raise ValueError(f"{where}: not a list")
     code = _integer(0, 0xFFFF)
+    flag = _integer(0, 1)
     out: list[list[float]] = []
     for i, item in enumerate(v):
-        if not isinstance(item, list) or len(item) != 2:
-            raise ValueError(f"{where}[{i}]: not a [due time, fault code] pair")
-        out.append([_number(f"{where}[{i}][0]", item[0]), code(f"{where}[{i}][1]", item[1])])
+        if not isinstance(item, list) or len(item) not in (2, 3):
+            raise ValueError(f"{where}[{i}]: not a [due time, fault code, cause] entry")
+        entry: list[float] = [_number(f"{where}[{i}][0]", item[0]),
+                              code(f"{where}[{i}][1]", item[1])]
+        if len(item) == 3:
+            entry.append(flag(f"{where}[{i}][2]", item[2]))
+        out.append(entry)
+    return out
+
+
+_PDO_KEY = re.compile(r"^(1005|1[468A]0[0-3]):[0-8]$")
+
+
+def _pdo_values(where: str, v: Any) -> dict[str, int]:
+    if not isinstance(v, dict):
+        raise ValueError(f"{where}: not an object")
+    value = _integer(0, 0xFFFFFFFF)
+    out: dict[str, int] = {}
+    for k, x in v.items():
+        if not isinstance(k, str) or not _PDO_KEY.match(k.upper()):
+            raise ValueError(f"{where}: {k!r} is not a PDO configuration object "
+                             "(INDEX:SUB of 0x1005, 0x1400-0x1603, 0x1800-0x1A03)")
+        out[k.upper()] = value(f"{where}.{k}", x)
     return out
 
 
@@ -209,12 +243,13 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "fault": _integer(0, 0xFFFF), "history": _codes, "error_register": _integer(0, 0xFF),
     "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
     "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
-    "latency_ms": _number,
+    "latency_ms": _number, "encoder_ok": _flag("lost"), "pdo": _pdo_values,
+    "pdo_saved": _pdo_values,
     # top level
     "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
     "clock_offset": _number, "sim_time": _number,
 }
-_BOOLS = {"powered", "restore_pending", "encoder_ok", "overcurrent", "garble",
+_BOOLS = {"powered", "restore_pending", "overcurrent", "garble", "controller",
           "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer"}
 
 
