@@ -130,6 +130,43 @@ def test_all_json_has_an_entry_per_node(sim: Sim) -> None:
     assert doc["skipped"] == []
 
 
+@pytest.mark.parametrize(("form", "error_code", "error_class", "emcy_form"), [
+    ("standard", 0x2310, "current", "standard"),  # the CiA code, the TK code beside it
+    ("tk", 0x3000, "TK code", "tk"),  # firmware that puts the TK code itself there
+    ("bare", 0x2310, "current", "standard"),  # the CiA code alone: mapped back
+])
+def test_every_emcy_form_is_decoded_to_the_tk_fault(sim: Sim, form: str, error_code: int,
+                                                    error_class: str, emcy_form: str) -> None:
+    """DESIGN §3.2: whichever form the firmware uses, `faults` reads 0x603F and 0x1003 and
+    `faults --watch` an EMCY as the TK fault, with its cause and recovery."""
+    from tkcli.ops import fault_watch
+    from tkcli.ops.job import JobContext
+    from tkcli.render.fault_watch import event_doc
+
+    sim.set(3, f"emcy_form={form}")
+    # due 1 s after the bench starts: the watch listens long before (identity of one node)
+    assert sim.sim("inject", "3", "over-current", "--latch-only", "--after",
+                   "1").exit_code == 0
+    stop = threading.Event()
+    ev: dict[str, Any] = {}
+    with _bus(sim) as link:
+        plan = fault_watch.plan(link, [3], duration=30, poll=0)
+        stream = fault_watch.run(link, plan, JobContext(stop=stop))
+        for event in stream:
+            if event.kind == "emcy":
+                ev = event_doc(plan, event)
+                stop.set()
+    assert ev, "no EMCY seen"
+    check_schema(ev)
+    assert ev["fault"]["hex"] == "0x3000" and ev["emcy"]["code"] == error_code
+    assert ev["emcy"]["form"] == emcy_form
+    n = _doc(sim("faults", "3", "--json"))["nodes"][0]
+    assert n["fault"]["hex"] == "0x3000" and n["last_fault"] == 0x3000
+    assert n["fault"]["recovery"] == "Reduce peak torque command; check wiring"
+    assert (n["error_code"], n["error_code_class"]) == (error_code, error_class)
+    assert [h["hex"] for h in n["history"]] == ["0x3000"]
+
+
 def test_history_newest_first(sim: Sim) -> None:
     sim.sim("inject", "3", "over-current")
     sim.set(3, "overcurrent=false")  # the cause removed first

@@ -882,3 +882,23 @@ def test_default_cob_ids_follow_the_node_id(rig: Rig) -> None:
     assert value_int(w.sdo(40, upload(0x1800, 1))) == 0x1A8
     assert value_int(w.sdo(40, upload(0x1400, 1))) == 0x228
     assert value_int(w.sdo(40, upload(0x1801, 1))) == 0x2A6
+
+
+def test_knob_emcy_form(sim: Sim) -> None:
+    """emcy_form: the standard form of DESIGN §3.2, the TK code itself (tk), or the CiA
+    code without the TK one (bare), in EMCY, 0x603F and 0x1003 alike."""
+    expected = {"standard": (struct.pack("<HBH3x", 0x2310, 0x03, 0x3000), 0x2310,
+                             0x3000_2310),
+                "tk": (struct.pack("<HBH3x", 0x3000, 0x03, 0), 0x3000, 0x0000_3000),
+                "bare": (struct.pack("<HBH3x", 0x2310, 0x03, 0), 0x2310, 0x0000_2310)}
+    for form, (emcy, error_code, entry) in expected.items():
+        assert sim.sim("reset").exit_code == 0
+        sim.set(3, f"emcy_form={form}")
+        assert sim.node(3)["emcy_form"] == form
+        assert sim.sim("inject", "3", "over-current", "--latch-only", "--after",
+                       "0.01").exit_code == 0
+        with running(sim) as rig:
+            rig.clock.advance(0.05)
+            assert [d for cob, d in rig.wire.frames() if cob == 0x83] == [emcy], form
+            assert value_int(rig.wire.sdo(3, upload(0x603F, 0)), "<H") == error_code
+            assert value_int(rig.wire.sdo(3, upload(0x1003, 1))) == entry

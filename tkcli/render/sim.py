@@ -185,7 +185,7 @@ def inject_document(model: DeviceModel, path: Path, targets: list[ActuatorState]
     cause = _cause(model, fault, latch_only)
     doc.update(nodes=_target_docs(targets), fault=fault_doc(fault), after_s=after,
                latched=after <= 0, latch_only=latch_only, cause=cause,
-               remedy=causes.remedy(fault.code) if cause else None)
+               remedy=causes.remedy(fault.code, _ids(targets)) if cause else None)
     return doc
 
 
@@ -196,8 +196,10 @@ def inject_human(model: DeviceModel, targets: list[ActuatorState], fault: Fault,
     name = fault.name if fault.known else "unknown fault"
     when = "latched" if after <= 0 else f"due in {after:g} s (simulated time)"
     cause = _cause(model, fault, latch_only)
-    what = f"; cause {cause} (to clear it: {causes.remedy(fault.code)})" if cause else \
-        " (the bare code: a fault reset clears it)"
+    if cause:
+        what = f"; cause {cause} (to clear it: {causes.remedy(fault.code, _ids(targets))})"
+    else:
+        what = " (the bare code: a fault reset clears it)"
     out.line(f"sim: {fault.hex} {name} {when} on node(s) {_ids(targets)}{what}")
 
 

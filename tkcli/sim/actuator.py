@@ -99,9 +99,9 @@ class SimActuator:
                 raise _Abort(0x06090011)
             if subindex > len(a.history):
                 raise _Abort(0x08000024)
-            return cia301.history_entry(self.model, a.history[subindex - 1])
+            return cia301.history_entry(self.model, a.history[subindex - 1], a.emcy_form)
         if index == 0x603F:
-            return cia301.emcy_code(self.model, a.fault)
+            return cia301.emcy_code(self.model, a.fault, a.emcy_form)
         if pdo.configurable(index):
             return pdo.table_for(self.od).get(a, index, subindex)
         if index in TARGETS:
@@ -205,7 +205,8 @@ class SimActuator:
     def emcy(self, code: int) -> None:
         """The EMCY of TK fault ``code`` in the standard form (0: the error reset)."""
         a = self.state
-        self._send(0x80 + a.node_id, cia301.emcy_payload(self.model, code, a.error_register))
+        self._send(0x80 + a.node_id,
+                   cia301.emcy_payload(self.model, code, a.error_register, a.emcy_form))
 
 
 def reset_node_state(a: ActuatorState, model: DeviceModel) -> None:

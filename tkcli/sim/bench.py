@@ -7,6 +7,7 @@ heartbeats, physics, faults). All actuator state is guarded by one lock.
 from __future__ import annotations
 
 import contextlib
+import functools
 import heapq
 import itertools
 import threading
@@ -45,15 +46,13 @@ class Bench:
     def __init__(self, state: BenchState, model: DeviceModel, *, name: str = "tkcli",
                  clock: Clock = MONOTONIC, sim_time: Callable[[], float] | None = None) \
             -> None:
-        import canopen
-
         self.state = state
         self.model = model
         self.name = name
         self.rt = clock  # schedules answers and heartbeats
         self.clock = sim_time or bench_clock(state, clock)  # simulated time
         self.lock = threading.RLock()
-        self._od = canopen.import_od(model.eds_path)
+        self._od = object_dictionary(model.eds_path)
         self._buses: dict[int, Any] = {}
         self._threads: list[threading.Thread] = []
         self._running = False
@@ -314,6 +313,15 @@ class Bench:
             if now >= due:
                 act._send(0x700 + a.node_id, bytes([NMT_STATE_BYTE.get(a.nmt, 0x7F)]))
                 self._next_hb[a.uid] = max(due + period, now)
+
+
+@functools.lru_cache(maxsize=4)
+def object_dictionary(eds_path: str) -> Any:
+    """canopen's dictionary of the EDS, parsed once per process (tens of ms each time): the
+    LocalNodes only read it (their values live in their own data store and the state)."""
+    import canopen
+
+    return canopen.import_od(eds_path)
 
 
 def _handled(bus: Any) -> None:

@@ -64,14 +64,14 @@ def setting(model: DeviceModel, code: int) -> str | None:
     return texts.get(code)
 
 
-def remedy(code: int) -> str | None:
+def remedy(code: int, nodes: str = "NODES") -> str | None:
     """What removes the cause in the sim, so that `faults --clear` can clear it."""
     return {
         OVER_TEMPERATURE: "the winding cools below the limit in well under a minute of "
                           "simulated time (tkcli sim advance 60)",
-        OVER_VOLTAGE: "tkcli sim set NODES supply_voltage=48",
-        UNDER_VOLTAGE: "tkcli sim set NODES supply_voltage=48",
-        OVER_CURRENT: "tkcli sim set NODES overcurrent=false",
-        ENCODER: "tkcli sim power-cycle NODES",
-        POSITION_LIMIT: "tkcli sim set NODES position=0",
+        OVER_VOLTAGE: f"tkcli sim set {nodes} supply_voltage=48",
+        UNDER_VOLTAGE: f"tkcli sim set {nodes} supply_voltage=48",
+        OVER_CURRENT: f"tkcli sim set {nodes} overcurrent=false",
+        ENCODER: f"tkcli sim power-cycle {nodes}",
+        POSITION_LIMIT: f"tkcli sim set {nodes} position=0",
     }.get(code)

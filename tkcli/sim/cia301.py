@@ -31,25 +31,33 @@ class Refused(Exception):
         self.code = code
 
 
-def emcy_code(model: DeviceModel, tk_code: int) -> int:
-    """The standard code of a TK fault (0 stays 0: no error)."""
-    return model.fault(tk_code).emcy if tk_code else 0
+# the forms a firmware may use (the `emcy_form` knob): the standard one of DESIGN §3.2;
+# "tk", the TK code itself as the error code; "bare", the standard code without the TK one
+STANDARD, TK_FORM, BARE = "standard", "tk", "bare"
 
 
-def emcy_payload(model: DeviceModel, tk_code: int, error_register: int) -> bytes:
+def emcy_code(model: DeviceModel, tk_code: int, form: str = STANDARD) -> int:
+    """The error code of a TK fault in EMCY and 0x603F (0 stays 0: no error)."""
+    if not tk_code or form == TK_FORM:
+        return tk_code
+    return model.fault(tk_code).emcy
+
+
+def emcy_payload(model: DeviceModel, tk_code: int, error_register: int,
+                 form: str = STANDARD) -> bytes:
     """The 8 bytes of the EMCY of ``tk_code``; 0 is the error reset (all zeros but the
     error register)."""
-    if not tk_code:
-        return struct.pack("<HB5x", 0, error_register)
-    return struct.pack("<HBH3x", emcy_code(model, tk_code), error_register, tk_code)
+    beside = tk_code if form == STANDARD else 0
+    return struct.pack("<HBH3x", emcy_code(model, tk_code, form), error_register, beside)
 
 
-def history_entry(model: DeviceModel, tk_code: int) -> int:
-    """One 0x1003 entry: the TK code in the high half, its standard code in the low half.
+def history_entry(model: DeviceModel, tk_code: int, form: str = STANDARD) -> int:
+    """One 0x1003 entry: the TK code in the high half, its error code in the low half.
     A value that is already a whole entry (above 16 bits) is kept."""
     if tk_code > 0xFFFF:
         return tk_code
-    return tk_code << 16 | emcy_code(model, tk_code)
+    high = tk_code << 16 if form == STANDARD else 0
+    return high | emcy_code(model, tk_code, form)
 
 
 def abort_frame(index: int, sub: int, code: int) -> bytes:

@@ -107,6 +107,11 @@ def parse_setting(model: DeviceModel, item: str) -> Setting:
     if knob is not None:
         if knob.kind == "float":
             return key, _float(key, text, knob.lo, knob.hi)
+        if knob.kind == "choice":
+            word = text.strip().lower()
+            if word not in knob.words:
+                raise UsageError(f"{key}={text!r}: allowed: {', '.join(knob.words)}")
+            return key, word
         return key, _bool(key, text, knob.words)
     if key in SAVED:
         value = model.parse_value(model.param(key), text)

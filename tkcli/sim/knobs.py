@@ -23,8 +23,9 @@ GROUPS = (PHYSICS, CAUSES, BUS, ONE_SHOT)
 class Knob:
     """One ``key=value`` of ``sim set``.
 
-    ``kind`` is ``float`` (within ``lo``..``hi``) or ``bool``; a bool knob may take extra
-    ``words`` besides true/false (``mute=on-reset``). ``column`` knobs are columns of the
+    ``kind`` is ``float`` (within ``lo``..``hi``), ``bool`` or ``choice`` (one of
+    ``words``, the first the default); a bool knob may take extra ``words`` besides
+    true/false (``mute=on-reset``). ``column`` knobs are columns of the
     ``sim status`` table; the others show in its knobs column when not at their default.
     """
 
@@ -40,6 +41,8 @@ class Knob:
     def syntax(self) -> str:
         if self.kind == "float":
             return f"{self.lo:g}..{self.hi:g}"
+        if self.kind == "choice":
+            return "|".join(self.words)
         return "|".join(("true", "false", *self.words))
 
 
@@ -77,6 +80,10 @@ KNOBS: dict[str, Knob] = {
                       "the next one", words=("next",)),
     "has_history_object": Knob("bool", BUS, "false: firmware without 0x1003 (abort "
                                "0x06020000)"),
+    "emcy_form": Knob("choice", BUS, "standard: EMCY, 0x603F and 0x1003 carry the CiA "
+                      "301/402 code, the TK code beside it (DESIGN §3.2); tk: firmware that "
+                      "puts the TK code itself there; bare: the CiA code alone",
+                      words=("standard", "tk", "bare")),
     "refuse_next_save": Knob("bool", ONE_SHOT, "true: the next 0x1010 'save' is refused "
                              "(abort 0x06060000, nothing stored); silent: it is stored "
                              "but its answer is lost", words=("silent",)),

@@ -78,6 +78,7 @@ class ActuatorState:
     mute: bool | str = False  # True, False or "on-reset"
     garble: bool = False
     has_history_object: bool = True
+    emcy_form: str = "standard"  # standard, tk or bare (tkcli.sim.cia301)
     # one-shot switches for reliability tests (DESIGN §8): each acts once, then clears
     # the next 0x1010 'save': True aborts 0x06060000; "silent": stores, answer lost
     refuse_next_save: bool | str = False
@@ -244,6 +245,7 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
     "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
     "latency_ms": _number, "encoder_ok": _flag("lost"), "pdo": _pdo_values,
+    "emcy_form": _one_of("standard", "tk", "bare"),
     "pdo_saved": _pdo_values,
     # top level
     "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
