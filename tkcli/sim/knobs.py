@@ -81,8 +81,8 @@ KNOBS: dict[str, Knob] = {
     "has_history_object": Knob("bool", BUS, "false: firmware without 0x1003 (abort "
                                "0x06020000)"),
     "emcy_form": Knob("choice", BUS, "standard: EMCY, 0x603F and 0x1003 carry the CiA "
-                      "301/402 code, the TK code beside it (DESIGN §3.2); tk: firmware that "
-                      "puts the TK code itself there; bare: the CiA code alone",
+                      "301/402 code of the cause, the TK fault code beside it; tk: firmware "
+                      "that puts the TK code itself there; bare: the CiA code alone",
                       words=("standard", "tk", "bare")),
     "refuse_next_save": Knob("bool", ONE_SHOT, "true: the next 0x1010 'save' is refused "
                              "(abort 0x06060000, nothing stored); silent: it is stored "
