@@ -4,6 +4,8 @@ latches the bare code; the arguments are validated like every other command's.""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from conftest import Recorder, Sim, check_schema
 
@@ -46,12 +48,13 @@ def test_an_injected_fault_stays_until_its_cause_is_gone(
 
 
 def test_over_temperature_says_why_it_stays(sim: Sim) -> None:
-    """The reference's words for an over-temperature that stays: the winding above 85 °C,
-    allow a cool-down."""
+    """The reference's words for an over-temperature that stays: the winding above 85 °C
+    (set to 90 °C, a little cooler by the time it is read), allow a cool-down."""
     assert sim.sim("inject", "3", "over-temperature").exit_code == 0
     r = sim("faults", "3", "--clear", "--reset-timeout", "0.05")
     assert r.exit_code == 8
-    assert "winding 90.0 °C > 85 °C: allow 5 min cool-down" in r.stdout
+    shown = re.search(r"winding (\d+\.\d) °C > 85 °C: allow 5 min cool-down", r.stdout)
+    assert shown is not None and 88.0 <= float(shown.group(1)) <= 90.0, r.stdout
 
 
 def test_encoder_lost_needs_a_power_cycle_not_a_reset(sim: Sim) -> None:
