@@ -7,9 +7,10 @@ decimals and because the tool must validate values without importing canopen.
 
 from __future__ import annotations
 
-import configparser
 import os
+import re
 import stat
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,19 +48,48 @@ class EdsObject:
     subs: dict[int, EdsEntry]
 
 
+_INLINE_COMMENT = re.compile(r"\s;")
+
+
+def sections(text: str) -> dict[str, dict[str, str]]:
+    """The sections of an EDS (CiA 306, an INI file): ``[name]`` headers and ``key=value``
+    lines, ``;`` starting a comment (a whole line, or after whitespace), as configparser
+    reads them; ValueError naming the line for anything else. Written out because every
+    tkcli process reads the shipped EDS, and configparser takes ten times as long."""
+    out: dict[str, dict[str, str]] = {}
+    current: dict[str, str] | None = None
+    for number, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if not line or line[0] in ";#":
+            continue
+        if line[0] == "[":
+            name = line[1:-1].strip()
+            if not line.endswith("]") or not name:
+                raise ValueError(f"line {number}: {raw.strip()!r} is not a section header")
+            if name in out:
+                raise ValueError(f"line {number}: section [{name}] appears twice")
+            current = out[name] = {}
+            continue
+        key, sep, value = line.partition("=")
+        key = key.strip()
+        if not sep or not key or current is None:
+            raise ValueError(f"line {number}: {raw.strip()!r} is not KEY=VALUE in a section")
+        if key in current:
+            raise ValueError(f"line {number}: {key} appears twice in its section")
+        current[key] = _INLINE_COMMENT.split(value, 1)[0].strip()
+    return out
+
+
 def read_eds(text: str) -> dict[int, EdsObject]:
-    parser = configparser.RawConfigParser(inline_comment_prefixes=(";",))
-    parser.optionxform = str  # type: ignore[assignment,method-assign]
-    parser.read_string(text)
+    parsed = sections(text)
     objects: dict[int, EdsObject] = {}
     subs: dict[int, dict[int, EdsEntry]] = {}
-    for section in parser.sections():
+    for section, sec in parsed.items():
         if len(section) == 4:
             try:
                 index = int(section, 16)
             except ValueError:
                 continue
-            sec = parser[section]
             otype = int(sec.get("ObjectType", "0x7"), 0)
             kind = {0x7: "var", 0x8: "array", 0x9: "record"}.get(otype, "var")
             entries = subs.setdefault(index, {})
@@ -72,11 +102,11 @@ def read_eds(text: str) -> dict[int, EdsObject]:
                 index, subindex = int(head, 16), int(tail, 16)
             except ValueError:
                 continue
-            subs.setdefault(index, {})[subindex] = _entry(index, subindex, parser[section])
+            subs.setdefault(index, {})[subindex] = _entry(index, subindex, sec)
     return objects
 
 
-def _entry(index: int, subindex: int, sec: configparser.SectionProxy) -> EdsEntry:
+def _entry(index: int, subindex: int, sec: Mapping[str, str]) -> EdsEntry:
     dtype = data_type(int(sec["DataType"], 0))
     return EdsEntry(
         index=index,
@@ -106,5 +136,5 @@ def read_eds_file(path: str | Path) -> dict[int, EdsObject]:
         return read_eds(text)
     except OSError as exc:
         raise UsageError(f"cannot read the EDS {p}: {exc.strerror or exc}") from None
-    except (configparser.Error, KeyError, ValueError) as exc:
+    except (KeyError, ValueError) as exc:
         raise UsageError(f"{p} is not a valid EDS: {exc}") from None
