@@ -115,6 +115,9 @@ class PdoTable:
 
     def __init__(self, od: Any) -> None:
         self.od = od
+        # per actuator: the configuration dict and node ID it was resolved for, and the
+        # RPDOs and TPDOs (the bench looks at them at every frame, SYNC and tick)
+        self._resolved: dict[int, tuple[dict[str, int], int, list[Pdo], list[Pdo]]] = {}
         self._defaults: dict[str, int] = {}  # stored form
         self._bases: dict[int, int] = {}  # communication object -> pre-defined base CAN-ID
         for index in [SYNC_OBJECT, *(base + n for base in (RPDO_COMM, RPDO_MAP, TPDO_COMM,
@@ -150,6 +153,7 @@ class PdoTable:
             a.pdo.pop(key, None)
         else:
             a.pdo[key] = value
+        self._resolved.pop(a.uid, None)
 
     def pdo(self, a: ActuatorState, tx: bool, number: int) -> Pdo:
         comm = (TPDO_COMM if tx else RPDO_COMM) + number - 1
@@ -166,7 +170,14 @@ class PdoTable:
                    inhibit, timer, tuple(entries))
 
     def pdos(self, a: ActuatorState, tx: bool) -> list[Pdo]:
-        return [self.pdo(a, tx, n) for n in range(1, PDOS + 1)]
+        """The four TPDOs or RPDOs as configured now."""
+        held = self._resolved.get(a.uid)
+        # a reset replaces the dict, a node-ID change moves the pre-defined COB-IDs
+        if held is None or held[0] is not a.pdo or held[1] != a.node_id:
+            held = (a.pdo, a.node_id, [self.pdo(a, False, n) for n in range(1, PDOS + 1)],
+                    [self.pdo(a, True, n) for n in range(1, PDOS + 1)])
+            self._resolved[a.uid] = held
+        return held[3] if tx else held[2]
 
     def sync_cob(self, a: ActuatorState) -> int:
         return self.get(a, SYNC_OBJECT, 0) & CAN_ID
