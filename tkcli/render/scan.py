@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from tkcli.device.model import DeviceModel
+from tkcli.device.model import DeviceModel, format_bitrate, format_firmware
 from tkcli.device.nodes import format_nodes
 from tkcli.ops.identity import Identity
 from tkcli.ops.scan import ScanNode, ScanResult
@@ -33,6 +33,8 @@ def node_doc(model: DeviceModel, n: ScanNode) -> dict[str, Any]:
     d["fault"] = fault_or_none(model, _int(n.raw("last_fault"))) if tk else None
     d.update(drive_fields(n.raw("statusword") if tk else None))
     d["error"] = error_doc(n.error)
+    if n.bitrate is not None:
+        d["bitrate"] = n.bitrate
     return d
 
 
@@ -41,7 +43,22 @@ def document(result: ScanResult) -> dict[str, Any]:
     model = p.model
     doc = head("scan", p.bus, p.simulated)
     doc.update(probed=len(p.ids), duration_s=round(result.duration_s, 4),
-               nodes=[node_doc(model, n) for n in result.nodes])
+               nodes=[node_doc(model, n) for n in result.nodes],
+               heard_only=[{"node_id": n.node_id, "heard": list(n.heard),
+                            "nmt_state": n.nmt_state} for n in result.heard_only],
+               error_frames=result.error_frames,
+               firmware_versions=result.firmware_versions,
+               bus_time=result.bus.as_dict() if result.bus is not None else None)
+    if result.autobaud is not None:
+        doc["autobaud"] = result.autobaud
+        doc["bitrates"] = [{"bitrate": rate, "nodes": ids,
+                            "bus_time": bus.as_dict() if bus is not None else None}
+                           for rate, ids, bus in result.per_rate]
+    if p.expect_firmware is not None:
+        outside = result.firmware_outside
+        doc["expect_firmware"] = {"spec": str(p.expect_firmware),
+                                  "outside": [n.node_id for n in outside],
+                                  "ok": not outside}
     if p.expect is not None:
         doc["expect"] = {"expected": list(p.expect), "missing": result.missing,
                          "unexpected": result.unexpected,
@@ -49,7 +66,7 @@ def document(result: ScanResult) -> dict[str, Any]:
     return doc
 
 
-def _row(model: DeviceModel, n: ScanNode) -> list[object]:
+def _row(model: DeviceModel, n: ScanNode, rates: bool = False) -> list[object]:
     ident = n.identity
     kind = n.kind
     serial = ",".join(map(str, n.serials))
@@ -82,16 +99,38 @@ def _row(model: DeviceModel, n: ScanNode) -> list[object]:
                          + ("; STOPPED" if n.nmt_state == "stopped" else "") + ")")
     if n.error is not None and "sdo" in n.heard:
         notes.append(n.error.message)
-    return [n.node_id, device, serial, firmware, mode, fault, "; ".join(notes)]
+    row: list[object] = [n.node_id, device, serial, firmware, mode, fault, "; ".join(notes)]
+    if rates:
+        row.insert(1, format_bitrate(n.bitrate))
+    return row
 
 
 def human(result: ScanResult, out: Out) -> None:
     p = result.plan
     model = p.model
     out.line(bus_line(p.bus, p.simulated))
+    rates = result.autobaud is not None
     if result.nodes:
-        out.table(["node", "device", "serial", "firmware", "mode", "fault", "notes"],
-                  [_row(model, n) for n in result.nodes])
+        headers = ["node", "device", "serial", "firmware", "mode", "fault", "notes"]
+        if rates:
+            headers.insert(1, "bitrate")
+        out.table(headers, [_row(model, n, rates) for n in result.nodes])
     tk = sum(1 for n in result.nodes if n.kind == "tk")
+    bus = f"; {result.bus.text()}" if result.bus is not None else ""
+    if len(result.per_rate) > 1:
+        bus = "; " + "; ".join(f"{format_bitrate(rate)}: {format_nodes(ids) or 'none'}"
+                               + (f", {t.text()}" if t is not None else "")
+                               for rate, ids, t in result.per_rate)
     out.line(f"{len(result.nodes)} node(s) found ({tk} TK actuator(s)) in "
-             f"{format_nodes(list(p.ids))}, {result.duration_s * 1000:.0f} ms")
+             f"{format_nodes(list(p.ids))}, {result.duration_s * 1000:.0f} ms{bus}")
+    if result.heard_only:
+        out.line(f"heard only (no answer to two SDO probes; not counted): node(s) "
+                 f"{format_nodes([n.node_id for n in result.heard_only])} ("
+                 + ", ".join(sorted({h for n in result.heard_only for h in n.heard})) + ")")
+    versions = result.firmware_versions
+    if len(versions) > 1:
+        out.note("warning: firmware versions differ on this bus: " + "; ".join(
+            f"{v} on node(s) {format_nodes(ids)}" for v, ids in versions.items()))
+    for n in result.firmware_outside:
+        out.note(f"node {n.node_id}: firmware {format_firmware(n.firmware or 0)} is outside "
+                 f"--expect-firmware {p.expect_firmware}")
