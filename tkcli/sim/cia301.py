@@ -68,12 +68,14 @@ def protocol_abort(od: Any, request: bytes) -> bytes | None:
     """The abort frame for a request LocalNode would answer wrongly, else None."""
     if len(request) < 4:
         return None
-    ccs = request[0] & 0xE0
-    index, sub = struct.unpack_from("<HB", request, 1)
+    ccs, sub = request[0] & 0xE0, request[3]
     if ccs in (BLOCK_UPLOAD, BLOCK_DOWNLOAD):
-        return abort_frame(index, sub, COMMAND_SPECIFIER_NOT_VALID)
-    if ccs in (INITIATE_UPLOAD, INITIATE_DOWNLOAD) and sub != 0 and _is_variable(od, index):
-        return abort_frame(index, sub, SUB_INDEX_DOES_NOT_EXIST)
+        return abort_frame(request[1] | request[2] << 8, sub, COMMAND_SPECIFIER_NOT_VALID)
+    # (checked at every request: the common case, sub-index 0, costs one comparison)
+    if sub and ccs in (INITIATE_UPLOAD, INITIATE_DOWNLOAD):
+        index = request[1] | request[2] << 8
+        if _is_variable(od, index):
+            return abort_frame(index, sub, SUB_INDEX_DOES_NOT_EXIST)
     return None
 
 

@@ -73,10 +73,14 @@ PDO_LENGTH_ERROR, PDO_LENGTH_EXCEEDED = 0x8210, 0x8220  # EMCY codes (CiA 301)
 COMMUNICATION_BIT = 0x10  # of the error register
 
 
+# the objects of the PDO configuration (0x1005 and the 16 PDO objects)
+CONFIGURABLE = frozenset({SYNC_OBJECT, *(base + n for base in (RPDO_COMM, RPDO_MAP, TPDO_COMM,
+                                                               TPDO_MAP) for n in range(PDOS))})
+
+
 def configurable(index: int) -> bool:
-    """An object of the PDO configuration (0x1005 and the 16 PDO objects)."""
-    return index == SYNC_OBJECT or any(base <= index < base + PDOS for base in
-                                       (RPDO_COMM, RPDO_MAP, TPDO_COMM, TPDO_MAP))
+    """An object of the PDO configuration (looked up at every SDO request: a set)."""
+    return index in CONFIGURABLE
 
 
 def _key(index: int, sub: int) -> str:
