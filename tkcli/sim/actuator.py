@@ -203,7 +203,8 @@ class SimActuator:
             self.build_node()
 
     def emcy(self, code: int) -> None:
-        """The EMCY of TK fault ``code`` in the standard form (0: the error reset)."""
+        """The EMCY of TK fault ``code`` (0: the error reset), in the form of DESIGN §3.2
+        unless the ``emcy_form`` knob names a firmware variant."""
         a = self.state
         self._send(0x80 + a.node_id,
                    cia301.emcy_payload(self.model, code, a.error_register, a.emcy_form))
