@@ -708,6 +708,7 @@ def test_watchdog_fed_by_rpdo_targets(sim: Sim) -> None:
         for _ in range(10):
             wire.send(0x303, struct.pack("<Hi", 0x0F, 0))
             wire.send(0x080, b"")
+            wire.settle(ping=1)  # taken before the clock moves on
             rig.clock.advance(0.1)
         assert sim_state(rig, 3) == 0x27
     a = sim.node(3)
