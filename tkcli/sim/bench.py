@@ -7,16 +7,19 @@ and faults. All actuator state is guarded by one lock.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import DeviceModel
 from tkcli.sim import drive
 from tkcli.sim.actuator import SimActuator
+from tkcli.sim.pdo import PdoEngine
 from tkcli.sim.state import ActuatorState, BenchState
 from tkcli.sim.wire import Wire
 
@@ -45,14 +48,12 @@ class Bench:
     def __init__(self, state: BenchState, model: DeviceModel, *, name: str = "tkcli",
                  clock: Clock = MONOTONIC, sim_time: Callable[[], float] | None = None,
                  wire: str | None = None) -> None:
-        import canopen
-
         self.state = state
         self.model = model
         self.name = name
         self.rt = clock  # schedules answers and heartbeats
         self.lock = threading.RLock()
-        self._od = canopen.import_od(model.eds_path)
+        self._od = object_dictionary(model.eds_path)
         # ``wire`` overrides the state file's mode (a manual clock needs the instant wire)
         self.wire = Wire(name, mode=wire or state.wire)
         self._threads: list[threading.Thread] = []
@@ -63,6 +64,7 @@ class Bench:
         self._next_hb: dict[int, float] = {}
         self._t: dict[int, float] = {}
         self._hb_period: dict[int, float] = {}
+        self.pdo = PdoEngine()
         self.actuators: list[SimActuator] = [
             SimActuator(a, model, self._od, self._sender(a), self._now)
             for a in state.actuators]
@@ -200,6 +202,7 @@ class Bench:
                             continue
                         self._nmt(act, data[0])
                 return
+            self.pdo.on_frame(self, rate, cob_id, data)
             if 0x601 <= cob_id <= 0x67F and len(data) == 8:
                 node_id = cob_id - 0x600
                 for act in self.actuators:
@@ -228,7 +231,6 @@ class Bench:
             self.boot(act)
             return
         before = (a.drive_state, a.fault)
-        a.last_command = now  # any SDO traffic from a master feeds the fieldbus watchdog
         if a.refuse_next_save == "silent" and data[:4] == b"\x23\x10\x10\x01":
             a.refuse_next_save = False
             mute, a.mute = a.mute, True  # stored, but the answer is lost
@@ -240,13 +242,17 @@ class Bench:
         act.on_sdo_request(data)
         if before != (a.drive_state, a.fault) and before[0] == "fault" and a.fault == 0:
             act.emcy(0x0000)  # error reset
+        self.pdo.check(self, act)
 
     def _nmt(self, act: SimActuator, cs: int) -> None:
         a = act.state
         if cs == 0x01:
-            a.nmt = "operational"
-            a.last_command = self.clock()
-        elif cs == 0x02:
+            if a.nmt != "operational":
+                a.nmt = "operational"
+                self.pdo.started(self, act)  # PDOs from now on
+            return
+        self.pdo.forget(act)
+        if cs == 0x02:
             a.nmt = "stopped"
         elif cs == 0x80:
             a.nmt = "pre-operational"
@@ -283,6 +289,7 @@ class Bench:
                         if act.state.enabled or act.state.pending_faults \
                                 or t - self._t.get(act.state.uid, 0.0) > 0.1:
                             self._advance(act, t)
+                    self.pdo.tick(self)
                 wait = TICK
                 if self._delayed:
                     wait = min(wait, max(0.0, self._delayed[0][0] - self.rt.now()))
@@ -306,6 +313,15 @@ class Bench:
             if now >= due:
                 act._send(0x700 + a.node_id, bytes([NMT_STATE_BYTE.get(a.nmt, 0x7F)]))
                 self._next_hb[a.uid] = max(due + period, now)
+
+
+@functools.lru_cache(maxsize=4)
+def object_dictionary(eds_path: str) -> Any:
+    """canopen's dictionary of the EDS, parsed once per process (tens of ms each time): the
+    LocalNodes only read it (their values live in their own data store and the state)."""
+    import canopen
+
+    return canopen.import_od(eds_path)
 
 
 def _bind(fn: Callable[[SimActuator, bytes], None], act: SimActuator, data: bytes) \
