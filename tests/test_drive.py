@@ -76,14 +76,15 @@ def test_latch_sets_objects_and_history(sim: Sim) -> None:
     sim.sim("inject", "3", "over-voltage")
     sim.set(3, "supply_voltage=48")
     assert _read(sim, 3, 0x2040) == 0x2000
-    assert _read(sim, 3, 0x603F) == 0x2000
+    assert _read(sim, 3, 0x603F) == 0x3210  # CiA 402: DC link over-voltage (§3.2)
     assert _read(sim, 3, 0x1001, dtype="u8") == 0x05  # generic + voltage
     assert _read(sim, 3, 0x6041) & 0x4F == 0x08  # FAULT
     _cw(sim, 0, 0x80)
     sim.sim("inject", "3", "encoder")
     assert _read(sim, 3, 0x1003, 0, "u8") == 2
-    assert _read(sim, 3, 0x1003, 1, "u32") == 0x4000
-    assert _read(sim, 3, 0x1003, 2, "u32") == 0x2000
+    # the TK code in the high half, the CiA code in the low half
+    assert _read(sim, 3, 0x1003, 1, "u32") == 0x4000_7305
+    assert _read(sim, 3, 0x1003, 2, "u32") == 0x2000_3210
     assert [f["code"] for f in sim.node(3)["history"]] == [0x4000, 0x2000]
 
 
@@ -95,8 +96,10 @@ def test_emcy_on_latch_and_on_reset(sim: Sim, recorder: Recorder) -> None:
     assert sim("faults", "3", "--watch", "--duration", "0.5", "--poll", "0").exit_code == 8
     emcy = [d for _, cob, d in recorder.frames if cob == 0x83]
     assert len(emcy) == 1 and len(emcy[0]) == 8
-    assert struct.unpack_from("<HB", emcy[0]) == (0x3000, 0x03)
+    # the CiA 402 code (over-current, output side), the error register, the TK code
+    assert struct.unpack_from("<HBH", emcy[0]) == (0x2310, 0x03, 0x3000)
     recorder.clear()
+    sim.set(3, "overcurrent=false")  # the cause removed, a fault reset clears it
     assert sim("faults", "3", "--clear").exit_code == 0
     emcy = [d for _, cob, d in recorder.frames if cob == 0x83]
     assert [struct.unpack_from("<HB", d) for d in emcy] == [(0x0000, 0x00)]
@@ -156,19 +159,19 @@ def test_enable_ignored_in_fault(sim: Sim) -> None:
     assert _state(sim) == "fault"
 
 
-def test_fieldbus_timeout_needs_enabled_and_operational(sim: Sim) -> None:
-    """OPERATIONAL but disabled: no watchdog; enabled too: 0x5000 after > 500 ms."""
+def test_fieldbus_timeout_needs_an_enabled_drive(sim: Sim) -> None:
+    """Disabled: no watchdog (in OPERATIONAL too); enabled without a controller: 0x5000
+    after > 500 ms, whatever the NMT state (DESIGN §8)."""
     with _bus(sim) as link:
         link.nmt(3, "start")
     assert sim.node(3)["nmt_state"] == "operational"
     sim.sim("advance", "1")
     assert sim("faults", "3").exit_code == 0
-    sim.set(3, "enabled=true")
-    # well within 500 ms (the session clock also runs while the next command starts up)
-    sim.sim("advance", "0.1")
-    assert sim("faults", "3").exit_code == 0
+    for node in (3, 4):  # 3 in OPERATIONAL, 4 in PRE-OPERATIONAL
+        sim.set(node, "enabled=true", "controller=false")
     sim.sim("advance", "1")
-    r = sim("faults", "3")
-    assert r.exit_code == 8 and "0x5000 Fieldbus timeout" in r.stdout
+    for node in (3, 4):
+        r = sim("faults", str(node))
+        assert r.exit_code == 8 and "0x5000 Fieldbus timeout" in r.stdout
     # the fault reset's first write is a valid command: it clears the timeout too
     assert sim("faults", "3", "--clear").exit_code == 0
