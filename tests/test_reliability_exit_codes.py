@@ -71,10 +71,10 @@ def test_all_with_a_node_slower_than_the_timeout_is_not_exit_0(sim: Sim,
 
 
 def test_faults_clear_with_a_fault_that_stays_is_exit_8(sim: Sim) -> None:
-    """After `sim inject 1-6 over-current`, node 3's over-current is still there: five
-    cleared, node 3 NOT CLEARED, exit 8 (before: "five cleared", exit 0)."""
+    """Over-current on all six, and only node 3's cause still there (the others' fixed):
+    five cleared, node 3 still present, exit 8 (before: "five cleared", exit 0)."""
     assert sim.sim("inject", "1-6", "over-current").exit_code == 0
-    sim.set(3, "overcurrent=true")
+    sim.set("1-2,4-6", "overcurrent=false")
     r = sim("faults", "all", "--clear", "--json")
     assert r.exit_code == 8, r.stderr
     doc = r.json
