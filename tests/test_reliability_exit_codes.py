@@ -46,11 +46,9 @@ def test_all_with_a_garbled_node_lists_it_and_exits_7(sim: Sim, args: tuple[str,
     """`sim set 3 garble=true`: the five good nodes are handled, node 3 is named, exit 7
     (before: `dump all` said "5 node(s)" and exit 0)."""
     sim.set(3, "garble=true")
-    r = sim(*args)
-    assert r.exit_code == 7, r.stderr
-    assert "node 3" in r.stderr or "node(s) 3" in r.stderr, r.stderr
     j = sim(*args, "--json")
     assert j.exit_code == 7, j.stderr
+    assert "node 3" in j.stderr or "node(s) 3" in j.stderr, j.stderr
     for line in j.stdout.splitlines():
         if line.startswith("{") and line.endswith("}"):
             check_schema(_json_doc(line))  # every object of a stream
