@@ -29,8 +29,11 @@ from typing import Any
 import pytest
 from conftest import Sim, check_schema, invoke
 
-FRACTIONS = (0.0, 0.55, 0.7, 0.85, 1.05)  # of the uninterrupted run's duration
-RUNS = len(FRACTIONS)  # interrupted runs per job (4 jobs: 20, plus one uninterrupted each)
+# of the shorter of two uninterrupted runs (the first of a process is often the slowest):
+# 50 ms (start-up imports), then spread over planning, the run, rendering and exit
+FRACTIONS = (0.0, 0.4, 0.55, 0.7, 0.85)
+BASELINE = 2  # uninterrupted runs per job
+RUNS = len(FRACTIONS)  # interrupted runs per job (4 jobs: 20, plus the baselines)
 LATENCY_MS = 15  # per SDO answer: the job's run phase lasts long enough to be hit
 
 
@@ -184,19 +187,18 @@ JOBS = [
 
 
 def _campaign(job: Job, base: Path) -> list[str]:
-    """One uninterrupted run (its duration spreads the delays), then RUNS interrupted runs;
+    """Uninterrupted runs (their duration spreads the delays), then RUNS interrupted runs;
     the problems found, as text."""
     state = base / f"{job.name}.json"
     bus_file = base / "arm.yaml"
     args = [a.replace("{file}", str(bus_file)) for a in job.args]
     problems: list[str] = []
     runs: list[Run] = []
-    for i in range(RUNS + 1):
+    for i in range(BASELINE + RUNS):
         _fresh(state, *job.setup)
         before = _by_serial(state)
-        # 50 ms (start-up imports), then spread over the second half of the job and a
-        # little past its end: planning, the run, rendering and exit
-        delay = None if i == 0 else max(0.05, runs[0].elapsed * FRACTIONS[i - 1])
+        delay = None if i < BASELINE else max(
+            0.05, min(r.elapsed for r in runs[:BASELINE]) * FRACTIONS[i - BASELINE])
         run = _spawn(state, args, delay)
         runs.append(run)
         where = f"{job.name}, SIGINT at {delay}: exit {run.code}"
