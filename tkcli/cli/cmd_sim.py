@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -17,13 +17,16 @@ from tkcli.sim.knobs import help_text as knob_help
 if TYPE_CHECKING:
     from tkcli.device.model import Fault
     from tkcli.sim.control import Setting
-    from tkcli.sim.state import BenchState
+    from tkcli.sim.state import ActuatorState, BenchState
 
 @click.group(epilog="""\b
 Examples:
   tkcli sim init                      # 6 actuators at IDs 1-6, 1 Mbit/s
   tkcli sim init --factory 4          # a factory batch: 4 actuators all at ID 1
+  tkcli sim init --factory 6 --unplugged
+  tkcli sim plug --next               # connect the next one
   tkcli sim set 3 winding_temp=91
+  tkcli sim set --serial 24110005 mute=true
   tkcli sim inject 3 over-current
   tkcli sim power-cycle 3
   tkcli sim status""")
@@ -65,6 +68,30 @@ def _settings(ctx: click.Context, param: click.Parameter,
         raise click.BadParameter(exc.message, ctx, param) from None
 
 
+def serial_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option("--serial", "serials", type=click.IntRange(0, 0xFFFFFFFF),
+                        multiple=True, metavar="S",
+                        help="Select by serial number (0x1018:4) instead of NODES; "
+                             "repeat for several.")(f)
+
+
+def _split(ctx: click.Context, args: tuple[str, ...], serials: tuple[int, ...],
+           what: str) -> tuple[NodeList | None, list[str]]:
+    """NODES then the rest, or with --serial only the rest (NODES is left out)."""
+    if serials:
+        return None, list(args)
+    if not args:
+        raise click.UsageError(f"give NODES (3, 1-6, all) or --serial S, then {what}", ctx)
+    return NODES.convert(args[0], None, ctx), list(args[1:])
+
+
+def _targets(bench: BenchState, nodes: NodeList | None,
+             serials: tuple[int, ...]) -> list[ActuatorState]:
+    from tkcli.sim.control import select
+
+    return select(bench, nodes.as_list() if nodes is not None else None, list(serials))
+
+
 def _fault(ctx: click.Context, param: click.Parameter, value: str) -> Fault:
     try:
         return runtime().model.fault_by_name(value)
@@ -77,15 +104,26 @@ Examples:
   tkcli sim init --nodes 1-63
   tkcli sim init --bitrate 500k
   tkcli sim init --factory 8
+  tkcli sim init --factory 6 --unplugged      # then `sim plug --next`, one by one
+  tkcli sim init --factory 63 --lss           # unconfigured, reachable by LSS only
   tkcli sim init --generic 20 --duplicate 3""")
 @click.option("--nodes", type=NodesType(allow_all=False), default="1-6", show_default=True,
               metavar="NODES", help="Node IDs of the simulated actuators.")
 @click.option("--bitrate", type=RATE, default="1M", show_default=True, metavar="RATE",
               callback=tk_bitrate, help="Bitrate of the bench: 250k, 500k or 1M.")
 @click.option("--factory", type=click.IntRange(1, 127), metavar="N",
-              help="A factory batch: N actuators all at node ID 1 (instead of --nodes).")
-@click.option("--generic", type=NODE, multiple=True, metavar="ID",
-              help="Add a generic CiA 301 device (not a TK actuator) at ID.")
+              help="A factory batch: N actuators all at one node ID (instead of --nodes).")
+@click.option("--factory-id", "factory_id", metavar="ID|unconfigured",
+              help="Where the factory batch arrives: a node ID (default 1), or "
+                   "'unconfigured' (node ID 0xFF, LSS only; the default with --lss).")
+@click.option("--unplugged", is_flag=True,
+              help="The factory batch starts unplugged: `sim plug` connects each.")
+@click.option("--lss", is_flag=True,
+              help="Give every device a CiA 305 LSS slave (without it they ignore LSS, "
+                   "as the shipped EDS says).")
+@click.option("--generic", "generic", multiple=True, metavar="ID|unconfigured",
+              help="Add a generic CiA 301 device (not a TK actuator) at ID; "
+                   "'unconfigured' (with --lss): one without a node ID.")
 @click.option("--duplicate", type=NODE, multiple=True, metavar="ID",
               help="Add a second actuator at an ID that is already used.")
 @click.option("--clock", type=click.Choice(["session", "wall"]), default="session",
@@ -93,16 +131,20 @@ Examples:
               help="session: simulated time runs only while a tool talks to the bench "
                    "(deterministic scripts); wall: it follows the wall clock.")
 @json_option
-def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[int, ...],
-             duplicate: tuple[int, ...], clock: str) -> None:
+def sim_init(nodes: NodeList, bitrate: int, factory: int | None, factory_id: str | None,
+             unplugged: bool, lss: bool, generic: tuple[str, ...], duplicate: tuple[int, ...],
+             clock: str) -> None:
     """Start a fresh bench (replaces the state file)."""
     from tkcli.render import sim as render_sim
     from tkcli.sim import store
     from tkcli.sim.control import init_bench, now
 
+    ctx = click.get_current_context()
     rt = runtime()
-    bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, list(generic),
-                       list(duplicate), clock)
+    fid = _factory_id(ctx, factory, factory_id, unplugged, lss)
+    generics = [_generic(ctx, g, lss) for g in generic]
+    bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, generics,
+                       list(duplicate), clock, factory_id=fid, unplugged=unplugged, lss=lss)
     path = rt.sim_state_path
     with store.locked(path):
         store.save(path, bench)
@@ -111,12 +153,52 @@ def sim_init(nodes: NodeList, bitrate: int, factory: int | None, generic: tuple[
               lambda out: render_sim.init_human(path, bench, out))
 
 
+def _factory_id(ctx: click.Context, factory: int | None, text: str | None, unplugged: bool,
+                lss: bool) -> int | None:
+    """The factory batch's node ID; None: unconfigured (LSS only)."""
+    from tkcli.sim.state import FACTORY_NODE_ID
+
+    if factory is None:
+        for flag, given in (("--factory-id", text is not None), ("--unplugged", unplugged)):
+            if given:
+                raise click.UsageError(f"{flag} describes a factory batch: add --factory N",
+                                       ctx)
+        return FACTORY_NODE_ID
+    if text is None:
+        return None if lss else FACTORY_NODE_ID
+    if text.strip().lower() == "unconfigured":
+        if not lss:
+            raise click.UsageError("--factory-id unconfigured needs --lss: an actuator "
+                                   "without a node ID is reachable by LSS only", ctx)
+        return None
+    try:
+        return NODE.convert(text, None, ctx)
+    except click.BadParameter as exc:
+        raise click.UsageError(f"--factory-id: {exc.message}; or 'unconfigured'", ctx) \
+            from None
+
+
+def _generic(ctx: click.Context, text: str, lss: bool) -> int:
+    from tkcli.sim.state import UNCONFIGURED
+
+    if text.strip().lower() == "unconfigured":
+        if not lss:
+            raise click.UsageError("--generic unconfigured needs --lss", ctx)
+        return UNCONFIGURED
+    try:
+        return NODE.convert(text, None, ctx)
+    except click.BadParameter as exc:
+        raise click.UsageError(f"--generic: {exc.message}; or 'unconfigured'", ctx) from None
+
+
 @sim.command("status", epilog="""\b
 Examples:
   tkcli sim status
+  tkcli sim status --serial 24110005
   tkcli sim status --json""")
+@serial_option
 @json_option
-def sim_status() -> None:
+def sim_status(serials: tuple[int, ...]) -> None:
     """Show every simulated device, hidden state and switches included.
 
     Read-only: the state file is not rewritten. The knobs column lists what `tkcli sim
@@ -128,13 +210,16 @@ def sim_status() -> None:
     path = rt.sim_state_path
     with _bench(write=False) as bench:
         t = bench.sim_time
+        if serials:
+            bench.actuators = _targets(bench, None, serials)
     rt.report(render_sim.bench_document("status", rt.model, path, bench, t),
               lambda out: render_sim.status_human(rt.model, path, bench, t, out))
 
 
 SET_HELP = f"""Change hidden state: temperatures, supply, fault causes, bus behaviour, switches.
 
-NODES (3, 1-6, 1,3,5-7 or all) selects by active node ID: every actuator at that ID.
+NODES (3, 1-6, 1,3,5-7 or all) selects by active node ID: every actuator at that ID;
+--serial S (instead of NODES) selects one actuator, configured or not.
 All values are checked first; when one is wrong nothing changes. A cause set here
 (winding_temp=91, supply_voltage=30, overcurrent=true, encoder_ok=false, position=4)
 latches its fault at once, as the drive would.
@@ -149,18 +234,23 @@ Examples:
   tkcli sim set 2 enabled=true
   tkcli sim set 4 latency_ms=5 mute=on-reset
   tkcli sim set 3 refuse_next_save=true      # the next save aborts 0x06060000
-  tkcli sim set all supply_voltage=30""")
-@click.argument("nodes", type=NODES)
-@click.argument("settings", nargs=-1, required=True, metavar="KEY=VALUE...",
-                callback=_settings)
+  tkcli sim set all supply_voltage=30
+  tkcli sim set --serial 24110005 latency_ms=2""")
+@click.argument("args", nargs=-1, required=True, metavar="NODES KEY=VALUE...")
+@serial_option
 @json_option
-def sim_set(nodes: NodeList, settings: list[Setting]) -> None:
+def sim_set(args: tuple[str, ...], serials: tuple[int, ...]) -> None:
     from tkcli.render import sim as render_sim
-    from tkcli.sim.control import apply_settings, select
+    from tkcli.sim.control import apply_settings
 
+    ctx = click.get_current_context()
+    nodes, rest = _split(ctx, args, serials, "KEY=VALUE...")
+    if not rest:
+        raise click.UsageError("give at least one KEY=VALUE", ctx)
+    settings = _settings(ctx, ctx.command.params[0], tuple(rest))
     rt = runtime()
     with _bench() as bench:
-        targets = select(bench, nodes.as_list())
+        targets = _targets(bench, nodes, serials)
         apply_settings(rt.model, targets, settings, bench.sim_time)
     path = rt.sim_state_path
     rt.report(render_sim.set_document(path, targets, settings),
@@ -171,42 +261,95 @@ def sim_set(nodes: NodeList, settings: list[Setting]) -> None:
 Examples:
   tkcli sim inject 3 over-temperature
   tkcli sim inject 1-6 0x5000
-  tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs""")
-@click.argument("nodes", type=NODES)
-@click.argument("fault", callback=_fault)
+  tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs
+  tkcli sim inject --serial 24110005 over-current""")
+@click.argument("args", nargs=-1, required=True, metavar="NODES FAULT")
+@serial_option
 @click.option("--after", type=Finite(0, 3600, unit="s"), default=0.0, metavar="S",
               help="Latch the fault S seconds of simulated time from now (so a running "
                    "tool sees the EMCY).")
 @json_option
-def sim_inject(nodes: NodeList, fault: Fault, after: float) -> None:
+def sim_inject(args: tuple[str, ...], serials: tuple[int, ...], after: float) -> None:
     """Latch a fault: over-temperature, over-voltage, under-voltage, over-current,
     encoder, fieldbus-timeout, position-limit, or a code like 0x1000."""
     from tkcli.render import sim as render_sim
-    from tkcli.sim.control import inject, select
+    from tkcli.sim.control import inject
 
+    ctx = click.get_current_context()
+    nodes, rest = _split(ctx, args, serials, "FAULT")
+    if len(rest) != 1:
+        raise click.UsageError("give one FAULT (a name like over-current, or a code)", ctx)
+    fault = _fault(ctx, ctx.command.params[0], rest[0])
     rt = runtime()
     with _bench() as bench:
-        targets = select(bench, nodes.as_list())
+        targets = _targets(bench, nodes, serials)
         inject(rt.model, bench, targets, fault, after)
     rt.report(render_sim.inject_document(rt.sim_state_path, targets, fault, after),
               lambda out: render_sim.inject_human(targets, fault, after, out))
 
 
 @sim.command("power-cycle", epilog="""\b
-Example:
-  tkcli sim power-cycle 3""")
-@click.argument("nodes", type=NODES)
+Examples:
+  tkcli sim power-cycle 3
+  tkcli sim power-cycle --serial 24110005""")
+@click.argument("nodes", type=NODES, required=False)
+@serial_option
 @json_option
-def sim_power_cycle(nodes: NodeList) -> None:
+def sim_power_cycle(nodes: NodeList | None, serials: tuple[int, ...]) -> None:
     """Switch actuators off and on: RAM reloads from EEPROM, saved node ID/bitrate apply."""
     from tkcli.render import sim as render_sim
-    from tkcli.sim.control import power_cycle, select
+    from tkcli.sim.control import power_cycle
+
+    ctx = click.get_current_context()
+    if (nodes is None) == (not serials):
+        raise click.UsageError("give NODES (3, 1-6, all) or --serial S", ctx)
+    rt = runtime()
+    with _bench() as bench:
+        moves = power_cycle(rt.model, bench, _targets(bench, nodes, serials))
+    rt.report(render_sim.power_cycle_document(rt.sim_state_path, moves),
+              lambda out: render_sim.power_cycle_human(moves, out))
+
+
+@sim.command("plug", epilog="""\b
+Examples:
+  tkcli sim init --factory 6 --unplugged
+  tkcli sim plug --next            # connect the next unplugged actuator
+  tkcli sim plug 24110005          # or one by serial""")
+@click.argument("serial", type=click.IntRange(0, 0xFFFFFFFF), required=False)
+@click.option("--next", "next_", is_flag=True,
+              help="The next unplugged actuator, in the order of `sim status`.")
+@json_option
+def sim_plug(serial: int | None, next_: bool) -> None:
+    """Connect an actuator to the bench's cable: it powers up (RAM from EEPROM) and sends
+    its boot-up, as a real one does when it is plugged in."""
+    from tkcli.render import sim as render_sim
+    from tkcli.sim.control import plug
+
+    ctx = click.get_current_context()
+    if (serial is None) == (not next_):
+        raise click.UsageError("give a SERIAL or --next", ctx)
+    rt = runtime()
+    with _bench() as bench:
+        done = plug(rt.model, bench, serial)
+    rt.report(render_sim.plug_document("plug", rt.sim_state_path, done),
+              lambda out: render_sim.plug_human("plug", done, out))
+
+
+@sim.command("unplug", epilog="""\b
+Example:
+  tkcli sim unplug 24110005""")
+@click.argument("serial", type=click.IntRange(0, 0xFFFFFFFF))
+@json_option
+def sim_unplug(serial: int) -> None:
+    """Disconnect an actuator from the bench's cable (it keeps its EEPROM; RAM is lost)."""
+    from tkcli.render import sim as render_sim
+    from tkcli.sim.control import unplug
 
     rt = runtime()
     with _bench() as bench:
-        moves = power_cycle(rt.model, bench, select(bench, nodes.as_list()))
-    rt.report(render_sim.power_cycle_document(rt.sim_state_path, moves),
-              lambda out: render_sim.power_cycle_human(moves, out))
+        done = unplug(bench, serial)
+    rt.report(render_sim.plug_document("unplug", rt.sim_state_path, done),
+              lambda out: render_sim.plug_human("unplug", done, out))
 
 
 @sim.command("reset", epilog="""\b

@@ -121,6 +121,8 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "sim power-cycle": _SIM,
     "sim reset": _SIM,
     "sim advance": _SIM,
+    "sim plug": _SIM,
+    "sim unplug": _SIM,
     "sim serve": (0, 1, 2, 3),  # Ctrl-C or SIGTERM is its normal stop: exit 0
     "completion": (0, 1, 2),
 }

@@ -17,9 +17,10 @@ from tkcli.device.nodes import format_nodes
 from tkcli.render.common import fault_doc, fault_or_none, fault_text, schema
 from tkcli.render.output import Out
 from tkcli.sim.knobs import KNOBS, PHYSICS
+from tkcli.sim.state import UNCONFIGURED
 
 if TYPE_CHECKING:
-    from tkcli.sim.control import Move, Setting
+    from tkcli.sim.control import Move, Plug, Setting
     from tkcli.sim.serve import SimServer
     from tkcli.sim.state import ActuatorState, BenchState
 
@@ -52,7 +53,7 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
     """Everything about one simulated device, hidden state included."""
     rate = model.baud_table.get(a.baud)
     doc: dict[str, Any] = {
-        "node_id": a.node_id,
+        "node_id": a.node_id if a.configured else None,
         "pending_node_id": int(a.ram.get("node_id", a.node_id)),
         "saved_node_id": int(a.eeprom.get("node_id", a.node_id)),
         "serial": a.serial, "kind": a.kind, "model": a.model,
@@ -61,7 +62,8 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
         "revision": a.revision, "revision_hex": _hex(a.revision, 8),
         "firmware_version": format_firmware(a.firmware) if a.firmware else None,
         "firmware_hex": _hex(a.firmware, 8) if a.firmware else None,
-        "powered": a.powered, "baud": a.baud, "bitrate": rate,
+        "powered": a.powered, "plugged": a.plugged, "lss": a.lss,
+        "baud": a.baud, "bitrate": rate,
         "nmt_state": a.nmt,
         "drive_state": a.drive_state, "drive_state_name": DRIVE_STATE_NAMES[a.drive_state],
         "faulted": a.drive_state == "fault",
@@ -84,7 +86,9 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
     for key, knob in KNOBS.items():
         if knob.group != PHYSICS and key != "enabled" and key not in doc:
             doc[key] = getattr(a, key)
-    doc.update(restore_pending=a.restore_pending, ram=_typed(model, a.ram),
+    doc.update(restore_pending=a.restore_pending, enable_count=a.enable_count,
+               lss_selected=a.lss_selected, lss_configured=a.lss_configured,
+               lss_stored=a.lss_stored, ram=_typed(model, a.ram),
                eeprom=_typed(model, a.eeprom))
     return doc
 
@@ -99,17 +103,39 @@ def bench_document(sub: str, model: DeviceModel, path: Path, bench: BenchState,
 
 
 def _ids(targets: list[ActuatorState]) -> str:
-    return format_nodes([a.node_id for a in targets])
+    return format_nodes([a.node_id for a in targets if a.configured])
+
+
+def _where(targets: list[ActuatorState]) -> str:
+    """``at node IDs 1-6``, ``3 unconfigured (LSS only)``, or both."""
+    ids = _ids(targets)
+    unconfigured = sum(1 for a in targets if not a.configured)
+    parts = [f"at node IDs {ids}"] if ids else []
+    if unconfigured:
+        parts.append(f"{unconfigured} unconfigured (LSS only)")
+    return ", ".join(parts)
+
+
+def _who(targets: list[ActuatorState]) -> str:
+    """``node(s) 1-3``, or by serial where an actuator has no node ID."""
+    if all(a.configured for a in targets):
+        return f"node(s) {_ids(targets)}"
+    return ", ".join(f"node {a.node_id}" if a.configured else
+                     f"serial {a.serial} (unconfigured)" for a in targets)
 
 
 def init_human(path: Path, bench: BenchState, out: Out) -> None:
-    out.line(f"sim bench: {len(bench.actuators)} simulated device(s) at node IDs "
-             f"{_ids(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
+    unplugged = sum(1 for a in bench.actuators if not a.plugged)
+    lss = " with LSS" if any(a.lss for a in bench.actuators) else ""
+    out.line(f"sim bench: {len(bench.actuators)} simulated device(s){lss} "
+             f"{_where(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
+    if unplugged:
+        out.line(f"  {unplugged} unplugged: `tkcli sim plug --next` connects the next one")
 
 
 def reset_human(path: Path, bench: BenchState, out: Out) -> None:
-    out.line(f"sim: reset to {len(bench.actuators)} actuators at node IDs "
-             f"{_ids(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
+    out.line(f"sim: reset to {len(bench.actuators)} actuators {_where(bench.actuators)}, "
+             f"{format_bitrate(bench.bitrate)}bit/s; {path}")
 
 
 def knobs_text(a: ActuatorState, now: float) -> str:
@@ -126,6 +152,10 @@ def knobs_text(a: ActuatorState, now: float) -> str:
             words.append(f"{key}={text}")
     for due, code in a.pending_faults:
         words.append(f"0x{int(code):04X} due in {max(0.0, due - now):g} s")
+    if a.lss:
+        words.append("lss")
+    if a.enable_count:
+        words.append(f"enabled {a.enable_count}x")
     return " ".join(words)
 
 
@@ -136,10 +166,12 @@ def status_human(model: DeviceModel, path: Path, bench: BenchState, now: float,
     rows = []
     for a in bench.actuators:
         pending = int(a.ram.get("node_id", a.node_id))
-        nid = f"{a.node_id}" + (f" (->{pending})" if pending != a.node_id else "")
+        nid = (f"{a.node_id}" if a.configured else "unconfigured") + \
+            (f" (->{pending})" if pending != a.node_id else "")
         fault = "none" if not a.fault else fault_text(model, a.fault)
+        nmt = a.nmt if a.on_bus else "off" if a.plugged else "unplugged"
         rows.append([nid, a.serial, a.model, format_bitrate(model.baud_table.get(a.baud)),
-                     a.nmt if a.powered else "off", a.drive_state, fault,
+                     nmt, a.drive_state, fault,
                      f"{a.winding_temp:.1f}", f"{a.supply_voltage:g}", f"{a.position:.3f}",
                      knobs_text(a, now)])
     out.table(["node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
@@ -147,7 +179,8 @@ def status_human(model: DeviceModel, path: Path, bench: BenchState, now: float,
 
 
 def _target_docs(targets: list[ActuatorState]) -> list[dict[str, Any]]:
-    return [{"node_id": a.node_id, "serial": a.serial} for a in targets]
+    return [{"node_id": a.node_id if a.configured else None, "serial": a.serial}
+            for a in targets]
 
 
 def set_document(path: Path, targets: list[ActuatorState], settings: list[Setting]) \
@@ -166,8 +199,8 @@ def _setting_text(key: str, value: float | bool | str) -> str:
 
 
 def set_human(targets: list[ActuatorState], settings: list[Setting], out: Out) -> None:
-    out.line(f"sim: {' '.join(_setting_text(k, v) for k, v in settings)} on node(s) "
-             f"{_ids(targets)}")
+    out.line(f"sim: {' '.join(_setting_text(k, v) for k, v in settings)} on "
+             f"{_who(targets)}")
 
 
 def inject_document(path: Path, targets: list[ActuatorState], fault: Fault,
@@ -181,20 +214,43 @@ def inject_document(path: Path, targets: list[ActuatorState], fault: Fault,
 def inject_human(targets: list[ActuatorState], fault: Fault, after: float, out: Out) -> None:
     name = fault.name if fault.known else "unknown fault"
     when = "latched" if after <= 0 else f"due in {after:g} s (simulated time)"
-    out.line(f"sim: {fault.hex} {name} {when} on node(s) {_ids(targets)}")
+    out.line(f"sim: {fault.hex} {name} {when} on {_who(targets)}")
 
 
 def power_cycle_document(path: Path, moves: list[Move]) -> dict[str, Any]:
     doc = sim_head("power-cycle", path)
-    doc["nodes"] = [{"node_id": m.after, "previous_node_id": m.before, "serial": m.serial}
-                    for m in moves]
+    def nid(n: int) -> int | None:
+        return None if n == UNCONFIGURED else n
+
+    doc["nodes"] = [{"node_id": nid(m.after), "previous_node_id": nid(m.before),
+                     "serial": m.serial} for m in moves]
     return doc
 
 
 def power_cycle_human(moves: list[Move], out: Out) -> None:
     for m in moves:
-        out.line(f"sim: node {m.before} power-cycled"
-                 + (f", now at node ID {m.after}" if m.after != m.before else ""))
+        who = f"node {m.before}" if m.before != UNCONFIGURED else \
+            f"serial {m.serial} (unconfigured)"
+        now = f"node ID {m.after}" if m.after != UNCONFIGURED else "unconfigured"
+        out.line(f"sim: {who} power-cycled" + (f", now at {now}" if m.after != m.before else ""))
+
+
+def plug_document(sub: str, path: Path, done: Plug) -> dict[str, Any]:
+    doc = sim_head(sub, path)
+    nid = done.node_id if done.node_id != UNCONFIGURED else None
+    doc.update(serial=done.serial, node_id=nid, changed=done.changed)
+    return doc
+
+
+def plug_human(sub: str, done: Plug, out: Out) -> None:
+    where = f"node ID {done.node_id}" if done.node_id != UNCONFIGURED else \
+        "unconfigured (LSS only)"
+    if not done.changed:
+        out.line(f"sim: serial {done.serial} was {sub}ged already ({where})")
+    elif sub == "plug":
+        out.line(f"sim: serial {done.serial} plugged in: powered up at {where}")
+    else:
+        out.line(f"sim: serial {done.serial} unplugged (was at {where})")
 
 
 def advance_document(path: Path, seconds: float, now: float) -> dict[str, Any]:

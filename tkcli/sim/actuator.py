@@ -14,6 +14,7 @@ from typing import Any
 from tkcli.device import codec
 from tkcli.device.model import DeviceModel, Param, format_firmware
 from tkcli.sim import drive
+from tkcli.sim.lss import LssSlave
 from tkcli.sim.state import EEPROM_KEYS, RESTORE_KEYS, ActuatorState, factory_eeprom, rated_torque
 
 SAVE = 0x65766173  # "save"
@@ -39,6 +40,7 @@ class SimActuator:
         self._send = send
         self._clock = clock
         self.node: Any = None
+        self.lss: LssSlave | None = LssSlave(state, model, send) if state.lss else None
         self._by_object: dict[tuple[int, int], Param] = {
             (p.index, p.subindex): p for p in model.params.values()}
         self.build_node()

@@ -16,8 +16,8 @@ from typing import Any
 
 from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import DeviceModel, sim_channel
-from tkcli.sim import drive
-from tkcli.sim.actuator import SimActuator
+from tkcli.sim import drive, lss
+from tkcli.sim.actuator import SimActuator, power_cycle_state
 from tkcli.sim.state import ActuatorState, BenchState
 
 NMT_STATE_BYTE = {"pre-operational": 0x7F, "operational": 0x05, "stopped": 0x04}
@@ -113,11 +113,14 @@ class Bench:
         ``state``'s time."""
         with self.lock:
             old_faults = {a.state.uid: a.state.fault for a in self.actuators}
+            was_plugged = {a.state.uid: a.state.plugged for a in self.actuators}
             self.state = state
             self._t.clear()
             self.actuators = [SimActuator(a, self.model, self._od, self._sender(a),
                                           self.clock) for a in state.actuators]
             for act in self.actuators:
+                if act.state.plugged and was_plugged.get(act.state.uid) is False:
+                    self.boot(act)  # `sim plug` powered it up from the file
                 code = act.state.fault
                 if code and old_faults.get(act.state.uid) != code:
                     act.emcy(code)
@@ -138,8 +141,10 @@ class Bench:
 
     def _sender(self, a: ActuatorState) -> Callable[[int, bytes], None]:
         def send(cob_id: int, data: bytes) -> None:
-            if a.mute is True or not a.powered:
+            if a.mute is True or not a.on_bus:
                 return
+            if not a.configured and cob_id != lss.SLAVE:
+                return  # no node ID: no boot-up, heartbeat, EMCY or SDO (CiA 305)
             payload = bytearray(data)
             if a.garble and 0x580 < cob_id < 0x600 and payload:
                 payload[0] = 0xE0  # not a valid SDO server command specifier
@@ -158,7 +163,7 @@ class Bench:
 
     def _hears(self, act: SimActuator, rate: int) -> bool:
         a = act.state
-        return a.powered and self.model.baud_table.get(a.baud) == rate
+        return a.on_bus and self.model.baud_table.get(a.baud) == rate
 
     # -- receiving -------------------------------------------------------------------------
 
@@ -200,6 +205,13 @@ class Bench:
                             act.state.drop_next_nmt = False
                             continue
                         self._nmt(act, data[0])
+                return
+            if cob_id == lss.MASTER:
+                for act in self.actuators:
+                    if act.lss is not None and self._hears(act, rate) \
+                            and act.lss.on_request(data) == "reset-comm":
+                        act.reset_communication()
+                        self.boot(act)
                 return
             if 0x601 <= cob_id <= 0x67F and len(data) == 8:
                 node_id = cob_id - 0x600
@@ -260,9 +272,41 @@ class Bench:
 
     def boot(self, act: SimActuator) -> None:
         """The boot-up frame, then PRE-OPERATIONAL (done by the reset) and heartbeats."""
+        if act.lss is not None:
+            act.lss.reset()
         act._send(0x700 + act.state.node_id, b"\x00")
         period = act.state.ram.get("heartbeat", 0) / 1000.0
         self._next_hb[act.state.uid] = self.rt.now() + period if period else 0.0
+
+    # -- the bench's cable -----------------------------------------------------------------
+
+    def plug(self, serial: int) -> bool:
+        """Connect (and so power up) the actuator ``serial``: RAM from EEPROM, boot-up.
+        False when it was already plugged in or no actuator has that serial."""
+        with self.lock:
+            act = self._by_serial(serial)
+            if act is None or act.state.plugged:
+                return False
+            act.state.plugged = True
+            old = act.state.node_id
+            power_cycle_state(act.state, self.model)
+            drive.latch_causes(act.state, self.model)
+            if act.state.node_id != old:
+                act.build_node()
+            self.boot(act)
+            return True
+
+    def unplug(self, serial: int) -> bool:
+        """Disconnect the actuator ``serial`` at once (mid-transfer, as a cable is pulled)."""
+        with self.lock:
+            act = self._by_serial(serial)
+            if act is None or not act.state.plugged:
+                return False
+            act.state.plugged = False
+            return True
+
+    def _by_serial(self, serial: int) -> SimActuator | None:
+        return next((a for a in self.actuators if a.state.serial == serial), None)
 
     # -- ticker ----------------------------------------------------------------------------
 
@@ -293,7 +337,7 @@ class Bench:
         for act in self.actuators:
             a = act.state
             period = a.ram.get("heartbeat", 0) / 1000.0
-            if not period or not a.powered:
+            if not period or not a.on_bus:
                 continue
             due = self._next_hb.get(a.uid)
             if self._hb_period.get(a.uid, period) != period:

@@ -13,6 +13,7 @@ from tkcli.sim.bench import wall_time
 from tkcli.sim.knobs import FALSE_WORDS, KNOBS, SAVED, TRUE_WORDS
 from tkcli.sim.state import (
     FACTORY_NODE_ID,
+    UNCONFIGURED,
     ActuatorState,
     BenchState,
     new_actuator,
@@ -26,13 +27,25 @@ Setting = tuple[str, float | bool | str]  # a validated `key=value` of `sim set`
 
 
 def init_bench(model: DeviceModel, nodes: list[int], bitrate: int, factory: int | None,
-               generic: list[int], duplicate: list[int], clock: str = "session") \
-        -> BenchState:
-    ids = [FACTORY_NODE_ID] * factory if factory else list(nodes)
-    bench = new_bench(model, ids, bitrate, generic)
+               generic: list[int], duplicate: list[int], clock: str = "session", *,
+               factory_id: int | None = FACTORY_NODE_ID, unplugged: bool = False,
+               lss: bool = False) -> BenchState:
+    """A fresh bench. A factory batch (``factory`` actuators) sits at ``factory_id``, or
+    is unconfigured (None: node ID 0xFF, reachable by LSS only), plugged in or not.
+    ``generic`` IDs of 0xFF are unconfigured devices of another vendor (LSS only)."""
+    fid = UNCONFIGURED if factory_id is None else factory_id
+    ids = [fid] * factory if factory else list(nodes)
+    bench = new_bench(model, ids, bitrate, [g for g in generic if g != UNCONFIGURED])
     baud = next(i for i, r in model.baud_table.items() if r == bitrate)
     for nid in duplicate:
         bench.actuators.append(new_actuator(model, len(bench.actuators), nid, baud))
+    for _ in (g for g in generic if g == UNCONFIGURED):
+        bench.actuators.append(new_actuator(model, len(bench.actuators), UNCONFIGURED, baud,
+                                            kind="generic"))
+    for a in bench.actuators:
+        a.lss = lss
+        if factory and a.kind == "tk" and a.uid < factory:
+            a.plugged = not unplugged
     bench.clock = clock
     bench.sim_time = wall_time() if clock == "wall" else 0.0
     return bench
@@ -43,8 +56,12 @@ def default_bench(model: DeviceModel) -> BenchState:
     return init_bench(model, DEFAULT_NODES, DEFAULT_BITRATE, None, [], [])
 
 
-def select(bench: BenchState, nodes: list[int] | None) -> list[ActuatorState]:
-    """Actuators by active node ID (None = all); an ID nobody has is an error."""
+def select(bench: BenchState, nodes: list[int] | None,
+           serials: list[int] | None = None) -> list[ActuatorState]:
+    """Actuators by active node ID (None = all) or, given ``serials``, by serial number;
+    an ID or serial nobody has is an error."""
+    if serials:
+        return by_serial(bench, serials)
     if nodes is None:
         return list(bench.actuators)
     chosen = [a for a in bench.actuators if a.node_id in nodes]
@@ -54,6 +71,53 @@ def select(bench: BenchState, nodes: list[int] | None) -> list[ActuatorState]:
         raise UsageError(f"no simulated actuator at node ID {', '.join(map(str, missing))}; "
                          f"the bench has {', '.join(map(str, have)) or 'none'}")
     return chosen
+
+
+def by_serial(bench: BenchState, serials: list[int]) -> list[ActuatorState]:
+    chosen = [a for a in bench.actuators if a.serial in serials]
+    missing = [s for s in serials if s not in {a.serial for a in chosen}]
+    if missing:
+        have = ", ".join(str(a.serial) for a in bench.actuators) or "none"
+        raise UsageError(f"no simulated actuator has serial {', '.join(map(str, missing))}; "
+                         f"the bench has {have}")
+    return chosen
+
+
+@dataclass(frozen=True)
+class Plug:
+    """An actuator connected to or disconnected from the bench's cable."""
+
+    serial: int
+    node_id: int  # its active node ID (0xFF: unconfigured)
+    changed: bool  # False: it already was (un)plugged
+
+
+def plug(model: DeviceModel, bench: BenchState, serial: int | None) -> Plug:
+    """Connect ``serial`` (None: the next unplugged actuator, in bench order): it powers up,
+    RAM from EEPROM, as a real actuator does when its cable goes in."""
+    if serial is None:
+        waiting = [a for a in bench.actuators if not a.plugged]
+        if not waiting:
+            raise UsageError("every simulated actuator is plugged in already",
+                             hint="`tkcli sim init --factory N --unplugged` starts a bench "
+                                  "of unplugged actuators")
+        a = waiting[0]
+    else:
+        a = by_serial(bench, [serial])[0]
+        if a.plugged:
+            return Plug(a.serial, a.node_id, False)
+    a.plugged = True
+    power_cycle_state(a, model)
+    a.last_command = bench.sim_time
+    drive.latch_causes(a, model)
+    return Plug(a.serial, a.node_id, True)
+
+
+def unplug(bench: BenchState, serial: int) -> Plug:
+    a = by_serial(bench, [serial])[0]
+    changed = a.plugged
+    a.plugged = False
+    return Plug(a.serial, a.node_id, changed)
 
 
 def _bool(key: str, text: str, words: tuple[str, ...]) -> bool | str:

@@ -74,6 +74,8 @@ def on_controlword(a: ActuatorState, model: DeviceModel, cw: int) -> None:
 
 
 def enable_drive(a: ActuatorState) -> None:
+    if a.drive_state != "operation_enabled":
+        a.enable_count += 1  # DESIGN §14: tests assert that nothing but tune enables
     a.drive_state = "operation_enabled"
     a.hold_position = a.position
 

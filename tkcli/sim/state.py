@@ -21,6 +21,7 @@ RESTORE_KEYS = ("kp", "kd", "theta_ref", "tau_sat", "control_mode", "heartbeat")
 
 DEFAULT_BITRATE = 1_000_000
 FACTORY_NODE_ID = 1
+UNCONFIGURED = 0xFF  # CiA 305: no node ID yet (reachable by LSS only)
 
 
 @dataclass
@@ -74,10 +75,29 @@ class ActuatorState:
     drop_next_nmt: bool = False  # the next NMT command to this node is lost
     malformed: bool | str = False  # True: every SDO answer is 2 bytes; "next": one answer
     reboot_mid_transfer: bool = False  # the next segmented transfer: reboot after 1 frame
+    # factory benches (DESIGN §8): on the bench's cable or not; a CiA 305 LSS slave or not
+    plugged: bool = True
+    lss: bool = False
+    # what a test asks afterwards: transitions into Operation Enabled, and what the LSS
+    # slave was made to do (entries into configuration state, configure services, stores)
+    enable_count: int = 0
+    lss_selected: int = 0
+    lss_configured: int = 0
+    lss_stored: int = 0
 
     @property
     def enabled(self) -> bool:
         return self.drive_state == "operation_enabled"
+
+    @property
+    def configured(self) -> bool:
+        """It has a node ID (an unconfigured LSS node answers nothing but LSS)."""
+        return self.node_id != UNCONFIGURED
+
+    @property
+    def on_bus(self) -> bool:
+        """Plugged in and switched on: it hears and sends."""
+        return self.powered and self.plugged
 
 
 @dataclass
@@ -198,24 +218,33 @@ def _pending(where: str, v: Any) -> list[list[float]]:
     return out
 
 
+def _node_id(where: str, v: Any) -> int:
+    if v == UNCONFIGURED and not isinstance(v, bool):
+        return UNCONFIGURED
+    return _integer(1, 127)(where, v)
+
+
 NMT_STATES = ("pre-operational", "operational", "stopped")
 _U32 = _integer(0, 0xFFFFFFFF)
+_COUNT = _integer(0, 2**31)
 _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "uid": _integer(0, 1_000_000), "serial": _U32, "vendor_id": _U32, "product_code": _U32,
     "revision": _U32, "firmware": _U32, "kind": _one_of("tk", "generic"), "model": _text,
-    "device_name": _text, "hardware_version": _text, "node_id": _integer(1, 127),
+    "device_name": _text, "hardware_version": _text, "node_id": _node_id,
     "baud": _integer(0, 255), "eeprom": _values, "ram": _values, "nmt": _one_of(*NMT_STATES),
     "drive_state": _one_of(*STATES), "controlword": _integer(0, 0xFFFF),
     "fault": _integer(0, 0xFFFF), "history": _codes, "error_register": _integer(0, 0xFF),
     "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
     "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
-    "latency_ms": _number,
+    "latency_ms": _number, "enable_count": _COUNT, "lss_selected": _COUNT,
+    "lss_configured": _COUNT, "lss_stored": _COUNT,
     # top level
     "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
     "clock_offset": _number, "sim_time": _number,
 }
 _BOOLS = {"powered", "restore_pending", "encoder_ok", "overcurrent", "garble",
-          "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer"}
+          "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer",
+          "plugged", "lss"}
 
 
 def _checked(where: str, key: str, v: Any) -> Any:
