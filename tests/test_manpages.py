@@ -198,11 +198,13 @@ def test_group_pages_have_no_exit_status(pages: dict[str, str]) -> None:
 
 
 def test_exit_status_table_covers_every_command() -> None:
-    """Every command of tkcli (and each subcommand of sim and sdo) has its codes, which are
-    codes of tkcli.errors, always with success, internal error and usage."""
+    """Every command of tkcli (and each subcommand of sim, sdo and lss) has its codes, which
+    are codes of tkcli.errors, always with success, internal error and usage."""
+    from tkcli.cli.cmd_lss import lss
     from tkcli.cli.cmd_sim import sim
 
-    groups = {"sim": sim.list_commands(click.Context(sim)), "sdo": ["read", "write"]}
+    groups = {"sim": sim.list_commands(click.Context(sim)), "sdo": ["read", "write"],
+              "lss": lss.list_commands(click.Context(lss))}
     expected = {f"{name} {sub}" for name, subs in groups.items() for sub in subs}
     expected |= set(COMMANDS) - set(groups)
     assert set(manpages.EXIT_STATUS) == expected

@@ -41,6 +41,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "apply": ("tkcli.cli.cmd_apply:apply", "Bring the devices to a bus or gain file."),
     "sdo": ("tkcli.cli.cmd_sdo:sdo", "Raw SDO read and write of any object."),
     "nmt": ("tkcli.cli.cmd_nmt:nmt", "Send NMT commands (start, stop, preop, reset...)."),
+    "commission": ("tkcli.cli.cmd_commission:commission",
+                   "Bring up a robot from factory-fresh actuators, recorded."),
+    "lss": ("tkcli.cli.cmd_lss:lss", "CiA 305 LSS: find unconfigured actuators, assign IDs."),
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
 }
