@@ -93,8 +93,11 @@ class NodeIdPlan:
 
 
 def plan(link: Link, node_id: int, new_id: int, *, boot_timeout: float = BOOT_TIMEOUT,
-         allow_enabled: bool = False) -> NodeIdPlan:
-    """The node at ``node_id`` (one TK actuator, identified) and ``new_id`` free."""
+         allow_enabled: bool = False, checked_free: bool = False) -> NodeIdPlan:
+    """The node at ``node_id`` (one TK actuator, identified) and ``new_id`` free.
+
+    ``checked_free``: the caller has just probed every ID at this bitrate (commission's
+    stage 1), so the probe and the heartbeat listening for ``new_id`` are not repeated."""
     check_ids(node_id, new_id)
     model = link.model
     p = model.param("node_id")
@@ -108,17 +111,20 @@ def plan(link: Link, node_id: int, new_id: int, *, boot_timeout: float = BOOT_TI
         nw = wp.nodes[0]
         resets.check_not_enabled({node_id: nw.drive_state}, allow_enabled,
                                  f"set-node-id {node_id} {new_id}")
-        answers = link.collect([new_id], 0x1000, 0, window=0.0, until_all=True)
-        window = listen_window(nw.config)
+        answers = {} if checked_free else \
+            link.collect([new_id], 0x1000, 0, window=0.0, until_all=True)
+        window = 0.0 if checked_free else listen_window(nw.config)
         left = start + window - clock.now()
         if not answers and not heard.snapshot() and left > 0:
             heard.wait_for(lambda f: True, left)
         seen = heard.snapshot()
     if answers or seen:
         raise _in_use(link, node_id, new_id, heard)
-    reads = [*wp.reads,
-             job.read_step(new_id, "0x1000", 0x1000, 0,
-                           "SDO probe: the new ID must not answer within the SDO timeout")]
+    reads = list(wp.reads)
+    if not checked_free:
+        reads.append(job.read_step(new_id, "0x1000", 0x1000, 0,
+                                   "SDO probe: the new ID must not answer within the SDO "
+                                   "timeout"))
     if window:
         reads.append(job.Step(new_id, job.LISTEN,
                               f"listen {window:.3g} s (one heartbeat period of node "
