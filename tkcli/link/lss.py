@@ -162,8 +162,11 @@ class LssMaster:
 
     def exchange(self, frames: tuple[CanFrame, ...], answer: int, *,
                  every: bool = False) -> list[bytes]:
-        """Send ``frames``; the answers whose command specifier is ``answer`` (the first
-        one, or with ``every`` all that arrive in the wait)."""
+        """Send ``frames``; the answers whose command specifier is ``answer``: the first
+        one (a service only the selected slave answers), or with ``every`` all that arrive
+        in the whole wait (fastscan and identify, which any number of slaves answer: as
+        CANopenNode's master does, each request gets its full timeout, so no late answer
+        is taken for the next request's)."""
         cap = self._cap
         if cap is None:
             raise RuntimeError("LssMaster.exchange outside session()")
@@ -188,7 +191,8 @@ class LssMaster:
         return got
 
     def answered(self, *frames: CanFrame, answer: int = IDENTIFIED) -> bool:
-        return bool(self.exchange(frames, answer))
+        """Did any slave answer (fastscan, identify: every slave that matches answers)?"""
+        return bool(self.exchange(frames, answer, every=True))
 
     def _confirmed(self, request: CanFrame, what: str, errors: dict[int, str]) -> None:
         got = self.exchange((request,), request.data[0])
@@ -210,7 +214,7 @@ class LssMaster:
 
     def select(self, address: LssAddress) -> bool:
         """Switch the one slave with ``address`` to configuration state."""
-        return self.answered(*switch_selective(address), answer=SELECTED)
+        return bool(self.exchange(switch_selective(address), SELECTED))
 
     def configure_node_id(self, node_id: int) -> None:
         self._confirmed(configure_node_id(node_id), f"configure node ID {node_id}",

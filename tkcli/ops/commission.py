@@ -384,7 +384,13 @@ def _assign(link: Link, survey: Survey, opts: Options, res: CommissionResult,
     r = assign.run(link, p, ctx)
     ok = [d for d in r.done if d.ok]
     res.assigned.update({d.move.joint: d.move.kind for d in ok})
-    text = "; ".join(d.move.text() for d in ok) or "nothing to assign"
+    if len(ok) <= 3:
+        text = "; ".join(d.move.text() for d in ok) or "nothing to assign"
+    else:
+        kinds: dict[str, list[str]] = {}
+        for d in ok:
+            kinds.setdefault(d.move.kind, []).append(d.move.joint)
+        text = "; ".join(f"{len(names)} joint(s) by {kind}" for kind, names in kinds.items())
     if r.left:
         text += f"; still without an actuator: {', '.join(r.left)}"
     return r, text

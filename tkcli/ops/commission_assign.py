@@ -264,6 +264,13 @@ def choose(survey: Survey, f: Found) -> Move:
         rest = [s for s in survey.joints.values() if s is not state and not s.placed]
         if rest:
             parking = survey.robot.parking_id(survey.bus)
+            if parking is None:
+                raise Mismatch(
+                    f"the factory-fresh actuator (serial {f.serial}) can only be joint "
+                    f"{joint.name}, whose ID {fid} is the factory ID, and the robot leaves no "
+                    f"free ID to park it on until {', '.join(s.joint.name for s in rest)} "
+                    "have theirs; nothing was written", node=fid,
+                    hint="connect the other joints' actuators first")
             state.status, state.found = PARKED, dataclasses.replace(f, node_id=parking)
             return Move(PARK, joint.name, f.serial, fid, parking, f.rate)
         state.status, state.found = AT_ID, f

@@ -296,7 +296,7 @@ def _other(survey: Survey, f: Found, joint: Joint | None) -> None:
 
 
 def _tk_node(survey: Survey, f: Found, by_id: Mapping[int, Joint],
-             pins: Mapping[int, Joint], known: Mapping[int, str], parking: int,
+             pins: Mapping[int, Joint], known: Mapping[int, str], parking: int | None,
              frate: int) -> None:
     """A TK actuator that is not on the factory ID."""
     n, serial = f.node_id, f.serial

@@ -184,14 +184,16 @@ class Robot:
     def devices_on(self, bus: str) -> list[Device]:
         return [d for d in self.devices if d.bus == bus]
 
-    def parking_id(self, bus: str) -> int:
+    def parking_id(self, bus: str) -> int | None:
         """Where the joint whose target is the factory ID waits while others are assigned
-        (it would block the factory ID): the highest ID 1-63 nothing of the robot uses."""
+        (it would block the factory ID): the highest ID 1-63 nothing of the robot uses;
+        None when the robot uses them all (or fresh actuators arrive unconfigured)."""
+        if self.factory.node_id is None:
+            return None
         used = {j.node_id for j in self.joints_on(bus)} | \
-            {d.node_id for d in self.devices_on(bus)}
-        if self.factory.node_id is not None:
-            used.add(self.factory.node_id)
-        return max(n for n in range(1, MAX_JOINT_ID + 1) if n not in used)
+            {d.node_id for d in self.devices_on(bus)} | {self.factory.node_id}
+        free = [n for n in range(1, MAX_JOINT_ID + 1) if n not in used]
+        return max(free) if free else None
 
 
 def load_robot(path: str | Path, model: DeviceModel) -> Robot:
