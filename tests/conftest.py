@@ -22,6 +22,7 @@ from tkcli.cli.main import run
 if TYPE_CHECKING:
     from tkcli.link import Link
     from tkcli.ops.job import Event, JobContext
+    from tkcli.sim.bench import Bench
 
 _channels = itertools.count(1)
 BITRATES = (250_000, 500_000, 1_000_000)
@@ -185,6 +186,27 @@ class Sim:
         config = connect.resolve("sim", self.channel, environ={})
         with connect.open_link(config, load_model(), sim_state=self.state) as link:
             yield link
+
+    @contextlib.contextmanager
+    def session(self, bitrate: int | None = None, timeout: float = 0.3) \
+            -> Iterator[tuple[Link, Bench]]:
+        """As ``link`` (the CLI's way of opening the sim), with the running bench too, so a
+        test can pull an actuator's cable (``bench.unplug``) while a job runs."""
+        from tkcli.device.model import load_model
+        from tkcli.link import BusConfig, Link
+        from tkcli.sim.session import max_latency, sim_session
+
+        model = load_model()
+        with sim_session(self.state, model, name=self.channel) as bench:
+            config = BusConfig("sim", bench.name, bitrate or bench.state.bitrate, timeout,
+                               simulated=True, scan_window=0.02 + 2 * max_latency(bench))
+            link = Link(config, model)
+            link.peer_busy = bench.busy
+            link.open()
+            try:
+                yield link, bench
+            finally:
+                link.close()
 
 
 def stop_at(phase: str, backup_dir: Path | None = None) -> JobContext:

@@ -6,6 +6,9 @@ from conftest import Recorder, Sim, check_schema, plan_frames
 
 FIRST, SECOND, THIRD = 24110005, 24110042, 24110079
 LSS_MASTER = 0x7E5
+# the in-process sim counts a timeout only once it has handled every frame: 1 ms per LSS
+# answer is safe here and keeps the fastscans short (the default comes from the bitrate)
+FAST = ("--lss-timeout", "0.001")
 QUERIES = {0x51, 0x5A, 0x5B, 0x5C, 0x5D, 0x5E}  # fastscan and inquiries: they change nothing
 
 
@@ -33,7 +36,7 @@ def test_lss_scan_without_lss_says_the_nodes_do_not_answer_it(sim: Sim,
 def test_lss_scan_lists_every_unconfigured_tk_actuator_and_selects_none(
         sim: Sim, recorder: Recorder) -> None:
     assert sim.sim("init", "--factory", "4", "--lss", "--generic", "unconfigured").exit_code == 0
-    r = sim("lss", "scan", "--json")
+    r = sim("lss", "scan", *FAST, "--json")
     assert r.exit_code == 0, r.stderr
     check_schema(r.json)
     found = {(a["serial"], a["model"]) for a in r.json["found"]}
@@ -47,7 +50,7 @@ def test_lss_scan_lists_every_unconfigured_tk_actuator_and_selects_none(
 
 def test_lss_assign_gives_an_id_stores_it_and_verifies(sim: Sim, recorder: Recorder) -> None:
     assert sim.sim("init", "--factory", "3", "--lss").exit_code == 0
-    assert sim("lss", "scan").exit_code == 0
+    assert sim("lss", "scan", *FAST).exit_code == 0
     dry = sim("lss", "assign", str(SECOND), "9", "--dry-run", "--json")
     assert dry.exit_code == 0, dry.stderr
     check_schema(dry.json)
@@ -63,13 +66,13 @@ def test_lss_assign_gives_an_id_stores_it_and_verifies(sim: Sim, recorder: Recor
     assert (by_serial[FIRST]["lss_selected"], by_serial[FIRST]["lss_configured"]) == (0, 0)
     sim.sim("power-cycle", "--serial", str(SECOND))
     assert sim.node(9)["serial"] == SECOND
-    r = sim("lss", "scan", "--json")
+    r = sim("lss", "scan", *FAST, "--json")
     assert {a["serial"] for a in r.json["found"]} == {FIRST, THIRD}
 
 
 def test_lss_assign_without_store_is_lost_at_power_cycle_and_store_keeps_it(sim: Sim) -> None:
     assert sim.sim("init", "--factory", "2", "--lss").exit_code == 0
-    assert sim("lss", "scan").exit_code == 0
+    assert sim("lss", "scan", *FAST).exit_code == 0
     r = sim("lss", "assign", str(FIRST), "4", "--no-store", "--yes")
     assert r.exit_code == 0, r.stderr
     assert "not stored" in r.stdout

@@ -173,6 +173,48 @@ class Bus:
         ids = node_list(nodes) if nodes is not None else None
         return self._do(job.plan(self.link, source, ids, save), job.run, dry_run, check)
 
+    def commission(self, robot: str | Path, *, next_: bool = False,
+                   resume: str | Path | None = None, records_dir: str | Path | None = None,
+                   cut_off_devices: bool = False, allow_enabled: bool = False,
+                   boot_timeout: float = 3.0, lss_timeout: float | None = None,
+                   dry_run: bool = False, check: bool = True) -> Any:
+        """Commission the robot of a robot file (DESIGN §12): find, assign IDs (LSS or the
+        one factory-fresh actuator present), bitrate, configure, verify, health, and (with
+        ``records_dir``) the record. ``next_``: one joint's assignment, then stop.
+        ``resume``: a record of an earlier run to continue. -> CommissionResult"""
+        from tkcli.ops import commission as job
+        from tkcli.ops.commission_record import load_record
+        from tkcli.ops.robot import load_robot
+
+        options = job.Options(next_=next_, cut_off_devices=cut_off_devices,
+                              allow_enabled=allow_enabled, boot_timeout=boot_timeout,
+                              lss_timeout=lss_timeout,
+                              records_dir=Path(records_dir) if records_dir is not None
+                              else None)
+        previous = load_record(resume) if resume is not None else None
+        plan = job.plan(self.link, load_robot(robot, self.model), options, resume=previous)
+        if dry_run:
+            return job.dry_run(self.link, plan, self.context)
+        return self._do(plan, job.run, False, check)
+
+    def lss_scan(self, *, timeout: float | None = None, check: bool = True) -> Any:
+        """Every unconfigured TK actuator, by LSS fastscan (nothing is changed).
+        -> lss.ScanResult (``found``: LSS addresses)"""
+        from tkcli.ops import lss as job
+
+        return self._do(job.plan_scan(self.link, timeout), job.run_scan, False, check)
+
+    def lss_assign(self, serial: int, product: int, revision: int, node_id: int, *,
+                   store: bool = True, timeout: float | None = None,
+                   dry_run: bool = False, check: bool = True) -> Any:
+        """Give one unconfigured (or configured) TK actuator a node ID by LSS, verified.
+        -> lss.AssignResult"""
+        from tkcli.ops import lss as job
+
+        address = job.tk_address(self.model, product, revision, serial)
+        plan = job.plan_assign(self.link, address, node_id, store=store, timeout=timeout)
+        return self._do(plan, job.run_assign, dry_run, check)
+
     # -- reading -----------------------------------------------------------------------------
 
     def scan(self, ids: Nodes = "1-127", *, expect: Nodes | None = None,

@@ -294,19 +294,28 @@ def run(link: Link, plan: CommissionPlan, ctx: job.JobContext) -> CommissionResu
                           for j in plan.robot.joints_on(plan.robot_bus)]
         res.finished = utc_now()
         res.duration_s = round(ctx.clock.now() - t0, 3)
-        res.attempts.append({"attempt": runner.attempt, "mode": plan.mode,
-                             "resumed": plan.resume is not None,
-                             "started_utc": utc_text(res.started),
-                             "finished_utc": utc_text(res.finished),
-                             "status": res.status})
+        res.attempts.append({})
+        _attempt(res, runner.attempt)
         if opts.records_dir is not None:
             runner.stage(7, lambda: _record(res))
         else:
             runner.skip(7, "no record directory given")
-    if res.stages and res.stages[-1].number == 7 and opts.records_dir is not None:
-        res.attempts[-1]["status"] = res.status
+    _attempt(res, runner.attempt)
+    if res.stages and res.stages[-1].number == 7 and res.stages[-1].status == DONE:
         write_record(res)
     return res
+
+
+def _attempt(res: CommissionResult, attempt: int) -> None:
+    """This run in the record's list of runs: what each stage did in it, how it ended."""
+    err = res.failure()
+    res.attempts[-1] = {
+        "attempt": attempt, "mode": res.plan.mode, "resumed": res.plan.resume is not None,
+        "started_utc": utc_text(res.started),
+        "finished_utc": utc_text(res.finished or utc_now()), "status": res.status,
+        "stages": [{"number": s.number, "status": s.status} for s in res.stages
+                   if s.attempt == attempt and s.status != SKIPPED],
+        "error": None if err is None else err.message}
 
 
 def _stages(runner: _Runner, ctx: job.JobContext) -> Survey | None:
