@@ -357,7 +357,9 @@ def run(link: Link, plan: AssignPlan, ctx: job.JobContext) -> AssignResult:
         else:
             if plan.interactive and not stop.is_set():
                 _interactive(link, plan, res, ctx, stop)
-        res.interrupted = stop.is_set()
+        # interrupted: stopped with work left (an LSS node once begun is finished)
+        unfinished = len([d for d in res.done if d.ok]) < len(plan.moves) or plan.interactive
+        res.interrupted = stop.is_set() and unfinished
     _update(survey, res)
     return res
 

@@ -255,8 +255,11 @@ def assign(link: Link, master: LssMaster, address: LssAddress, node_id: int, sto
            boot_timeout: float, stop: threading.Event, res: AssignResult) -> None:
     """Select, configure, store, back to waiting, boot-up, verify: one TK actuator.
 
-    The LSS part runs to its end once started (a few frames, milliseconds), so Ctrl-C
-    never leaves a slave selected; the boot-up wait and the verification stop early."""
+    Once started this runs to its end (a few frames and the boot-up, bounded by
+    ``boot_timeout``), so Ctrl-C never leaves a slave selected or a new ID unverified;
+    ``stop`` is honoured by the caller between actuators."""
+    del stop  # the sequence is short and bounded: it is finished, not torn apart
+    done = threading.Event()  # never set: the waits below end by themselves
     with resets.listening(link) as cap:
         if not master.select(address):
             raise NoResponse(f"no LSS slave answered the selective switch to serial "
@@ -279,10 +282,9 @@ def assign(link: Link, master: LssMaster, address: LssAddress, node_id: int, sto
                 res.pending = True
                 return
             res.reset_sent = True
-        if not resets.wait_boot_ups(cap, {node_id}, boot_timeout, link.clock, stop):
-            return
+        resets.wait_boot_ups(cap, {node_id}, boot_timeout, link.clock, done)
         res.boot_up_heard = node_id in resets.booted(cap)
-    verify(link, address, node_id, stop)
+    verify(link, address, node_id, done)
     res.verified = True
 
 
