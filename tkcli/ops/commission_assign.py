@@ -56,6 +56,7 @@ class Move:
     to_id: int
     rate: int
     address: LssAddress | None = None
+    source: Found | None = field(default=None, compare=False)  # what stage 1 saw there
 
     def text(self) -> str:
         src = f"node {self.from_id}" if self.from_id is not None else "unconfigured"
@@ -272,11 +273,11 @@ def choose(survey: Survey, f: Found) -> Move:
                     "have theirs; nothing was written", node=fid,
                     hint="connect the other joints' actuators first")
             state.status, state.found = PARKED, dataclasses.replace(f, node_id=parking)
-            return Move(PARK, joint.name, f.serial, fid, parking, f.rate)
+            return Move(PARK, joint.name, f.serial, fid, parking, f.rate, source=f)
         state.status, state.found = AT_ID, f
-        return Move(CLAIM, joint.name, f.serial, fid, fid, f.rate)
+        return Move(CLAIM, joint.name, f.serial, fid, fid, f.rate, source=f)
     state.status, state.found = AT_ID, dataclasses.replace(f, node_id=joint.node_id)
-    return Move(SET_NODE_ID, joint.name, f.serial, fid, joint.node_id, f.rate)
+    return Move(SET_NODE_ID, joint.name, f.serial, fid, joint.node_id, f.rate, source=f)
 
 
 def _unpark_move(survey: Survey) -> Move | None:
@@ -525,7 +526,7 @@ def _update(survey: Survey, res: AssignResult) -> None:
             continue
         m = d.move
         state = survey.joints[m.joint]
-        base = state.found
+        base = state.found or m.source
         if base is None:
             ident = identity.Identity(m.to_id, vendor_id=m.address.vendor_id if m.address
                                       else None,
