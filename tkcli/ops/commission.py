@@ -20,20 +20,22 @@ import datetime
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from tkcli.device.model import format_bitrate
 from tkcli.errors import Interrupted, PartialFailure, TkError, UsageError
 from tkcli.link import Link
 from tkcli.ops import commission_assign as assign
 from tkcli.ops import commission_find as find
-from tkcli.ops import commission_stages as stages
 from tkcli.ops import job, resets
 from tkcli.ops.backup import NodeConfig
 from tkcli.ops.commission_find import AT_ID, Survey
 from tkcli.ops.commission_record import PreviousRun, Trace, write_record
-from tkcli.ops.faults import NodeFaults
 from tkcli.ops.robot import Robot
+
+if TYPE_CHECKING:  # stages 3-6 are imported when they run (a --next step never needs them)
+    from tkcli.ops import commission_stages as stages
+    from tkcli.ops.faults import NodeFaults
 
 STAGES = ((1, "find"), (2, "assign"), (3, "bitrate"), (4, "configure"), (5, "verify"),
           (6, "health"), (7, "record"))
@@ -407,6 +409,8 @@ def _assign(link: Link, survey: Survey, opts: Options, res: CommissionResult,
 
 def _bitrate(link: Link, survey: Survey, opts: Options, ctx: job.JobContext) \
         -> tuple[stages.BitrateResult, str]:
+    from tkcli.ops import commission_stages as stages
+
     p = stages.plan_bitrate(link, survey, cut_off_devices=opts.cut_off_devices,
                             allow_enabled=opts.allow_enabled, boot_timeout=opts.boot_timeout)
     r = stages.run_bitrate(link, p, survey, ctx)
@@ -415,12 +419,16 @@ def _bitrate(link: Link, survey: Survey, opts: Options, ctx: job.JobContext) \
 
 def _configure(link: Link, survey: Survey, ctx: job.JobContext) \
         -> tuple[stages.ConfigureResult, str]:
+    from tkcli.ops import commission_stages as stages
+
     r = stages.run_configure(link, stages.plan_configure(link, survey), ctx)
     return r, r.summary()
 
 
 def _verify(link: Link, survey: Survey, res: CommissionResult, opts: Options,
             ctx: job.JobContext) -> tuple[stages.VerifyResult, str]:
+    from tkcli.ops import commission_stages as stages
+
     p = stages.plan_verify(link, survey, boot_timeout=opts.boot_timeout,
                            allow_enabled=opts.allow_enabled)
     r = stages.run_verify(link, p, ctx)
@@ -430,6 +438,8 @@ def _verify(link: Link, survey: Survey, res: CommissionResult, opts: Options,
 
 def _health(link: Link, survey: Survey, res: CommissionResult, ctx: job.JobContext) \
         -> tuple[stages.HealthResult, str]:
+    from tkcli.ops import commission_stages as stages
+
     r = stages.run_health(link, stages.plan_health(link, survey), ctx)
     res.health = r.by_node()
     return r, r.summary()

@@ -28,7 +28,6 @@ from tkcli.link import Link, frames
 from tkcli.link import lss as wire
 from tkcli.link.lss import LssAddress, LssMaster
 from tkcli.ops import identity, job, node_id, resets
-from tkcli.ops import lss as lss_job
 from tkcli.ops.commission_find import (
     AT_ID,
     MISPLACED,
@@ -367,6 +366,8 @@ def run(link: Link, plan: AssignPlan, ctx: job.JobContext) -> AssignResult:
 
 def _run_lss(link: Link, plan: AssignPlan, moves: list[Move], res: AssignResult,
              ctx: job.JobContext, stop: threading.Event) -> None:
+    from tkcli.ops import lss as lss_job
+
     at_rate(link, plan.survey.factory_rate)
     master = LssMaster(link, plan.lss_timeout)
     with master.session():
