@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import HealthCheck, settings
 
 from tkcli.cli.main import run
 
@@ -23,6 +24,11 @@ if TYPE_CHECKING:
     from tkcli.link import Link
     from tkcli.ops.job import Event, JobContext
     from tkcli.sim.bench import Bench
+
+# the suite must pass on a loaded 2-core machine: no per-example deadline, no "too slow"
+settings.register_profile("tkcli", deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("tkcli")
 
 _channels = itertools.count(1)
 BITRATES = (250_000, 500_000, 1_000_000)
@@ -202,6 +208,7 @@ class Sim:
                                simulated=True, scan_window=0.02 + 2 * max_latency(bench))
             link = Link(config, model)
             link.peer_busy = bench.busy
+            link.opener = bench.wire.open_port  # as tkcli.bus.open_link does
             link.open()
             try:
                 yield link, bench

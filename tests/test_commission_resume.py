@@ -141,8 +141,10 @@ def test_lss_assignment_interrupted_and_a_cable_pulled_then_resumed(sim: Sim,
     text = TWO.replace("node_id: 1, bitrate", "node_id: unconfigured, bitrate") + \
         "  c: {node_id: 4, model: TK-A80}\n"
     (tmp_path / "robot.yaml").write_text(text, encoding="utf-8")
-    assert sim.sim("init", "--factory", "3", "--lss").exit_code == 0
-    fast = 0.001  # the in-process sim: a timeout counts once it handled every frame
+    # the instant wire: a timeout counts once the sim handled every frame, so 1 ms per
+    # LSS answer is safe (on the timed wire an answer takes its wire time)
+    assert sim.sim("init", "--factory", "3", "--lss", "--wire", "instant").exit_code == 0
+    fast = 0.001
 
     def nth_joint(n: int) -> Trigger:
         def trigger(s: dict[str, Any], e: Event) -> bool:
