@@ -3,8 +3,9 @@
 Commissioning runs use a short SDO timeout (--timeout 0.05): on the in-process sim a
 timeout counts only once the sim has handled every frame it received, so this is safe on
 a busy machine, and it keeps the empty bitrate's probe (nothing answers there until stage
-3) from costing the default 0.3 s twice per run. The LSS run keeps the LSS timeout that
-comes from the bitrate: on the timed wire an answer takes its wire time.
+3) from costing the default 0.3 s twice per run. The LSS run is on the instant wire with
+1 ms per LSS answer, for the same reason (on the timed wire an answer takes its wire time,
+so the LSS timeout from the bitrate is kept there: tests/test_lss.py, bench/).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from conftest import FOREIGN_ID, Foreign, Recorder, Sim, check_schema, plan_fram
 
 SERIALS = [24110005, 24110042, 24110079, 24110116, 24110153, 24110190]  # the sim's first six
 FAST = ("--timeout", "0.05")
+LSS_FAST = ("--lss-timeout", "0.001")
 
 ARM = """\
 tkcli-robot: 1
@@ -157,8 +159,9 @@ def test_with_lss_one_run_assigns_all_six_and_the_other_vendor_is_never_touched(
         sim: Sim, tmp_path: Path) -> None:
     text = ARM.replace("factory: {node_id: 1, bitrate: 1M}",
                        "factory: {node_id: unconfigured, bitrate: 1M}")
-    assert sim.sim("init", "--factory", "6", "--lss", "--generic", "unconfigured").exit_code == 0
-    r = sim(*FAST, "commission", robot(tmp_path, text), "--yes", "--json")
+    assert sim.sim("init", "--factory", "6", "--lss", "--generic", "unconfigured",
+                   "--wire", "instant").exit_code == 0
+    r = sim(*FAST, "commission", robot(tmp_path, text), *LSS_FAST, "--yes", "--json")
     assert r.exit_code == 0, r.stderr
     check_schema(r.json)
     assert {j["assigned_by"] for j in r.json["joints"]} == {"lss"}

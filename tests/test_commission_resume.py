@@ -71,9 +71,10 @@ def attempt(sim: Sim, tmp_path: Path, trigger: Trigger | None = None,
                 action(stop, bench)
 
         ctx = JobContext(events=events, backup_dir=tmp_path / "backups", stop=stop)
-        # the sim boots at once: a second is plenty, and a missing boot-up costs only that
+        # the sim boots at once: half a second is plenty, and a missing boot-up costs
+        # only that
         options = job.Options(records_dir=tmp_path / "records", lss_timeout=lss_timeout,
-                              boot_timeout=1.0)
+                              boot_timeout=0.5)
         previous = load_record(resume) if resume is not None else None
         path = tmp_path / "robot.yaml"
         plan = job.plan(link, load_robot(path, link.model), options, resume=previous)

@@ -11,6 +11,7 @@ LSS_MASTER = 0x7E5
 # On the timed wire (the default) an answer takes its wire time: the tests that use it
 # keep the timeout derived from the bitrate.
 FAST = ("--lss-timeout", "0.001")
+SDO_FAST = ("--timeout", "0.05")  # the free-ID probe of assign: nothing answers there
 QUERIES = {0x51, 0x5A, 0x5B, 0x5C, 0x5D, 0x5E}  # fastscan and inquiries: they change nothing
 
 
@@ -53,11 +54,11 @@ def test_lss_scan_lists_every_unconfigured_tk_actuator_and_selects_none(
 def test_lss_assign_gives_an_id_stores_it_and_verifies(sim: Sim, recorder: Recorder) -> None:
     assert sim.sim("init", "--factory", "3", "--lss", "--wire", "instant").exit_code == 0
     assert sim("lss", "scan", *FAST).exit_code == 0
-    dry = sim("lss", "assign", str(SECOND), "9", "--dry-run", "--json")
+    dry = sim(*SDO_FAST, "lss", "assign", str(SECOND), "9", "--dry-run", "--json")
     assert dry.exit_code == 0, dry.stderr
     check_schema(dry.json)
     recorder.clear()
-    r = sim("lss", "assign", str(SECOND), "9", "--yes", "--json")
+    r = sim(*SDO_FAST, "lss", "assign", str(SECOND), "9", "--yes", "--json")
     assert r.exit_code == 0, r.stderr
     check_schema(r.json)
     assert r.json["verified"] and r.json["stored"] and r.json["was_unconfigured"]
@@ -75,7 +76,7 @@ def test_lss_assign_gives_an_id_stores_it_and_verifies(sim: Sim, recorder: Recor
 def test_lss_assign_without_store_is_lost_at_power_cycle_and_store_keeps_it(sim: Sim) -> None:
     assert sim.sim("init", "--factory", "2", "--lss", "--wire", "instant").exit_code == 0
     assert sim("lss", "scan", *FAST).exit_code == 0
-    r = sim("lss", "assign", str(FIRST), "4", "--no-store", "--yes")
+    r = sim(*SDO_FAST, "lss", "assign", str(FIRST), "4", "--no-store", "--yes")
     assert r.exit_code == 0, r.stderr
     assert "not stored" in r.stdout
     r = sim("lss", "identify", str(FIRST), "--json")
@@ -89,7 +90,7 @@ def test_lss_assign_without_store_is_lost_at_power_cycle_and_store_keeps_it(sim:
     sim.sim("power-cycle", "all")
     assert sim.node(4)["serial"] == FIRST
     # the other one was only assigned, never stored: unconfigured again after power-up
-    assert sim("lss", "assign", str(SECOND), "5", "--no-store", "--yes").exit_code == 0
+    assert sim(*SDO_FAST, "lss", "assign", str(SECOND), "5", "--no-store", "--yes").exit_code == 0
     sim.sim("power-cycle", "all")
     assert {a["serial"]: a["node_id"] for a in sim.nodes()}[SECOND] is None
 
