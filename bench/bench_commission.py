@@ -12,6 +12,8 @@ Whole processes (`python -m tkcli ...`), each from the same fresh state file, me
   the record) for a robot at 1M; target: under 1 s wall. The same step for a robot at
   500k is shown as well (stage 1 then also probes the empty 500k bus: nothing answers
   there, so that probe waits the SDO timeout before it may say so).
+- ``lss scan`` of the default bench (no LSS): it must say so (exit 4) in well under a
+  second.
 
 Baselines from the same run: the import floor (``python -c "import canopen, click,
 rich.console, yaml"``, interleaved with every run), and for LSS the stock python-canopen
@@ -48,12 +50,12 @@ def robot(path: Path, joints: int, rate: str, factory: str) -> Path:
     return path
 
 
-def timed(cmd: list[str], env: dict[str, str], cwd: Path) -> float:
+def timed(cmd: list[str], env: dict[str, str], cwd: Path, exit_code: int = 0) -> float:
     t = time.perf_counter()
     proc = subprocess.run(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True)
     elapsed = time.perf_counter() - t
-    if proc.returncode != 0:
+    if proc.returncode != exit_code:
         raise SystemExit(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr}")
     return elapsed
 
@@ -64,7 +66,7 @@ def tkcli(env: dict[str, str], cwd: Path, *args: str) -> None:
 
 
 def series(name: str, setup: list[list[str]], cmd: list[str], env: dict[str, str],
-           cwd: Path, runs: int, target: float) -> dict[str, object]:
+           cwd: Path, runs: int, target: float, exit_code: int = 0) -> dict[str, object]:
     """Median wall time of ``cmd`` after ``setup`` (not timed), beside the import floor."""
     state = Path(env["XDG_STATE_HOME"]) / "tkcli" / "sim-state.json"
     for step in setup:
@@ -76,7 +78,7 @@ def series(name: str, setup: list[list[str]], cmd: list[str], env: dict[str, str
         shutil.copyfile(saved, state)
         shutil.rmtree(cwd / "records", ignore_errors=True)
         floors.append(timed(FLOOR, env, cwd))
-        times.append(timed([*TKCLI, *cmd], env, cwd))
+        times.append(timed([*TKCLI, *cmd], env, cwd, exit_code))
     t, f = statistics.median(times), statistics.median(floors)
     ok = t < target
     print(f"{name:<46} {t:7.3f} s   floor {f:6.3f} s   ratio {t / f:5.2f}   "
@@ -141,6 +143,8 @@ def main() -> dict[str, object]:
                ["-i", "sim", "commission", str(big), "--yes"], env, tmp, args.lss_runs,
                LSS_TARGET_S),
     ]
+    rows.append(series("lss scan of a bench without LSS (exit 4)", [["sim", "init"]],
+                       ["-i", "sim", "lss", "scan"], env, tmp, args.runs, 1.0, exit_code=4))
     figures: dict[str, object] = {"rows": rows}
     if not args.no_stock:
         tkcli(env, tmp, "sim", "init", "--factory", "1", "--lss")

@@ -11,6 +11,7 @@ so the LSS timeout from the bitrate is kept there: tests/test_lss.py, bench/).
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +63,13 @@ def last_record(tmp_path: Path) -> dict[str, Any]:
 def no_enables(sim: Sim) -> None:
     """Nothing in commissioning enables a drive (DESIGN §12)."""
     assert [a["enable_count"] for a in sim.nodes()] == [0] * len(sim.nodes())
+
+
+@pytest.fixture(autouse=True)
+def nothing_enabled(sim: Sim) -> Iterator[None]:
+    """After every test here: no drive was ever enabled."""
+    yield
+    no_enables(sim)
 
 
 def commissioned(sim: Sim) -> None:
@@ -137,8 +145,10 @@ def test_a_next_step_sends_exactly_the_planned_frames(sim: Sim, recorder: Record
 
 def test_next_without_an_actuator_says_what_to_connect(sim: Sim, tmp_path: Path) -> None:
     assert sim.sim("init", "--factory", "6", "--unplugged").exit_code == 0
-    r = sim(*FAST, "commission", robot(tmp_path), "--next", "--yes")
+    r = sim(*FAST, "commission", robot(tmp_path), "--next", "--yes", "--json")
     assert r.exit_code == 4
+    check_schema(r.json)  # the error document, the record inside it
+    assert r.json["error"]["result"]["stages"][1]["status"] == "failed"
     assert "no factory-fresh actuator on node ID 1" in r.stderr
     assert "shoulder_pan" in r.stderr
     assert last_record(tmp_path)["stages"][1]["status"] == "failed"

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +81,13 @@ def attempt(sim: Sim, tmp_path: Path, trigger: Trigger | None = None,
         result = job.run(link, plan, ctx)
         assert state["fired"] or trigger is None, "the trigger never fired"
         return result
+
+
+@pytest.fixture(autouse=True)
+def nothing_enabled(sim: Sim) -> Iterator[None]:
+    """After every test here: no drive was ever enabled."""
+    yield
+    assert all(a["enable_count"] == 0 for a in sim.nodes())
 
 
 def ctrl_c(stop: threading.Event, bench: Any) -> None:

@@ -37,6 +37,7 @@ def files_for(plan: CommissionPlan, stamp: str) -> dict[str, str]:
         return dict(plan.resume.files)
     d = plan.options.records_dir
     assert d is not None
+    d = d.absolute()  # a later --resume may run from another directory
     base = d / f"{plan.robot.name}-{stamp}"
     n = 1
     while base.with_suffix(".json").exists() or base.with_suffix(".log").exists():
