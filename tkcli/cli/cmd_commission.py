@@ -3,17 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import click
 
 from tkcli.cli.runtime import allow_enabled_option, boot_timeout_option, runtime, write_options
 from tkcli.cli.types import Finite
-
-if TYPE_CHECKING:
-    from collections.abc import Callable
-
-    from tkcli.ops.job import Event
 
 
 @click.command("commission", epilog="""\b
@@ -83,18 +77,4 @@ def commission(robot_file: str, next_: bool, resume: Path | None, records_dir: P
         what = "assign the next joint's node ID" if next_ else \
             "assign node IDs, set the bitrate, configure, save and reset every joint"
         rt.confirm(f"commission {robot.name} on {link.describe()}: {what}?", yes)
-        ctx = rt.job_context()
-        ctx.events = _events(ctx.events)
-        rt.finish(job.run(link, plan, ctx), render)
-
-
-def _events(show: Callable[[Event], None]) -> Callable[[Event], None]:
-    """Prompts go to the terminal always; everything else as the runtime shows it."""
-
-    def events(event: Event) -> None:
-        if event.kind == "prompt":
-            click.echo(event.text, err=True)
-        else:
-            show(event)
-
-    return events
+        rt.finish(job.run(link, plan, rt.job_context()), render)

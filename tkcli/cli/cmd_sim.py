@@ -9,17 +9,20 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from tkcli.cli.cmd_sim_serve import sim_serve, tk_bitrate
+from tkcli.cli.complete import complete_faults
 from tkcli.cli.runtime import json_option, runtime
-from tkcli.cli.types import NODE, NODES, RATE, Finite, NodeList, NodesType
+from tkcli.cli.types import NODE, NODES, RATE, Finite, Group, NodeList, NodesType
 from tkcli.errors import TkError
 from tkcli.sim.knobs import help_text as knob_help
 
 if TYPE_CHECKING:
+    from click.shell_completion import CompletionItem
+
     from tkcli.device.model import Fault
     from tkcli.sim.control import Setting
     from tkcli.sim.state import ActuatorState, BenchState
 
-@click.group(epilog="""\b
+@click.group(cls=Group, epilog="""\b
 Examples:
   tkcli sim init                      # 6 actuators at IDs 1-6, 1 Mbit/s
   tkcli sim init --factory 4          # a factory batch: 4 actuators all at ID 1
@@ -90,6 +93,14 @@ def _targets(bench: BenchState, nodes: NodeList | None,
     from tkcli.sim.control import select
 
     return select(bench, nodes.as_list() if nodes is not None else None, list(serials))
+
+
+def _complete_inject(ctx: click.Context, param: click.Parameter, incomplete: str) \
+        -> list[CompletionItem]:
+    """FAULT once NODES is typed (or --serial given): NODES itself is not completed."""
+    if not ctx.params.get("args") and not ctx.params.get("serials"):
+        return []
+    return complete_faults(ctx, param, incomplete)
 
 
 def _fault(ctx: click.Context, param: click.Parameter, value: str) -> Fault:
@@ -270,7 +281,8 @@ Examples:
   tkcli sim inject 1-6 0x5000
   tkcli sim inject 3 encoder --after 0.5     # latches 0.5 s later, while a tool runs
   tkcli sim inject --serial 24110005 over-current""")
-@click.argument("args", nargs=-1, required=True, metavar="NODES FAULT")
+@click.argument("args", nargs=-1, required=True, metavar="NODES FAULT",
+                shell_complete=_complete_inject)
 @serial_option
 @click.option("--after", type=Finite(0, 3600, unit="s"), default=0.0, metavar="S",
               help="Latch the fault S seconds of simulated time from now (so a running "

@@ -48,7 +48,7 @@ class Step:
 class Event:
     """Progress told while a job runs (the CLI shows it on stderr, or records it)."""
 
-    kind: str  # progress, backup, warning, node_done
+    kind: str  # progress, backup, warning, node_done, prompt (a person is asked to act)
     text: str
     node: int | None = None
     data: dict[str, Any] = field(default_factory=dict)
