@@ -23,10 +23,13 @@ Stages: 1 find (both bitrates, every node identified; undeclared foreign devices
 models, firmware outside the range and duplicates stop here, nothing written), 2 assign
 IDs (LSS fastscan for unconfigured TK actuators, else one joint at a time: the one
 factory-fresh actuator goes to its pinned joint or the next joint of its model; the
-joint on the factory ID comes last), 3 bitrate (set-baud), 4 configure (apply + save),
-5 verify (reset, read back, compare), 6 health (faults), 7 record (records/ROBOT-UTC
-.json, .md and the candump trace .log). -i/-c override the robot file's bus; its
-bitrates come from the file. Nothing enables a drive.""")
+joint on the factory ID comes last, and its actuator waits at the parking ID, the
+highest ID 1-63 the robot does not use, if it comes earlier), 3 bitrate (set-baud),
+4 configure (apply + save), 5 verify (reset, read back, compare), 6 health (faults),
+7 record (records/ROBOT-UTC .json, .md, the candump trace .log, and .bus.yaml, the
+configuration read back, for diff and apply). -i/-c override the robot file's bus; its
+bitrates come from the file. Nothing enables a drive. The robot file (tkcli-robot: 1)
+and the rules: README, "Commission a robot".""")
 @click.argument("robot_file", metavar="ROBOT.yaml")
 @click.option("--next", "next_", is_flag=True,
               help="Assign the one factory-fresh actuator present to the next joint and "
