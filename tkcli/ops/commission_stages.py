@@ -15,7 +15,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from tkcli.device.model import format_bitrate
-from tkcli.errors import Mismatch, TkError
+from tkcli.errors import Mismatch, TkError, VerifyError
 from tkcli.link import Link
 from tkcli.ops import apply as apply_job
 from tkcli.ops import baud as baud_job
@@ -98,7 +98,17 @@ class BitrateResult:
     baud: baud_job.BaudResult | None = None
 
     def failure(self) -> TkError | None:
-        return self.baud.failure() if self.baud is not None else None
+        if self.baud is None:
+            return None
+        cmds = self.baud.plan.os_commands
+        if cmds and self.baud.reset_sent and not self.baud.interrupted:
+            rate = format_bitrate(self.plan.target)
+            return VerifyError(
+                f"the joints were reset to {rate}bit/s, but this interface's bitrate is the "
+                "operating system's, so tkcli cannot follow them: not verified",
+                hint="run " + "; ".join(cmds) + ", then `tkcli commission ROBOT --resume "
+                     "RECORD` (stage 1 finds the joints at the new rate)")
+        return self.baud.failure()
 
     def summary(self) -> str:
         rate = format_bitrate(self.plan.target)
