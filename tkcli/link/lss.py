@@ -141,6 +141,10 @@ class LssMaster:
     def __init__(self, link: Link, timeout: float | None = None) -> None:
         self.link = link
         self.timeout = lss_timeout(link.bitrate) if timeout is None else timeout
+        # a burst of answers is over when none came for three frame times (and 0.5 ms)
+        frame = FRAME_BITS / (link.bitrate or 125_000)
+        self.gap = 0.0005 + 3 * frame
+        self.settle = 2 * frame  # how long "nothing owed" must hold before it counts
         self._cap: Capture | None = None
         self.requests = 0  # LSS frames sent (benchmarks and tests count them)
 
@@ -163,28 +167,46 @@ class LssMaster:
     def exchange(self, frames: tuple[CanFrame, ...], answer: int, *,
                  every: bool = False) -> list[bytes]:
         """Send ``frames``; the answers whose command specifier is ``answer``: the first
-        one (a service only the selected slave answers), or with ``every`` all that arrive
-        in the whole wait (fastscan and identify, which any number of slaves answer: as
-        CANopenNode's master does, each request gets its full timeout, so no late answer
-        is taken for the next request's)."""
+        one (a service only the selected slave answers), or with ``every`` all of them
+        (fastscan and identify, which any number of slaves answer). Then each request
+        gets its whole timeout, as in CANopenNode's master, and more: the wait goes on
+        while answers still arrive (``gap``). The slaves' answers (0x7E4) win arbitration
+        over the master's next request (0x7E5), so a burst of them still on the bus
+        would delay that request past its own timeout; and a late answer must not be
+        taken for the next request's."""
         cap = self._cap
         if cap is None:
             raise RuntimeError("LssMaster.exchange outside session()")
         seen = len(cap.snapshot())
         self.send(*frames)
         clock = self.link.clock
-        deadline = clock.now() + self.timeout
+        start = clock.now()
+        deadline = start + self.timeout
+        last = start
         got: list[bytes] = []
+        quiet_since: float | None = None
         while True:
+            now = clock.now()
+            # quiet before the look: a frame handled after the look is seen next round
+            quiet = now >= deadline and now - last >= self.gap and self.link.quiet()
             fresh = cap.since(seen)
             seen += len(fresh)
+            if fresh:
+                last, quiet = now, False
             got += [f.data for f in fresh if f.data[:1] == bytes([answer])]
             if got and not every:
                 return got
-            now = clock.now()
-            if now >= deadline and self.link.quiet():
+            # quiet twice, a few frame times apart: on the in-process sim an answer that is
+            # on the simulated wire right now is not "owed" yet, but it lands before then
+            if not quiet:
+                quiet_since = None
+            elif quiet_since is None:
+                quiet_since = now
+            elif now - quiet_since >= self.settle:
                 break
-            cap.since(seen, max(0.0005, min(deadline - now, 0.002)))
+            wait = max(deadline, last + self.gap) - now if quiet_since is None else \
+                quiet_since + self.settle - now
+            cap.since(seen, max(0.0002, min(wait, 0.002)))
         if self.link.failure is not None:
             raise BusError(f"the bus {self.link.describe()} failed during LSS: "
                            f"{self.link.failure}", hint="check the adapter and the bus")
