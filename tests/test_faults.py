@@ -125,13 +125,52 @@ def test_all_json_has_an_entry_per_node(sim: Sim) -> None:
     assert by[4]["drive_state"] == "fault" and by[4]["error_register"] == 0x81
     assert by[4]["error_register_hex"] == "0x81"
     assert by[4]["error_register_bits"] == ["generic", "manufacturer"]
-    assert by[4]["error_code_hex"] == "0x4000" and by[4]["last_fault"] == 0x4000
+    assert by[4]["error_code_hex"] == "0x7305" and by[4]["last_fault"] == 0x4000
+    assert by[4]["error_code_class"] == "additional modules"  # CiA 402: sensor
     assert not by[1]["faulted"] and by[1]["fault"] is None
     assert doc["skipped"] == []
 
 
+@pytest.mark.parametrize(("form", "error_code", "error_class", "emcy_form"), [
+    ("standard", 0x2310, "current", "standard"),  # the CiA code, the TK code beside it
+    ("tk", 0x3000, "TK code", "tk"),  # firmware that puts the TK code itself there
+    ("bare", 0x2310, "current", "standard"),  # the CiA code alone: mapped back
+])
+def test_every_emcy_form_is_decoded_to_the_tk_fault(sim: Sim, form: str, error_code: int,
+                                                    error_class: str, emcy_form: str) -> None:
+    """DESIGN §3.2: whichever form the firmware uses, `faults` reads 0x603F and 0x1003 and
+    `faults --watch` an EMCY as the TK fault, with its cause and recovery."""
+    from tkcli.ops import fault_watch
+    from tkcli.ops.job import JobContext
+    from tkcli.render.fault_watch import event_doc
+
+    sim.set(3, f"emcy_form={form}")
+    # due 1 s after the bench starts: the watch listens long before (identity of one node)
+    assert sim.sim("inject", "3", "over-current", "--latch-only", "--after",
+                   "1").exit_code == 0
+    stop = threading.Event()
+    ev: dict[str, Any] = {}
+    with _bus(sim) as link:
+        plan = fault_watch.plan(link, [3], duration=30, poll=0)
+        stream = fault_watch.run(link, plan, JobContext(stop=stop))
+        for event in stream:
+            if event.kind == "emcy":
+                ev = event_doc(plan, event)
+                stop.set()
+    assert ev, "no EMCY seen"
+    check_schema(ev)
+    assert ev["fault"]["hex"] == "0x3000" and ev["emcy"]["code"] == error_code
+    assert ev["emcy"]["form"] == emcy_form
+    n = _doc(sim("faults", "3", "--json"))["nodes"][0]
+    assert n["fault"]["hex"] == "0x3000" and n["last_fault"] == 0x3000
+    assert n["fault"]["recovery"] == "Reduce peak torque command; check wiring"
+    assert (n["error_code"], n["error_code_class"]) == (error_code, error_class)
+    assert [h["hex"] for h in n["history"]] == ["0x3000"]
+
+
 def test_history_newest_first(sim: Sim) -> None:
     sim.sim("inject", "3", "over-current")
+    sim.set(3, "overcurrent=false")  # the cause removed first
     assert sim("faults", "3", "--clear").exit_code == 0
     sim.sim("inject", "3", "encoder")
     r = sim("faults", "3")
@@ -262,7 +301,7 @@ def test_shared_id_is_refused_naming_both_serials(sim: Sim) -> None:
 
 def test_clear_frame_exact(sim: Sim, recorder: Recorder) -> None:
     """--clear with the cause gone: W6040=0000, W6040=009B, 0x6041 polled, W6040=0000."""
-    sim.sim("inject", "3", "over-current")
+    sim.sim("inject", "3", "over-current", "--latch-only")
     recorder.clear()
     r = sim("faults", "3", "--clear")
     assert r.exit_code == 0, r.stderr
@@ -282,8 +321,8 @@ def test_clear_frame_exact(sim: Sim, recorder: Recorder) -> None:
 
 
 @pytest.mark.parametrize("setup, args", [
-    (("inject", "3", "over-current"), ("3",)),
-    (("inject", "2,4", "encoder"), ("1-4",)),
+    (("inject", "3", "over-current", "--latch-only"), ("3",)),
+    (("inject", "2,4", "encoder"), ("1-4", "--reset-timeout", "0.05")),
     (("inject", "5", "over-voltage"), ("all",)),
     (("set", "3", "winding_temp=91"), ("3", "--reset-timeout", "0.05")),
 ])
@@ -390,23 +429,22 @@ def _bus(sim: Sim) -> Iterator[Any]:
         yield link
 
 
-def test_fieldbus_timeout_and_reset_by_next_command(sim: Sim) -> None:
-    """Enabled + NMT OPERATIONAL + 1 s without a command: 0x5000; the next valid command
-    (a write of Kp) resets it, as the reference says."""
-    with _bus(sim) as link:
-        link.nmt(3, "start")
-    sim.set(3, "enabled=true")
+def test_fieldbus_timeout_is_not_cleared_by_a_parameter_write(sim: Sim) -> None:
+    """Enabled, its controller gone, 1 s without a command: 0x5000 (in PRE-OPERATIONAL too,
+    DESIGN §8). An SDO parameter write is no command: `set 3 kp=30` does not clear it."""
+    sim.set(3, "enabled=true", "controller=false")
+    assert sim.node(3)["nmt_state"] == "pre-operational"
     sim.sim("advance", "1")
     r = sim("faults", "3")
     assert r.exit_code == 8 and "FAULT 0x5000 Fieldbus timeout" in r.stdout
+    assert "0x603F:   0x8100 monitoring / communication" in r.stdout
     assert sim("set", "3", "kp=30").exit_code == 0
-    assert sim("faults", "3").exit_code == 0
+    assert sim("faults", "3").exit_code == 8
+    assert sim.node(3)["fault"]["hex"] == "0x5000"
 
 
 def test_clearing_a_fieldbus_timeout_says_the_write_did_it(sim: Sim) -> None:
-    with _bus(sim) as link:
-        link.nmt(3, "start")
-    sim.set(3, "enabled=true")
+    sim.set(3, "enabled=true", "controller=false")
     sim.sim("advance", "1")
     r = sim("faults", "3", "--clear")
     assert r.exit_code == 0, r.stderr
@@ -415,11 +453,14 @@ def test_clearing_a_fieldbus_timeout_says_the_write_did_it(sim: Sim) -> None:
     assert sim.node(3)["drive_state"] == "switch_on_disabled"
 
 
-def test_no_fieldbus_timeout_in_preoperational(sim: Sim) -> None:
-    """The watchdog is armed only in NMT OPERATIONAL: an enabled pre-op node keeps going."""
+def test_no_fieldbus_timeout_while_a_controller_commands(sim: Sim) -> None:
+    """`sim set enabled=true` stands for a controller that keeps commanding the drive:
+    its watchdog stays fed however long the sim runs."""
     sim.set(3, "enabled=true")
-    sim.sim("advance", "1")
+    assert sim.node(3)["controller"] is True
+    sim.sim("advance", "60")
     assert sim("faults", "3").exit_code == 0
+    assert sim.node(3)["drive_state"] == "operation_enabled"
 
 
 def test_clear_healthy_node_writes_nothing(sim: Sim, recorder: Recorder) -> None:
@@ -434,7 +475,7 @@ def test_clear_healthy_node_writes_nothing(sim: Sim, recorder: Recorder) -> None
 
 def test_clear_never_enables(sim: Sim) -> None:
     """After a clear on several nodes, none is Operation Enabled."""
-    sim.sim("inject", "1-3", "over-current")
+    sim.sim("inject", "1-3", "over-current", "--latch-only")
     r = sim("faults", "1-3", "--clear", "--json")
     assert r.exit_code == 0, r.stderr
     doc = _doc(r)
@@ -445,7 +486,7 @@ def test_clear_never_enables(sim: Sim) -> None:
 def test_clear_mixed_nodes(sim: Sim) -> None:
     """--clear on two nodes: one cleared, one with its cause present -> exit 8, each
     reported."""
-    sim.sim("inject", "2", "over-current")
+    sim.sim("inject", "2", "over-current", "--latch-only")
     sim.set(3, "encoder_ok=false")
     r = sim("faults", "2,3", "--clear", "--reset-timeout", "0.05")
     assert r.exit_code == 8
@@ -487,7 +528,7 @@ def test_clear_foreign_device_by_id_is_refused(sim: Sim, recorder: Recorder,
 
 def test_clear_all_skips_a_foreign_device(sim: Sim, recorder: Recorder,
                                           foreign: Foreign) -> None:
-    sim.sim("inject", "3", "over-current")
+    sim.sim("inject", "3", "over-current", "--latch-only")
     before = foreign.value(0x6040)
     r = sim("faults", "all", "--clear", "--json")
     assert r.exit_code == 0, r.stderr
@@ -563,7 +604,7 @@ def test_stop_before_the_edge_sends_no_edge(sim: Sim, recorder: Recorder) -> Non
 
 
 def test_stop_after_the_job_finished_is_its_normal_result(sim: Sim) -> None:
-    sim.sim("inject", "3", "over-current")
+    sim.sim("inject", "3", "over-current", "--latch-only")
     result = _clear_until(sim, "node 3: cleared")
     assert result.nodes[0].status == "cleared"
     assert result.failure() is None
@@ -632,7 +673,7 @@ def test_watch_decodes_an_emcy_raised_while_it_runs(sim: Sim) -> None:
     assert result.interrupted and result.elapsed_s < 30
     (ev,) = events
     assert ev.node_id == 3 and ev.code == 0x3000 and ev.faulted
-    assert ev.emcy is not None and ev.emcy.code == 0x3000 and ev.emcy.form == "tk"
+    assert ev.emcy is not None and ev.emcy.code == 0x2310 and ev.emcy.form == "standard"
     assert ev.error_register == 0x03
     err = result.failure()
     assert err is not None and err.exit_code == 8
@@ -642,7 +683,7 @@ def test_watch_decodes_an_emcy_raised_while_it_runs(sim: Sim) -> None:
     check_schema(doc)
     assert doc["fault"]["recovery"] == "Reduce peak torque command; check wiring"
     assert doc["error_register_bits"] == ["generic", "current"]
-    assert "EMCY 0x3000" in event_line(MODEL, ev) and "recovery: Reduce peak" in \
+    assert "EMCY 0x2310 (current)" in event_line(MODEL, ev) and "recovery: Reduce peak" in \
         event_line(MODEL, ev)
 
 
