@@ -204,6 +204,8 @@ class Runtime:
         display = self._display
         if event.kind == "warning":
             self._note(f"warning: {event.text}")
+        elif event.kind == "prompt":
+            self._note(event.text)  # a job asks the person at the terminal to act
         elif event.kind == "backup":
             if not self.json:
                 self._note(event.text)

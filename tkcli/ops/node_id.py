@@ -94,8 +94,11 @@ class NodeIdPlan:
 
 
 def plan(link: Link, node_id: int, new_id: int, *, boot_timeout: float = BOOT_TIMEOUT,
-         allow_enabled: bool = False) -> NodeIdPlan:
-    """The node at ``node_id`` (one TK actuator, identified) and ``new_id`` free."""
+         allow_enabled: bool = False, checked_free: bool = False) -> NodeIdPlan:
+    """The node at ``node_id`` (one TK actuator, identified) and ``new_id`` free.
+
+    ``checked_free``: the caller has just probed every ID at this bitrate (commission's
+    stage 1), so the probe and the heartbeat listening for ``new_id`` are not repeated."""
     check_ids(node_id, new_id)
     model = link.model
     p = model.param("node_id")
@@ -108,9 +111,9 @@ def plan(link: Link, node_id: int, new_id: int, *, boot_timeout: float = BOOT_TI
         nw = wp.nodes[0]
         resets.check_not_enabled({node_id: nw.drive_state}, allow_enabled,
                                  f"set-node-id {node_id} {new_id}")
-        window = listen_window(nw.config)
-        _ensure_free(link, node_id, new_id, heard, start + window)
-    reads = [*wp.reads, *free_steps(node_id, new_id, window)]
+        window = 0.0 if checked_free else listen_window(nw.config)
+        _ensure_free(link, node_id, new_id, heard, start + window, probe=not checked_free)
+    reads = [*wp.reads, *([] if checked_free else free_steps(node_id, new_id, window))]
     return NodeIdPlan(link.describe(), link.simulated, wp, new_id, boot_timeout, tuple(reads))
 
 
@@ -128,9 +131,9 @@ def ensure_free(link: Link, node_id: int, new_id: int, window: float) -> None:
         _ensure_free(link, node_id, new_id, heard, link.clock.now() + window)
 
 
-def _ensure_free(link: Link, node_id: int, new_id: int, heard: Capture, until: float) \
-        -> None:
-    answers = link.collect([new_id], 0x1000, 0, window=0.0, until_all=True)
+def _ensure_free(link: Link, node_id: int, new_id: int, heard: Capture, until: float,
+                 probe: bool = True) -> None:
+    answers = link.collect([new_id], 0x1000, 0, window=0.0, until_all=True) if probe else {}
     left = until - link.clock.now()
     if not answers and not heard.snapshot() and left > 0:
         heard.wait_for(lambda f: True, left)
