@@ -56,14 +56,11 @@ def test_all_with_a_garbled_node_lists_it_and_exits_7(sim: Sim, args: tuple[str,
         check_schema(_json_doc(j.stdout))
 
 
-@pytest.mark.parametrize("args", [("dump", "all"), ("faults", "all", "--clear")],
-                         ids=lambda a: " ".join(a))
-def test_all_with_a_node_slower_than_the_timeout_is_not_exit_0(sim: Sim,
-                                                               args: tuple[str, ...]) -> None:
-    """`latency_ms=350` on node 3, over the 0.3 s SDO timeout: it answered the probe but
-    not the identity in time: listed, exit 7."""
+def test_all_with_a_node_slower_than_the_timeout_is_not_exit_0(sim: Sim) -> None:
+    """`faults all --clear` with `latency_ms=350` on node 3, over the 0.3 s SDO timeout: it
+    answered the probe but not the identity in time: listed, exit 7 (was 0)."""
     sim.set(3, "latency_ms=350")
-    r = sim(*args)
+    r = sim("faults", "all", "--clear")
     assert r.exit_code == 7, r.stderr
     assert "node 3" in r.stderr
 

@@ -31,7 +31,8 @@ def test_firmware_whose_load_resets_the_id_gets_it_back(sim: Sim) -> None:
     assert sim.sim("init", "--nodes", "2-6").exit_code == 0
     sim.set(3, "kp=40", "load_resets_id=true")
     serial = _serial_at(sim, 3)
-    r = sim("restore-defaults", "3", "--yes", "--json")
+    # the boot-up on ID 3 never comes (it boots on ID 1): a short wait for it
+    r = sim("restore-defaults", "3", "--yes", "--json", "--boot-timeout", "0.3")
     assert r.exit_code == 0, r.stderr
     doc = r.json
     check_schema(doc)
@@ -49,7 +50,7 @@ def test_load_that_lands_on_an_occupied_id_is_reported_not_written(sim: Sim,
     written to ID 1 (it would move both); exit 9 naming both serials and where it is."""
     sim.set(3, "load_resets_id=true")
     first, third = _serial_at(sim, 1), _serial_at(sim, 3)
-    r = sim("restore-defaults", "3", "--yes", "--json")
+    r = sim("restore-defaults", "3", "--yes", "--json", "--boot-timeout", "0.3")
     assert r.exit_code == 9, r.stderr
     check_schema(r.json)
     assert f"node ID 1 now, which another device uses too (serials {first}, {third})" \
@@ -66,7 +67,7 @@ def test_include_moves_the_node_to_the_factory_id_verified(sim: Sim, recorder: R
     """Node 3 (kp 40, at 1M) with ID 1 free: 0x2001 = 1 written, read back, saved, then the
     load and the reset; verified by its serial at node 1. The frames are the plan's."""
     assert sim.sim("init", "--nodes", "2-6").exit_code == 0
-    sim.set(3, "kp=40")
+    sim.set(3, "kp=40", "heartbeat=100")  # the free-ID check listens one heartbeat period
     serial = _serial_at(sim, 3)
     dry = sim("restore-defaults", "3", "--include-id-and-bitrate", "--dry-run", "--json")
     assert dry.exit_code == 0, dry.stderr
