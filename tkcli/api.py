@@ -275,11 +275,15 @@ class Bus:
         plan = job.plan(self.link, node_list(nodes), reset_timeout)
         return self._do(plan, job.run, dry_run, check)
 
-    def dump(self, nodes: Nodes = "all", *, check: bool = True) -> Any:
-        """The bus file of NODES (``result.document`` holds it). -> DumpResult"""
+    def dump(self, nodes: Nodes = "all", *, dcf_dir: str | Path | None = None,
+             check: bool = True) -> Any:
+        """The bus file of NODES (``result.document`` holds it); with ``dcf_dir`` also a
+        CiA 306 DCF per node written there (``result.dcf_files``). -> DumpResult"""
         from tkcli.ops import dump as job
 
-        return self._do(job.plan(self.link, node_list(nodes)), job.run, False, check)
+        directory = Path(dcf_dir) if dcf_dir is not None else None
+        return self._do(job.plan(self.link, node_list(nodes), dcf_dir=directory), job.run,
+                        False, check)
 
     def diff(self, file: str | Path, nodes: Nodes | None = None, *,
              check: bool = True) -> Any:

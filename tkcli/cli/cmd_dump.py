@@ -15,18 +15,28 @@ Examples:
   tkcli -i sim dump all -o bus.yaml     # the whole bus, to a file (written atomically)
   tkcli -i sim dump 3                   # one node, YAML on stdout
   tkcli -i sim dump 1-6 --json
+  tkcli -i sim dump all --format dcf -o dcf/   # a CiA 306 DCF per node, into dcf/
 
 The file is a bus file (format: tkcli-bus): per node its serial (a pin: apply skips
 a node with another serial), baud, mode, heartbeat and impedance gains. `tkcli diff
 FILE` compares it with the bus; `tkcli apply FILE` brings a bus to it. Only TK
 actuators are dumped: a foreign device named by ID is refused (exit 9), `all` lists
 the foreign devices it skips. Nodes that cannot be read are listed and left out of
-the file (exit 7).""")
+the file (exit 7).
+
+--format dcf writes a CiA 306 DCF per node into the directory -o DIR (created if
+missing; all files or none): the TK EDS with [DeviceComissioning] NodeID, NodeName,
+Baudrate (kbit/s) and every configured value (node ID, bitrate index, mode, heartbeat,
+gains) as ParameterValue. `canopen.import_od(path)` reads them back.""")
 @click.argument("nodes", type=NODES)
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
-              metavar="FILE", help="Write the bus file here (atomically) instead of stdout.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), metavar="FILE|DIR",
+              help="Write the bus file here (atomically) instead of stdout; with --format "
+                   "dcf the directory for the DCFs.")
+@click.option("--format", "fmt", type=click.Choice(["yaml", "dcf"]), default="yaml",
+              show_default=True,
+              help="yaml: the bus file; dcf: a CiA 306 DCF per node into -o DIR.")
 @json_option
-def dump(nodes: NodeList, output: Path | None) -> None:
+def dump(nodes: NodeList, output: Path | None, fmt: str) -> None:
     """Write a bus file of NODES from the live devices.
 
     NODES is 3, 1-6, 1,3,5-7 or all (every TK actuator a scan finds).
@@ -35,6 +45,15 @@ def dump(nodes: NodeList, output: Path | None) -> None:
     from tkcli.render import dump as render_dump
 
     rt = runtime()
+    dcf_dir = None
+    if fmt == "dcf":
+        if output is None:
+            from tkcli.errors import UsageError
+
+            raise UsageError("--format dcf writes one file per node: give the directory "
+                             "with -o DIR (e.g. -o dcf/)")
+        job.check_dcf_dir(output)
+        output, dcf_dir = None, output
     with rt.link() as link:
-        plan = job.plan(link, nodes.as_list(), output)
+        plan = job.plan(link, nodes.as_list(), output, dcf_dir=dcf_dir)
         rt.execute(link, "dump", plan, job.run, render_dump)

@@ -35,12 +35,16 @@ class DumpPlan:
     skipped: tuple[Skip, ...]
     steps: tuple[job.Step, ...]
     output: Path | None = None
+    dcf_dir: Path | None = None  # --format dcf: one DCF per node into this directory
 
 
-def plan(link: Link, nodes: Sequence[int] | None, output: Path | None = None) -> DumpPlan:
+def plan(link: Link, nodes: Sequence[int] | None, output: Path | None = None, *,
+         dcf_dir: Path | None = None) -> DumpPlan:
     """Who is dumped: TK actuators only; named foreign or shared IDs refuse (exit 9)."""
     if output is not None:
         check_output(output)
+    if dcf_dir is not None:
+        check_dcf_dir(dcf_dir)
     selection = identity.select(link, nodes)
     if selection.shared:
         raise identity.shared_error(selection.shared[0], AMBIGUOUS)
@@ -57,8 +61,11 @@ def plan(link: Link, nodes: Sequence[int] | None, output: Path | None = None) ->
     steps += [compare.read_step(t.node_id, False, "configuration") for t in targets]
     if output is not None:
         steps.append(job.Step(None, job.NOTE, f"write the bus file {output} (atomically)"))
+    if dcf_dir is not None:
+        steps.append(job.Step(None, job.NOTE, f"write a DCF per node into {dcf_dir} (all "
+                                              "files or none)"))
     return DumpPlan(link.describe(), link.simulated, tuple(targets), skipped, tuple(steps),
-                    output)
+                    output, dcf_dir)
 
 
 def check_output(path: Path) -> None:
@@ -76,6 +83,13 @@ def check_output(path: Path) -> None:
                               "the file writable") from None
 
 
+def check_dcf_dir(path: Path) -> None:
+    """--format dcf: -o is a directory that exists or can be made; checked before any frame."""
+    from tkcli.ops.export_files import check_directory
+
+    check_directory(path)
+
+
 @dataclass(frozen=True)
 class DumpResult:
     plan: DumpPlan
@@ -84,6 +98,7 @@ class DumpResult:
     document: dict[str, object]  # the bus file
     text: str  # ... as YAML
     written: Path | None = None
+    dcf_files: tuple[Path, ...] = ()  # --format dcf: the DCFs written
 
     @property
     def models(self) -> dict[int, str | None]:
@@ -128,5 +143,12 @@ def run(link: Link, plan: DumpPlan, ctx: job.JobContext) -> DumpResult:
                              hint="nothing was written; choose another -o path") from None
         written = plan.output
         ctx.tell("progress", f"wrote {written}")
-    return DumpResult(plan, configs, failed, document, text, written)
+    dcf_files: tuple[Path, ...] = ()
+    if plan.dcf_dir is not None and configs:
+        from tkcli.ops.export_dcf import write_dcfs
+
+        dcf_files = write_dcfs(link.model, plan.dcf_dir, plan.bus, plan.targets,
+                               configs)
+        ctx.tell("progress", f"wrote {len(dcf_files)} DCF(s) into {plan.dcf_dir}")
+    return DumpResult(plan, configs, failed, document, text, written, dcf_files)
 

@@ -22,12 +22,23 @@ def document(result: DumpResult) -> dict[str, Any]:
         failed=[{"node_id": n, "error": error_doc(e)} for n, e in result.failed],
         skipped=[skip_doc(s) for s in p.skipped],
         document=result.document)
+    if p.dcf_dir is not None:
+        doc.update(format="dcf", directory=str(p.dcf_dir),
+                   files=[str(f) for f in result.dcf_files])
     return doc
 
 
 def human(result: DumpResult, out: Out) -> None:
     p = result.plan
-    if result.written is None:
+    if p.dcf_dir is not None:
+        out.line(bus_line(p.bus, p.simulated))
+        ids = [c.node_id for c in result.configs]
+        if result.dcf_files:
+            out.line(f"wrote {len(result.dcf_files)} DCF(s) into {p.dcf_dir} for node(s) "
+                     f"{format_nodes(ids)}:")
+            for f in result.dcf_files:
+                out.line(f"  {f.name}")
+    elif result.written is None:
         # stdout is the bus file itself, so that `tkcli dump all > bus.yaml` works
         if result.configs:
             out.stream.write(result.text)
