@@ -21,7 +21,8 @@ FILES = sorted(p.name for p in resources.files("tkcli.schemas").iterdir()
                if p.name.endswith(".json"))
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
 SHARED = {"common", "error", "plan"}  # not one command's: every command's
-GROUPS = ("sim", "sdo", "faults", "backups", "lss")  # faults: --clear and --watch documents
+GROUPS = ("sim", "sdo", "faults", "backups", "lss",
+          "export")  # faults: --clear and --watch documents
 
 
 def _refs(node: Any) -> Iterator[str]:

@@ -45,6 +45,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "nmt": ("tkcli.cli.cmd_nmt:nmt", "Send NMT commands (start, stop, preop, reset...)."),
     "commission": ("tkcli.cli.cmd_commission:commission",
                    "Bring up a robot from factory-fresh actuators, recorded."),
+    "export": ("tkcli.cli.cmd_export:export", "Export a robot for ROS 2 (ros2_canopen)."),
     "lss": ("tkcli.cli.cmd_lss:lss", "CiA 305 LSS: find unconfigured actuators, assign IDs."),
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),

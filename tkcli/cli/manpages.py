@@ -115,6 +115,7 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "sdo write": (0, 1, 2, 3, 4, 5, 6, 9, 130),
     "nmt": (0, 1, 2, 3, 4, 7, 9, 130),
     "commission": (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 130),
+    "export ros2-canopen": (0, 1, 2, 130),
     "lss scan": (0, 1, 2, 3, 4, 130),
     "lss assign": (0, 1, 2, 3, 4, 5, 6, 130),
     "lss identify": (0, 1, 2, 3, 4, 5, 130),
