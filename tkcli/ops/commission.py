@@ -83,13 +83,18 @@ class CommissionPlan:
 
 
 def plan(link: Link, robot: Robot, options: Options, *,
-         resume: PreviousRun | None = None) -> CommissionPlan:
-    """Checks that need no frame: one bus, the resume record's robot."""
-    if robot.several_buses and len(robot.buses) > 1:
-        raise UsageError(f"{robot.source} has {len(robot.buses)} buses "
-                         f"({', '.join(robot.buses)}); this tkcli commissions one bus per "
-                         "robot file", hint="give each bus its own robot file for now")
-    bus = next(iter(robot.buses))
+         resume: PreviousRun | None = None, bus: str | None = None) -> CommissionPlan:
+    """Checks that need no frame: which bus of the robot ``link`` is (``bus``; a robot with
+    several buses is :mod:`commission_buses`'s, a bus at a time), the record's robot."""
+    if bus is None:
+        if len(robot.buses) > 1:
+            raise UsageError(f"{robot.source} has {len(robot.buses)} buses "
+                             f"({', '.join(robot.buses)}): commission them together "
+                             "(one Link per bus) or name the bus")
+        bus = next(iter(robot.buses))
+    elif bus not in robot.buses:
+        raise UsageError(f"{robot.source} has no bus {bus!r}; its buses: "
+                         f"{', '.join(robot.buses)}")
     if resume is not None and resume.robot != robot.name:
         raise UsageError(f"{resume.path} is a record of robot {resume.robot!r}, not "
                          f"{robot.name!r}", hint="give the record of this robot's run")

@@ -149,9 +149,11 @@ def record_document(res: CommissionResult) -> dict[str, Any]:
         "started_utc": utc_text(res.started),
         "finished_utc": utc_text(res.finished) if res.finished else None,
         "duration_s": res.duration_s,
-        "joints": [_joint_doc(model, j) for j in res.joints],
+        "joints": [{**_joint_doc(model, j), "bus": robot.joint(j.name).bus}
+                   for j in res.joints],
         "joints_left": list(res.left),
-        "devices": [_device_doc(res, d.name) for d in robot.devices_on(plan.robot_bus)],
+        "devices": [{**_device_doc(res, d.name), "bus": d.bus}
+                    for d in robot.devices_on(plan.robot_bus)],
         "stages": [stage_doc(s) for s in res.stages],
         "warnings": list(res.warnings),
         "attempts": list(res.attempts),
