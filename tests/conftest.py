@@ -184,19 +184,31 @@ class Sim:
         r = self.sim("set", nodes, *assignments)
         assert r.exit_code == 0, r.stderr
 
+    def on(self, bus: str) -> SimBus:
+        """The CLI against bus ``bus`` (or ``a,b``, ``all``) of a bench of several buses
+        (``sim init --bus NAME:NODES[@RATE] ...``, or the ``two_buses`` fixture)."""
+        return SimBus(self, bus)
+
+    def bus_channel(self, bus: str) -> str:
+        """The in-process channel of bus ``bus`` (a Recorder of that bus listens there)."""
+        from tkcli.sim.buses import channel_of
+
+        return channel_of(self.channel, bus)
+
     @contextlib.contextmanager
-    def link(self) -> Iterator[Link]:
-        """The library's own Link to these actuators, opened as the CLI opens it."""
+    def link(self, bus: str | None = None) -> Iterator[Link]:
+        """The library's own Link to these actuators (on ``bus`` of a bench of several),
+        opened as the CLI opens it."""
         from tkcli import bus as connect
         from tkcli.device.model import load_model
 
         config = connect.resolve("sim", self.channel, environ={})
-        with connect.open_link(config, load_model(), sim_state=self.state) as link:
+        with connect.open_link(config, load_model(), sim_state=self.state, bus=bus) as link:
             yield link
 
     @contextlib.contextmanager
-    def session(self, bitrate: int | None = None, timeout: float = 0.3) \
-            -> Iterator[tuple[Link, Bench]]:
+    def session(self, bitrate: int | None = None, timeout: float = 0.3,
+                bus: str | None = None) -> Iterator[tuple[Link, Bench]]:
         """As ``link`` (the CLI's way of opening the sim), with the running bench too, so a
         test can pull an actuator's cable (``bench.unplug``) while a job runs."""
         from tkcli.device.model import load_model
@@ -204,7 +216,7 @@ class Sim:
         from tkcli.sim.session import max_latency, sim_session
 
         model = load_model()
-        with sim_session(self.state, model, name=self.channel) as bench:
+        with sim_session(self.state, model, name=self.channel, bus=bus) as bench:
             config = BusConfig("sim", bench.name, bitrate or bench.state.bitrate, timeout,
                                simulated=True, scan_window=0.02 + 2 * max_latency(bench))
             link = Link(config, model)
@@ -215,6 +227,34 @@ class Sim:
                 yield link, bench
             finally:
                 link.close()
+
+
+@dataclass
+class SimBus:
+    """``sim.on("hand")``: the CLI with ``-i sim -c CHANNEL --bus hand``."""
+
+    sim: Sim
+    bus: str
+
+    def __call__(self, *args: str | int, input: str | None = None) -> Result:
+        return invoke("-i", "sim", "-c", self.sim.channel, "--bus", self.bus, *args,
+                      input=input)
+
+    def node(self, node_id: int) -> dict[str, Any]:
+        """The hidden state of the simulated actuator at ``node_id`` on this bus."""
+        r = self.sim.sim("status", "--bus", self.bus, "--json")
+        assert r.exit_code == 0, r.stderr
+        for a in r.json["actuators"]:
+            if a["node_id"] == node_id:
+                return dict(a)
+        raise AssertionError(f"no simulated actuator at {node_id} on bus {self.bus}")
+
+    def set(self, nodes: str | int, *assignments: str) -> None:
+        r = self.sim.sim("set", "--bus", self.bus, nodes, *assignments)
+        assert r.exit_code == 0, r.stderr
+
+
+TWO_BUSES = ("arm:1-6", "hand:1-3@500k")
 
 
 def stop_at(phase: str, backup_dir: Path | None = None) -> JobContext:
@@ -245,6 +285,25 @@ def recorder(sim: Sim) -> Iterator[Recorder]:
     rec = Recorder(sim.channel)
     yield rec
     rec.close()
+
+
+@pytest.fixture
+def two_buses(sim: Sim) -> Sim:
+    """A bench of two buses: ``arm`` (IDs 1-6, 1 Mbit/s) and ``hand`` (IDs 1-3, 500 kbit/s),
+    on the instant wire; reach one with ``sim.on("hand")(...)``."""
+    args = [a for spec in TWO_BUSES for a in ("--bus", spec)]
+    r = sim.sim("init", *args, "--wire", "instant")
+    assert r.exit_code == 0, r.stderr
+    return sim
+
+
+@pytest.fixture
+def bus_recorders(two_buses: Sim) -> Iterator[dict[str, Recorder]]:
+    """A Recorder per bus of ``two_buses``, by name."""
+    recs = {name: Recorder(two_buses.bus_channel(name)) for name in ("arm", "hand")}
+    yield recs
+    for rec in recs.values():
+        rec.close()
 
 
 class Foreign:

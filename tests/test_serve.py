@@ -179,7 +179,7 @@ def test_serve_json_is_one_document(isolated: Path) -> None:
         reader = threading.Thread(target=lambda: [lines.put(ln) for ln in out], daemon=True)
         reader.start()
         text = ""
-        while not text.endswith("}\n"):
+        while not text.endswith("}\n") or text.count("{") != text.count("}"):
             text += lines.get(timeout=30)  # a bound against a hang, not a measurement
         doc = json.loads(text)
         proc.send_signal(signal.SIGTERM)

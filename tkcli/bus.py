@@ -89,15 +89,18 @@ def python_can_interface() -> str | None:
 
 @contextlib.contextmanager
 def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC,
-              sim_state: Path | None = None, listen_only: bool = False) -> Iterator[Link]:
-    """The open bus; with ``-i sim`` the bench of ``sim_state`` runs meanwhile.
+              sim_state: Path | None = None, listen_only: bool = False,
+              bus: str | None = None) -> Iterator[Link]:
+    """The open bus; with ``-i sim`` the bench of ``sim_state`` runs meanwhile (its bus
+    ``bus``: None is the only one; see :mod:`tkcli.buses` for named buses).
     ``listen_only``: opened in the adapter's silent mode (``-b auto``: nothing is sent)."""
     if config.simulated:
         from tkcli.sim.session import max_latency, sim_session
 
         if sim_state is None:
             raise UsageError("-i sim needs a sim state file")
-        with sim_session(sim_state, model, name=config.channel, clock=clock) as bench:
+        with sim_session(sim_state, model, name=config.channel, clock=clock,
+                         bus=bus) as bench:
             cfg = dataclasses.replace(
                 config, channel=bench.name, bitrate=config.bitrate or bench.state.bitrate,
                 scan_window=SIM_SCAN_BASE + 2 * max_latency(bench))

@@ -12,7 +12,7 @@ from tkcli.cli.cmd_sim_serve import sim_serve, tk_bitrate
 from tkcli.cli.complete import complete_faults
 from tkcli.cli.runtime import json_option, runtime
 from tkcli.cli.types import NODE, NODES, RATE, Finite, Group, NodeList, NodesType
-from tkcli.errors import TkError
+from tkcli.errors import TkError, UsageError
 from tkcli.sim.knobs import help_text as knob_help
 
 if TYPE_CHECKING:
@@ -98,9 +98,28 @@ def _split(ctx: click.Context, args: tuple[str, ...], serials: tuple[int, ...],
 
 def _targets(bench: BenchState, nodes: NodeList | None,
              serials: tuple[int, ...]) -> list[ActuatorState]:
+    """By NODES or --serial, on the buses --bus names; with several buses NODES needs
+    --bus (node 3 is on each of them)."""
+    from tkcli.cli.buses import selection
+    from tkcli.sim import buses
     from tkcli.sim.control import select
 
-    return select(bench, nodes.as_list() if nodes is not None else None, list(serials))
+    wanted = selection(runtime())
+    if wanted is None and nodes is not None and len(buses.names(bench)) > 1:
+        raise UsageError(f"the sim bench has several buses ({', '.join(buses.names(bench))})"
+                         ": say which with --bus NAME (several: a,b or all), or select by "
+                         "--serial")
+    return select(buses.sub(bench, wanted), nodes.as_list() if nodes is not None else None,
+                  list(serials))
+
+
+def sim_bus_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    from tkcli.cli.buses import set_bus
+
+    return click.option("--bus", "bus_", metavar="NAME[,NAME]|all", expose_value=False,
+                        callback=set_bus,
+                        help="On a bench of several buses (sim init --bus): the bus(es) "
+                             "whose actuators NODES selects.")(f)
 
 
 def _complete_inject(ctx: click.Context, param: click.Parameter, incomplete: str) \
@@ -126,7 +145,9 @@ Examples:
   tkcli sim init --factory 6 --unplugged      # then `sim plug --next`, one by one
   tkcli sim init --factory 63 --lss           # unconfigured, reachable by LSS only
   tkcli sim init --generic 20 --duplicate 3
-  tkcli sim init --nodes 1-63 --wire instant""")
+  tkcli sim init --nodes 1-63 --wire instant
+  tkcli sim init --bus arm:1-6 --bus hand:1-3@500k   # two buses: -i sim --bus hand
+  tkcli sim init --bus arm:factory=6 --bus hand:factory=3""")
 @click.option("--nodes", type=NodesType(allow_all=False), default="1-6", show_default=True,
               metavar="NODES", help="Node IDs of the simulated actuators.")
 @click.option("--bitrate", type=RATE, default="1M", show_default=True, metavar="RATE",
@@ -155,23 +176,35 @@ Examples:
               help="timed: every frame takes its bit time on the simulated bus, frames "
                    "arbitrate and collide as on a real bus; instant: no bus time (fast "
                    "tests).")
+@click.option("--bus", "bus_specs", multiple=True, metavar="NAME:NODES[@RATE]",
+              help="A named bus of its own (channel and bitrate): NAME:NODES[@RATE] or "
+                   "NAME:factory=N[@RATE] (default RATE: --bitrate); repeat for several. "
+                   "--generic and --duplicate go on the first bus.")
 @json_option
 def sim_init(nodes: NodeList, bitrate: int, factory: int | None, factory_id: str | None,
              unplugged: bool, lss: bool, generic: tuple[str, ...], duplicate: tuple[int, ...],
-             clock: str, wire: str) -> None:
-    """Start a fresh bench (replaces the state file)."""
+             clock: str, wire: str, bus_specs: tuple[str, ...]) -> None:
+    """Start a fresh bench (replaces the state file).
+
+    With --bus the bench has several buses, each its own wire and bitrate: a command
+    reaches one with -i sim --bus NAME (or several with --bus a,b / all)."""
     from tkcli.render import sim as render_sim
     from tkcli.sim import store
     from tkcli.sim.control import init_bench, now
 
     ctx = click.get_current_context()
     rt = runtime()
-    fid = _factory_id(ctx, factory, factory_id, unplugged, lss)
+    batch = factory or (1 if any(":factory=" in b.lower() for b in bus_specs) else None)
+    fid = _factory_id(ctx, batch, factory_id, unplugged, lss)
     generics = [_generic(ctx, g, lss) for g in generic]
     try:
-        bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, generics,
-                           list(duplicate), clock, factory_id=fid, unplugged=unplugged,
-                           lss=lss)
+        if bus_specs:
+            bench = _init_buses(ctx, bus_specs, bitrate, factory, generics, list(duplicate),
+                                clock, fid, unplugged, lss)
+        else:
+            bench = init_bench(rt.model, nodes.as_list() or [], bitrate, factory, generics,
+                               list(duplicate), clock, factory_id=fid, unplugged=unplugged,
+                               lss=lss)
     except TkError as exc:  # IDs that do not fit together: bad input
         raise click.UsageError(exc.message, click.get_current_context()) from None
     bench.wire = wire
@@ -182,6 +215,32 @@ def sim_init(nodes: NodeList, bitrate: int, factory: int | None, factory_id: str
     t = now(bench)
     rt.report(render_sim.bench_document("init", rt.model, path, bench, t),
               lambda out: render_sim.init_human(path, bench, out))
+
+
+def _init_buses(ctx: click.Context, specs: tuple[str, ...], bitrate: int,
+                factory: int | None, generics: list[int], duplicate: list[int], clock: str,
+                fid: int | None, unplugged: bool, lss: bool) -> BenchState:
+    """A bench of several named buses (``sim init --bus NAME:SPEC[@RATE]``)."""
+    from click.core import ParameterSource
+
+    from tkcli.sim.buses import merge_buses, parse_plan
+    from tkcli.sim.control import init_bench
+
+    for flag, given in (("--nodes", ctx.get_parameter_source("nodes")
+                         not in (ParameterSource.DEFAULT, None)),
+                        ("--factory", factory is not None)):
+        if given:
+            raise click.UsageError(f"{flag} and --bus: give each bus its nodes "
+                                   "(--bus NAME:NODES or NAME:factory=N)", ctx)
+    model = runtime().model
+    plans = [parse_plan(text, model) for text in specs]
+    parts = []
+    for i, p in enumerate(plans):
+        parts.append((p, init_bench(model, list(p.nodes), p.bitrate or bitrate, p.factory,
+                                    generics if i == 0 else [],
+                                    duplicate if i == 0 else [], clock,
+                                    factory_id=fid, unplugged=unplugged, lss=lss)))
+    return merge_buses(model, parts)
 
 
 def _factory_id(ctx: click.Context, factory: int | None, text: str | None, unplugged: bool,
@@ -228,6 +287,7 @@ Examples:
   tkcli sim status --serial 24110005
   tkcli sim status --json""")
 @serial_option
+@sim_bus_option
 @json_option
 def sim_status(serials: tuple[int, ...]) -> None:
     """Show every simulated device, hidden state and switches included.
@@ -241,7 +301,7 @@ def sim_status(serials: tuple[int, ...]) -> None:
     path = rt.sim_state_path
     with _bench(write=False) as bench:
         t = bench.sim_time
-        if serials:
+        if serials or runtime().bus:
             bench.actuators = _targets(bench, None, serials)
     rt.report(render_sim.bench_document("status", rt.model, path, bench, t),
               lambda out: render_sim.status_human(rt.model, path, bench, t, out))
@@ -275,6 +335,7 @@ Examples:
   tkcli sim set --serial 24110005 latency_ms=2""")
 @click.argument("args", nargs=-1, required=True, metavar="NODES KEY=VALUE...")
 @serial_option
+@sim_bus_option
 @json_option
 def sim_set(args: tuple[str, ...], serials: tuple[int, ...]) -> None:
     from tkcli.render import sim as render_sim
@@ -320,6 +381,7 @@ What each fault sets, and what removes it again (so that `faults --clear` works)
                    "tool sees the EMCY).")
 @click.option("--latch-only", is_flag=True,
               help="Latch the bare fault code without setting its physical cause.")
+@sim_bus_option
 @json_option
 def sim_inject(args: tuple[str, ...], serials: tuple[int, ...], after: float,
                latch_only: bool) -> None:
@@ -350,6 +412,7 @@ Examples:
   tkcli sim power-cycle --serial 24110005""")
 @click.argument("nodes", type=NODES, required=False)
 @serial_option
+@sim_bus_option
 @json_option
 def sim_power_cycle(nodes: NodeList | None, serials: tuple[int, ...]) -> None:
     """Switch actuators off and on: RAM reloads from EEPROM, saved node ID/bitrate apply."""

@@ -16,6 +16,7 @@ import click
 
 from tkcli import __version__
 from tkcli.cli.auto_rate import RATE_OR_AUTO
+from tkcli.cli.buses import BUS_HELP, add_bus_option, set_bus
 from tkcli.cli.complete import complete_interfaces
 from tkcli.cli.runtime import Runtime, set_json
 from tkcli.cli.types import Finite, Group
@@ -73,6 +74,7 @@ class LazyGroup(Group):
         module, _, attr = entry[0].partition(":")
         cmd = getattr(importlib.import_module(module), attr)
         assert isinstance(cmd, click.Command)
+        add_bus_option(cmd)
         return cmd
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
@@ -117,6 +119,8 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
               help="State file of the virtual actuators. [env: TKCLI_SIM_STATE]")
 @click.option("--json", "json_", is_flag=True, expose_value=False, callback=set_json,
               help="Output one JSON document (streams: one object per line).")
+@click.option("--bus", "bus_", envvar="TKCLI_BUS", metavar="NAME[,NAME]|all",
+              expose_value=False, callback=set_bus, help=BUS_HELP)
 @click.option("--debug", is_flag=True, help="Show tracebacks and library logs.")
 @click.pass_context
 def cli(ctx: click.Context, interface: str | None, channel: str | None,

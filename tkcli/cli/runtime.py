@@ -54,6 +54,7 @@ class Runtime:
     json: bool = False
     debug: bool = False
     sim_state: Path | None = None
+    bus: str | None = None  # --bus / TKCLI_BUS as given: NAME, a,b or all (tkcli.cli.buses)
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     auto_bitrate: bool = False  # -b auto: find the rate (listen-only first) before the job
     autobaud: Any = None  # what -b auto found (tkcli.ops.autobaud.AutoResult)
@@ -150,9 +151,7 @@ class Runtime:
                 if self.shared is not None:
                     link = self.shared.get(config, self.sim_state_path, listen_only=auto)
                 else:
-                    link = stack.enter_context(connect.open_link(
-                        config, self.model, sim_state=self.sim_state_path,
-                        listen_only=auto))
+                    link = stack.enter_context(self._open(config, auto))
                 link.stop = interrupt.stop_event()
                 if auto:
                     self._find_rate(link, find_rates)
@@ -161,6 +160,17 @@ class Runtime:
                 yield link
         finally:
             self.quiet()
+
+    def _open(self, config: Any, listen_only: bool) -> contextlib.AbstractContextManager[Link]:
+        """The one bus of this command: -i/-c/-b, or the one ``--bus`` names."""
+        from tkcli import bus as connect
+
+        if self.bus is None:
+            return connect.open_link(config, self.model, sim_state=self.sim_state_path,
+                                     listen_only=listen_only)
+        from tkcli.cli.buses import open_single
+
+        return open_single(self, config, listen_only)
 
     def _check_pin(self, link: Link, node: int, serial: int) -> None:
         from tkcli.ops.batch import check_serial

@@ -26,7 +26,10 @@ class BusConfig:
     def describe(self) -> str:
         rate = f" @ {format_bitrate(self.bitrate)}bit/s" if self.bitrate else ""
         if self.simulated:
-            return f"sim (simulated actuators{rate})"
+            # a named bus of the bench is on channel BASE/NAME (tkcli.sim.buses)
+            bus = f" bus {self.channel.rsplit('/', 1)[1]}" \
+                if self.channel and "/" in self.channel else ""
+            return f"sim{bus} (simulated actuators{rate})"
         chan = f" {self.channel}" if self.channel else ""
         return f"{self.interface}{chan}{rate}"
 

@@ -56,7 +56,7 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
         "node_id": a.node_id if a.configured else None,
         "pending_node_id": int(a.ram.get("node_id", a.node_id)),
         "saved_node_id": int(a.eeprom.get("node_id", a.node_id)),
-        "serial": a.serial, "kind": a.kind, "model": a.model,
+        "serial": a.serial, "bus": a.bus, "kind": a.kind, "model": a.model,
         "vendor_id": a.vendor_id, "vendor_id_hex": _hex(a.vendor_id, 8),
         "product_code": a.product_code, "product_code_hex": _hex(a.product_code, 8),
         "revision": a.revision, "revision_hex": _hex(a.revision, 8),
@@ -99,9 +99,26 @@ def bench_document(sub: str, model: DeviceModel, path: Path, bench: BenchState,
     """sim init, sim status, sim reset: the whole bench."""
     doc = sim_head(sub, path)
     doc.update(bitrate=bench.bitrate, clock=bench.clock, sim_time_s=round(now, 6),
-               wire=bench.wire,
+               wire=bench.wire, buses=_buses_doc(bench),
                actuators=[actuator_doc(model, a, now) for a in bench.actuators])
     return doc
+
+
+def _buses_doc(bench: BenchState) -> list[dict[str, Any]]:
+    from tkcli.sim.buses import bitrate_of, names
+
+    return [{"name": n, "bitrate": bitrate_of(bench, n),
+             "actuator_count": sum(1 for a in bench.actuators if a.bus == n)}
+            for n in names(bench)]
+
+
+def _buses_text(bench: BenchState) -> str:
+    """``1Mbit/s``, or with named buses ``buses arm (6, 1Mbit/s), hand (3, 500kbit/s)``."""
+    if not bench.buses:
+        return f"{format_bitrate(bench.bitrate)}bit/s"
+    return "buses " + ", ".join(
+        f"{b['name']} ({b['actuator_count']}, {format_bitrate(b['bitrate'])}bit/s)"
+        for b in _buses_doc(bench))
 
 
 def _ids(targets: list[ActuatorState]) -> str:
@@ -130,7 +147,7 @@ def init_human(path: Path, bench: BenchState, out: Out) -> None:
     unplugged = sum(1 for a in bench.actuators if not a.plugged)
     lss = " with LSS" if any(a.lss for a in bench.actuators) else ""
     out.line(f"sim bench: {len(bench.actuators)} simulated device(s){lss} "
-             f"{_where(bench.actuators)}, {format_bitrate(bench.bitrate)}bit/s; {path}")
+             f"{_where(bench.actuators)}, {_buses_text(bench)}; {path}")
     if unplugged:
         out.line(f"  {unplugged} unplugged: `tkcli sim plug --next` connects the next one")
 
@@ -163,8 +180,8 @@ def knobs_text(a: ActuatorState, now: float) -> str:
 
 def status_human(model: DeviceModel, path: Path, bench: BenchState, now: float,
                  out: Out) -> None:
-    out.line(f"sim bench at {format_bitrate(bench.bitrate)}bit/s ({path}); "
-             "SIMULATED actuators")
+    out.line(f"sim bench at {_buses_text(bench)} ({path}); SIMULATED actuators")
+    several = bool(bench.buses)
     rows = []
     for a in bench.actuators:
         pending = int(a.ram.get("node_id", a.node_id))
@@ -172,16 +189,18 @@ def status_human(model: DeviceModel, path: Path, bench: BenchState, now: float,
             (f" (->{pending})" if pending != a.node_id else "")
         fault = "none" if not a.fault else fault_text(model, a.fault)
         nmt = a.nmt if a.on_bus else "off" if a.plugged else "unplugged"
-        rows.append([nid, a.serial, a.model, format_bitrate(model.baud_table.get(a.baud)),
-                     nmt, a.drive_state, fault,
-                     f"{a.winding_temp:.1f}", f"{a.supply_voltage:g}", f"{a.position:.3f}",
-                     knobs_text(a, now)])
-    out.table(["node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
-               "supply V", "position rad", "knobs"], rows)
+        rows.append(([a.bus] if several else []) + [
+            nid, a.serial, a.model, format_bitrate(model.baud_table.get(a.baud)),
+            nmt, a.drive_state, fault,
+            f"{a.winding_temp:.1f}", f"{a.supply_voltage:g}", f"{a.position:.3f}",
+            knobs_text(a, now)])
+    out.table((["bus"] if several else []) + [
+        "node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
+        "supply V", "position rad", "knobs"], rows)
 
 
 def _target_docs(targets: list[ActuatorState]) -> list[dict[str, Any]]:
-    return [{"node_id": a.node_id if a.configured else None, "serial": a.serial}
+    return [{"node_id": a.node_id if a.configured else None, "serial": a.serial, "bus": a.bus}
             for a in targets]
 
 
@@ -286,13 +305,31 @@ def advance_human(seconds: float, out: Out) -> None:
 def serve_document(server: SimServer, path: Path) -> dict[str, Any]:
     doc = sim_head("serve", path)
     doc.update(url=server.url, host=server.host, port=server.port, bitrate=server.bitrate,
-               channel=server.channel, actuator_count=server.actuator_count)
+               channel=server.channel, actuator_count=server.actuator_count,
+               buses=_served_buses(server))
     return doc
+
+
+def _served_buses(server: SimServer) -> list[dict[str, Any]]:
+    from tkcli.sim.buses import BusBenches
+
+    bench = server.bench
+    if not isinstance(bench, BusBenches):
+        return [{"name": "default", "url": server.url, "bitrate": server.bitrate,
+                 "actuator_count": server.actuator_count}]
+    urls = server.urls()
+    return [{"name": n, "url": urls[n], "bitrate": server.bitrate_of(n),
+             "actuator_count": len(b.actuators)} for n, b in bench.benches.items()]
 
 
 def serve_human(server: SimServer, path: Path, out: Out) -> None:
     """The first line (the URL, for scripts that start a server) on stdout, notes on stderr."""
     out.line(f"serving {server.actuator_count} simulated actuators on {server.url}")
+    served = _served_buses(server)
+    if len(served) > 1:
+        for b in served:
+            out.line(f"  bus {b['name']}: {b['actuator_count']} on {b['url']} "
+                     f"({format_bitrate(b['bitrate'])}bit/s)")
     out.note(f"sim serve: bench at {format_bitrate(server.bitrate)}bit/s, state file {path}; "
              f"try: tkcli -i remote -c {server.url} scan; Ctrl-C stops")
 

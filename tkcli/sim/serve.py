@@ -29,9 +29,10 @@ from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import SERVED_SIM_CHANNEL, DeviceModel, sim_channel
 from tkcli.errors import BusError, UsageError
 from tkcli.files import write_atomic
-from tkcli.sim import store
+from tkcli.sim import buses, store
 from tkcli.sim.bench import Bench, bench_clock
-from tkcli.sim.state import BenchState, new_bench
+from tkcli.sim.buses import BusBenches
+from tkcli.sim.state import DEFAULT_BUS, BenchState, new_bench
 
 LOCAL_HOST = "127.0.0.1"
 DEFAULT_PORT = 54701  # python-can-remote's default
@@ -132,7 +133,8 @@ def _settled(doc: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _remote_server(host: str, port: int, channel_for: Callable[[int | None], str]) -> Any:
+def _remote_server(host: str, port: int,
+                   channel_for: Callable[[int | None, str], str]) -> Any:
     """A ``can_remote.RemoteServer`` that puts each client on the channel of its bitrate.
 
     python-can's virtual bus ignores bitrates, so (like the in-process ``-i sim``) each
@@ -146,8 +148,9 @@ def _remote_server(host: str, port: int, channel_for: Callable[[int | None], str
     from can_remote.websocket import WebSocket, get_accept_key
 
     class Protocol(RemoteServerProtocol):  # type: ignore[misc]
-        def __init__(self, config: dict[str, Any], websocket: Any) -> None:
+        def __init__(self, config: dict[str, Any], websocket: Any, path: str) -> None:
             self._first = True
+            self._path = path  # ws://HOST:PORT/BUS: the bus of a bench of several
             super().__init__(config, websocket)
 
         def recv(self, timeout: float | None = None) -> Any:
@@ -157,7 +160,7 @@ def _remote_server(host: str, port: int, channel_for: Callable[[int | None], str
                 if isinstance(event, dict) and event.get("type") == "bus_request":
                     cfg = event.setdefault("payload", {}).setdefault("config", {})
                     rate = cfg.pop("bitrate", None)
-                    cfg["channel"] = channel_for(int(rate) if rate else None)
+                    cfg["channel"] = channel_for(int(rate) if rate else None, self._path)
             return event
 
     class Handler(ClientRequestHandler):  # type: ignore[misc]
@@ -172,7 +175,8 @@ def _remote_server(host: str, port: int, channel_for: Callable[[int | None], str
             chosen = "can.binary+json.v1" if "can.binary+json.v1" in names else "can.json.v1"
             self.send_header("Sec-WebSocket-Protocol", chosen)
             self.end_headers()
-            protocol = Protocol(self.server.config, WebSocket(None, chosen, sock=self.request))
+            protocol = Protocol(self.server.config, WebSocket(None, chosen, sock=self.request),
+                                self.path)
             self.server.clients.append(protocol)
             try:
                 protocol.run()
@@ -222,7 +226,7 @@ class SimServer:
         self.name = name or f"{SERVED_SIM_CHANNEL}{os.getpid()}"
         self._requested_bitrate = bitrate
         self.bitrate = 0
-        self.bench: Bench | None = None
+        self.bench: Bench | BusBenches | None = None
         self._clock: _Clock | None = None
         self._server: Any = None
         self._thread: threading.Thread | None = None
@@ -244,8 +248,27 @@ class SimServer:
         """The channel of clients that ask for no bitrate."""
         return sim_channel(self.name, self.bitrate)
 
-    def channel_for(self, bitrate: int | None) -> str:
-        return sim_channel(self.name, bitrate or self.bitrate)
+    def channel_for(self, bitrate: int | None, path: str = "/") -> str:
+        """The channel of a client at ``bitrate`` on the bus the URL's path names (``/``:
+        the first bus; an unknown name: a channel where nobody answers)."""
+        bus = path.strip("/").split("?")[0]
+        if not isinstance(self.bench, BusBenches):
+            return sim_channel(self.name, bitrate or self.bitrate) if not bus \
+                else sim_channel(f"{self.name}/{bus}", bitrate or self.bitrate)
+        bus = bus or buses.names(self.bench.state)[0]
+        return sim_channel(buses.channel_of(self.name, bus), bitrate or self.bitrate_of(bus))
+
+    def bitrate_of(self, bus: str) -> int:
+        """The bitrate of a client of ``bus`` that asks for none."""
+        if not isinstance(self.bench, BusBenches):
+            return self.bitrate
+        return self._requested_bitrate or buses.bitrate_of(self.bench.state, bus)
+
+    def urls(self) -> dict[str, str]:
+        """Per bus, the URL of a client of that bus (one URL without named buses)."""
+        if not isinstance(self.bench, BusBenches):
+            return {DEFAULT_BUS: self.url}
+        return {n: f"{self.url}{n}" for n in self.bench.benches}
 
     def start(self) -> str:
         """Load the bench, start it, and listen; returns the URL clients connect to."""
@@ -258,8 +281,12 @@ class SimServer:
             state = self._read_state()
             _check_writable(self.path)
             self._clock = _Clock(state, self.clock)
-            self.bench = Bench(state, self.model, name=self.name, clock=self.clock,
-                               sim_time=self._clock)
+            if state.buses:
+                self.bench = BusBenches(state, self.model, name=self.name, clock=self.clock,
+                                        sim_time=self._clock)
+            else:
+                self.bench = Bench(state, self.model, name=self.name, clock=self.clock,
+                                   sim_time=self._clock)
             self.bitrate = self._requested_bitrate or state.bitrate
             self._write_locked(force=True)
         self.bench.start()

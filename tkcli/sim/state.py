@@ -15,6 +15,12 @@ from tkcli.device.model import DeviceModel
 
 FORMAT = "tkcli-sim-state"
 VERSION = 1
+# a bench with named buses (``buses`` and each actuator's ``bus``) is written as version 2,
+# so a tkcli without them refuses it instead of putting every bus on one wire; a bench of
+# one bus stays version 1, as before
+BUSES_VERSION = 2
+DEFAULT_BUS = "default"  # the one bus of a bench without named buses (as in robot files)
+BUS_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
 
 # what `save` (0x1010) stores and a reset reloads
 EEPROM_KEYS = ("node_id", "baud", "kp", "kd", "theta_ref", "tau_sat", "control_mode", "heartbeat")
@@ -101,6 +107,7 @@ class ActuatorState:
     lss_selected: int = 0
     lss_configured: int = 0
     lss_stored: int = 0
+    bus: str = DEFAULT_BUS  # the named bus it is wired to (tkcli.sim.buses)
 
     @property
     def enabled(self) -> bool:
@@ -118,6 +125,14 @@ class ActuatorState:
 
 
 @dataclass
+class SimBus:
+    """A named bus of the bench: its own wire (channel) and bitrate."""
+
+    name: str
+    bitrate: int = DEFAULT_BITRATE
+
+
+@dataclass
 class BenchState:
     bitrate: int = DEFAULT_BITRATE
     # "session": simulated time runs only while a tool talks to the bench (and with
@@ -128,6 +143,8 @@ class BenchState:
     # "timed": frames take their bit time on the simulated wire (DESIGN §8); "instant"
     wire: str = "timed"
     actuators: list[ActuatorState] = field(default_factory=list)
+    # named buses; empty: the one bus DEFAULT_BUS at ``bitrate`` (every file before 0.2)
+    buses: list[SimBus] = field(default_factory=list)
 
     def at(self, node_id: int) -> list[ActuatorState]:
         return [a for a in self.actuators if a.node_id == node_id]
@@ -136,9 +153,15 @@ class BenchState:
         # the fields are plain values, dicts of floats and lists of numbers: a shallow copy
         # of each is enough (dataclasses.asdict deep-copies and costs ~10 ms per 63 nodes)
         d = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
-             if f.name != "actuators"}
-        d["actuators"] = [{f.name: _plain(getattr(a, f.name)) for f in _ACTUATOR_FIELDS}
-                          for a in self.actuators]
+             if f.name not in ("actuators", "buses")}
+        if self.buses:
+            d["actuators"] = [{f.name: _plain(getattr(a, f.name)) for f in _ACTUATOR_FIELDS}
+                              for a in self.actuators]
+            d["buses"] = [{"name": b.name, "bitrate": b.bitrate} for b in self.buses]
+            d["format"], d["version"] = FORMAT, BUSES_VERSION
+            return d
+        d["actuators"] = [{f.name: _plain(getattr(a, f.name)) for f in _ACTUATOR_FIELDS
+                           if f.name != "bus"} for a in self.actuators]
         d["format"], d["version"] = FORMAT, VERSION
         return d
 
@@ -146,8 +169,9 @@ class BenchState:
     def from_dict(cls, d: dict[str, Any]) -> BenchState:
         """The bench of a state file; ValueError naming the key of anything that is not
         a possible value (a wrong type, NaN, a code out of range)."""
-        if not isinstance(d, dict) or d.get("format") != FORMAT or d.get("version") != VERSION:
-            raise ValueError(f"not a {FORMAT} v{VERSION} file")
+        if not isinstance(d, dict) or d.get("format") != FORMAT \
+                or d.get("version") not in (VERSION, BUSES_VERSION):
+            raise ValueError(f"not a {FORMAT} v{VERSION} or v{BUSES_VERSION} file")
         acts = d.get("actuators", [])
         if not isinstance(acts, list):
             raise ValueError("actuators: not a list")
@@ -169,7 +193,34 @@ class BenchState:
             actuators.append(actuator)
         top = {k: _checked(k, k, d[k]) for k in ("bitrate", "clock", "clock_offset", "sim_time",
                                                  "wire") if k in d}
-        return cls(actuators=actuators, **top)
+        buses = _buses(d.get("buses", [])) if d.get("version") == BUSES_VERSION else []
+        names = {b.name for b in buses} or {DEFAULT_BUS}
+        for i, a in enumerate(actuators):
+            if a.bus not in names:
+                raise ValueError(f"actuators[{i}].bus: {a.bus!r} is not a bus of the bench; "
+                                 f"allowed: {', '.join(sorted(names))}")
+        return cls(actuators=actuators, buses=buses, **top)
+
+
+def _buses(v: Any) -> list[SimBus]:
+    if not isinstance(v, list) or not v:
+        raise ValueError("buses: not a list of buses")
+    out: list[SimBus] = []
+    for i, b in enumerate(v):
+        if not isinstance(b, dict) or set(b) != {"name", "bitrate"}:
+            raise ValueError(f"buses[{i}]: not a {{name, bitrate}} object")
+        name = _bus_name(f"buses[{i}].name", b["name"])
+        if name in {x.name for x in out}:
+            raise ValueError(f"buses[{i}].name: {name!r} is listed twice")
+        out.append(SimBus(name, _integer(1, 1_000_000)(f"buses[{i}].bitrate", b["bitrate"])))
+    return out
+
+
+def _bus_name(where: str, v: Any) -> str:
+    if not isinstance(v, str) or not BUS_NAME.match(v):
+        raise ValueError(f"{where}: {v!r} is not a bus name (a letter, then letters, digits, "
+                         "- or _; at most 32)")
+    return v
 
 
 # what a state file may hold: per key, a check that returns the value as the bench uses it
@@ -296,7 +347,7 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "encoder_ok": _flag("lost"), "pdo": _pdo_values,
     "emcy_form": _one_of("standard", "tk", "bare"),
     "pdo_saved": _pdo_values, "enable_count": _COUNT, "lss_selected": _COUNT,
-    "lss_configured": _COUNT, "lss_stored": _COUNT,
+    "lss_configured": _COUNT, "lss_stored": _COUNT, "bus": _bus_name,
     # top level
     "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
     "clock_offset": _number, "sim_time": _number, "wire": _one_of("timed", "instant"),
@@ -325,6 +376,10 @@ def check_against(bench: BenchState, model: DeviceModel) -> None:
     if bench.bitrate not in rates:
         raise ValueError(f"bitrate: {bench.bitrate} is not one of "
                          f"{', '.join(map(str, rates))}")
+    for i, b in enumerate(bench.buses):
+        if b.bitrate not in rates:
+            raise ValueError(f"buses[{i}].bitrate: {b.bitrate} is not one of "
+                             f"{', '.join(map(str, rates))}")
     seen: dict[int, int] = {}
     for i, a in enumerate(bench.actuators):
         if a.uid in seen:

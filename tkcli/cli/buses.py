@@ -1,0 +1,119 @@
+"""``--bus`` (env ``TKCLI_BUS``): which named bus(es) a command works on (DESIGN §4, §15).
+
+A name is a bus of the buses file (``$XDG_CONFIG_HOME/tkcli/buses.yaml``), or with ``-i
+sim`` a bus of the sim bench (``sim init --bus NAME:...``). Like ``--json`` it works before
+or after the command name: :func:`add_bus_option` gives every command the option.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+import click
+
+from tkcli.errors import UsageError
+
+if TYPE_CHECKING:
+    from tkcli.buses import NamedBus
+    from tkcli.cli.runtime import Runtime
+    from tkcli.link import BusConfig, Link
+
+BUS_HELP = ("Named bus(es) of the buses file ($XDG_CONFIG_HOME/tkcli/buses.yaml) or, with "
+            "-i sim, of the sim bench: NAME, a,b or all (several run in parallel). "
+            "[env: TKCLI_BUS]")
+
+
+def set_bus(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
+    from tkcli.cli.runtime import Runtime
+
+    if value:
+        ctx.ensure_object(Runtime).bus = value
+
+
+def add_bus_option(cmd: click.Command) -> None:
+    """``--bus`` after the command name as well (a command with its own --bus keeps it)."""
+    if isinstance(cmd, click.Group) or any("--bus" in getattr(p, "opts", ())
+                                           for p in cmd.params):
+        return
+    cmd.params.append(click.Option(["--bus", "bus_"], metavar="NAME[,NAME]|all",
+                                   expose_value=False, callback=set_bus, help=BUS_HELP))
+
+
+def selection(rt: Runtime) -> list[str] | None:
+    """The bus names --bus gives (``["all"]`` for all), or None without --bus."""
+    if rt.bus is None:
+        return None
+    from tkcli.buses import parse_selection
+
+    return parse_selection(rt.bus)
+
+
+def several(rt: Runtime) -> bool:
+    names = selection(rt)
+    return names is not None and (len(names) > 1 or names == ["all"])
+
+
+def refuse_several(rt: Runtime, command: str) -> None:
+    """A command that works on one bus only (set-node-id, set-baud, monitor, ...)."""
+    if several(rt):
+        raise UsageError(f"{command} works on one bus at a time and --bus {rt.bus} names "
+                         "several; give one bus (--bus NAME)")
+
+
+def named(rt: Runtime, names: list[str]) -> list[NamedBus]:
+    """The buses ``names`` stand for: with -i sim the sim bench's (``all``: every bus
+    the bench has), else the buses file's (UsageError for an unknown one)."""
+    from tkcli import buses
+
+    if rt.interface == "sim":
+        if names == [buses.ALL]:
+            names = _sim_bus_names(rt)
+        return [buses.sim_bus(n, rt.channel, rt.bitrate) for n in names]
+    from tkcli.ops import buses_file
+
+    known = buses_file.load_default(rt.model)
+    if known is None:
+        raise UsageError(f"--bus {rt.bus}: there is no buses file "
+                         f"({buses_file.default_path()})",
+                         hint="write one (README 'Several buses'), or with -i sim --bus "
+                              "names a bus of the sim bench")
+    if names == [buses.ALL]:
+        names = list(known.buses)
+    out = [known.get(n) for n in names]
+    return [b if rt.bitrate is None else _with_bitrate(b, rt.bitrate) for b in out]
+
+
+def _with_bitrate(b: NamedBus, bitrate: int) -> NamedBus:
+    import dataclasses
+
+    return dataclasses.replace(b, bitrate=bitrate)
+
+
+def _sim_bus_names(rt: Runtime) -> list[str]:
+    from tkcli.sim import buses as sim_buses
+    from tkcli.sim import store
+
+    with store.locked(rt.sim_state_path):
+        return sim_buses.names(store.load(rt.sim_state_path, rt.model))
+
+
+@contextlib.contextmanager
+def open_single(rt: Runtime, config: BusConfig, listen_only: bool) -> Iterator[Link]:
+    """The one bus --bus names, for a command that works on one bus."""
+    from tkcli import buses
+
+    names = selection(rt) or []
+    if len(names) != 1 or names == [buses.ALL]:
+        ctx = click.get_current_context(silent=True)
+        command = ctx.command_path if ctx is not None else "this command"
+        raise UsageError(f"{command} works on one bus at a time and --bus {rt.bus} names "
+                         "several; give one bus (--bus NAME)")
+    (bus,) = named(rt, names)
+    if config.bitrate is not None and bus.bitrate != config.bitrate:
+        bus = _with_bitrate(bus, config.bitrate)  # -b auto found it, or a reopen rate
+    with buses.open_bus(bus, rt.model, timeout=rt.timeout, sim_state=rt.sim_state_path,
+                        listen_only=listen_only) as link:
+        yield link
+
