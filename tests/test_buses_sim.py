@@ -150,3 +150,52 @@ def test_serve_exposes_each_bus_on_its_url(two_buses: Sim) -> None:
         assert temps[("hand", 2)] > 60 and temps[("arm", 2)] < 30  # it cools meanwhile
     finally:
         srv.stop()
+
+
+ROBOT = """\
+tkcli-robot: 1
+name: two-bus
+buses:
+  arm: {interface: sim, bitrate: 1M}
+  hand: {interface: sim, bitrate: 500k}
+factory: {node_id: 1, bitrate: 1M}
+joints:
+  shoulder: {node_id: 1, model: TK-A80, bus: arm}
+  elbow: {node_id: 2, model: TK-A80, bus: arm}
+  finger: {node_id: 3, model: TK-A80, bus: hand}
+"""
+
+
+def test_robot_buses_open_in_parallel_one_link_each(two_buses: Sim, tmp_path: Path,
+                                                    bus_recorders: dict[str, Recorder]) \
+        -> None:
+    from tkcli import buses
+    from tkcli.cli.buses import of_robot
+    from tkcli.cli.runtime import Runtime
+    from tkcli.device.model import load_model
+    from tkcli.ops.robot import load_robot
+
+    path = tmp_path / "robot.yaml"
+    path.write_text(ROBOT)
+    model = load_model()
+    robot = load_robot(path, model)
+    rt = Runtime(interface="sim", channel=two_buses.channel, sim_state=two_buses.state)
+    named = of_robot(rt, robot)
+    assert [(b.name, b.bitrate) for b in named] == [("arm", 1_000_000), ("hand", 500_000)]
+    with buses.open_buses(named, model, sim_state=two_buses.state) as links:
+        found = buses.on_each(links, lambda name, link: sorted(link.probe(range(1, 8))))
+    assert found == {"arm": [1, 2, 3, 4, 5, 6], "hand": [1, 2, 3]}
+    assert bus_recorders["arm"].tool_frames() and bus_recorders["hand"].tool_frames()
+
+
+def test_a_bus_that_cannot_be_opened_is_its_error(two_buses: Sim) -> None:
+    from tkcli import buses
+    from tkcli.device.model import load_model
+    from tkcli.errors import BusError
+
+    named = [buses.sim_bus("hand", two_buses.channel),
+             buses.NamedBus("gone", "socketcan", "tkcli-no-such-can9")]
+    with buses.open_buses(named, load_model(), sim_state=two_buses.state) as links:
+        assert isinstance(links["gone"], BusError)
+        found = buses.on_each(links, lambda name, link: sorted(link.probe(range(1, 8))))
+    assert found["hand"] == [1, 2, 3] and isinstance(found["gone"], BusError)

@@ -13,12 +13,13 @@ from typing import TYPE_CHECKING
 
 import click
 
-from tkcli.errors import UsageError
+from tkcli.errors import TkError, UsageError
 
 if TYPE_CHECKING:
     from tkcli.buses import NamedBus
     from tkcli.cli.runtime import Runtime
     from tkcli.link import BusConfig, Link
+    from tkcli.ops.robot import Robot
 
 BUS_HELP = ("Named bus(es) of the buses file ($XDG_CONFIG_HOME/tkcli/buses.yaml) or, with "
             "-i sim, of the sim bench: NAME, a,b or all (several run in parallel). "
@@ -117,3 +118,39 @@ def open_single(rt: Runtime, config: BusConfig, listen_only: bool) -> Iterator[L
                         listen_only=listen_only) as link:
         yield link
 
+
+
+def of_robot(rt: Runtime, robot: Robot) -> list[NamedBus]:
+    """A robot file's buses as this command reaches them: with -i sim (or a bus of
+    ``interface: sim``) the sim bench's buses of the same names, on -c's channel (so a test's
+    recorder hears them); otherwise the file's interface, channel and bitrate."""
+    from tkcli import buses
+
+    out = []
+    for name, spec in robot.buses.items():
+        bus = buses.from_spec(spec)
+        if rt.interface == "sim" or bus.simulated:
+            bus = buses.sim_bus(name, rt.channel, spec.bitrate)
+        out.append(bus)
+    return out
+
+
+@contextlib.contextmanager
+def open_many(rt: Runtime, named_buses: list[NamedBus]) \
+        -> Iterator[dict[str, Link | TkError]]:
+    """Every bus open at once (by name: its Link, or the error that kept it closed), each
+    Link's stop event Ctrl-C's; progress is erased when the block ends."""
+    from tkcli import buses
+    from tkcli.cli import interrupt
+    from tkcli.link import Link as LinkType
+
+    interrupt.begin()
+    try:
+        with buses.open_buses(named_buses, rt.model, timeout=rt.timeout,
+                              sim_state=rt.sim_state_path) as links:
+            for link in links.values():
+                if isinstance(link, LinkType):
+                    link.stop = interrupt.stop_event()
+            yield links
+    finally:
+        rt.quiet()
