@@ -100,8 +100,7 @@ def _sim_bus_names(rt: Runtime) -> list[str]:
         return sim_buses.names(store.load(rt.sim_state_path, rt.model))
 
 
-@contextlib.contextmanager
-def open_single(rt: Runtime, config: BusConfig, listen_only: bool) -> Iterator[Link]:
+def single(rt: Runtime) -> NamedBus:
     """The one bus --bus names, for a command that works on one bus."""
     from tkcli import buses
 
@@ -112,12 +111,27 @@ def open_single(rt: Runtime, config: BusConfig, listen_only: bool) -> Iterator[L
         raise UsageError(f"{command} works on one bus at a time and --bus {rt.bus} names "
                          "several; give one bus (--bus NAME)")
     (bus,) = named(rt, names)
+    return bus
+
+
+def single_config(rt: Runtime, bitrate: int | None) -> BusConfig:
+    """The BusConfig of the one bus --bus names (``bitrate`` over the bus's own)."""
+    bus = single(rt)
+    return bus.config(rt.timeout) if bitrate is None else \
+        _with_bitrate(bus, bitrate).config(rt.timeout)
+
+
+@contextlib.contextmanager
+def open_single(rt: Runtime, config: BusConfig, listen_only: bool) -> Iterator[Link]:
+    """The one bus --bus names, opened at ``config``'s bitrate (-b, -b auto's, a reopen)."""
+    from tkcli import buses
+
+    bus = single(rt)
     if config.bitrate is not None and bus.bitrate != config.bitrate:
-        bus = _with_bitrate(bus, config.bitrate)  # -b auto found it, or a reopen rate
+        bus = _with_bitrate(bus, config.bitrate)
     with buses.open_bus(bus, rt.model, timeout=rt.timeout, sim_state=rt.sim_state_path,
                         listen_only=listen_only) as link:
         yield link
-
 
 
 def of_robot(rt: Runtime, robot: Robot) -> list[NamedBus]:

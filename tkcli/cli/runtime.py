@@ -134,9 +134,14 @@ class Runtime:
         from tkcli.cli import interrupt
 
         auto = (self.auto_bitrate and bitrate is None) or find_rates
-        config = connect.resolve(self.interface, self.channel,
-                                 bitrate or (None if auto else self.bitrate),
-                                 self.timeout, environ={})
+        if self.bus is not None:  # a named bus (tkcli.cli.buses)
+            from tkcli.cli.buses import single_config
+
+            config = single_config(self, bitrate or (None if auto else self.bitrate))
+        else:
+            config = connect.resolve(self.interface, self.channel,
+                                     bitrate or (None if auto else self.bitrate),
+                                     self.timeout, environ={})
         if auto:
             from tkcli.link.link import listen_only_kwargs
             from tkcli.ops import autobaud
