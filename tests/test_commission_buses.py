@@ -1,19 +1,22 @@
 """commission of a robot with several buses (DESIGN §12, §15): each bus's stages on its own
-Link, the buses side by side, one record naming each joint's bus, the report per bus."""
+Link, the buses side by side, one record naming each joint's bus, the report per bus.
+
+The bench: `sim init --bus arm:factory=3 --bus hand:factory=2 --lss` (two buses, each its
+own channel, a factory batch of unconfigured actuators on each), on the instant wire with
+1 ms per LSS answer and a 50 ms SDO timeout, as tests/test_commission.py does."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from conftest import Sim, check_schema, invoke
+import pytest
+from conftest import Recorder, Sim, check_schema
 
-from tkcli.link import Link
-
-FAST_LSS = 0.001
+FAST = ("--timeout", "0.05")
+LSS_FAST = ("--lss-timeout", "0.001")
 
 TWO_BUSES = """\
 tkcli-robot: 1
@@ -27,113 +30,139 @@ joints:
   shoulder: {node_id: 1, model: TK-A80, bus: arm, kp: 35, kd: 2.0}
   elbow:    {node_id: 2, model: TK-A80, bus: arm}
   wrist:    {node_id: 3, model: TK-A80, bus: arm, mode: position}
-  finger_1: {node_id: 1, model: TK-A80, bus: hand, kp: 12.5, heartbeat: 50}
-  finger_2: {node_id: 2, model: TK-A80, bus: hand}
+  finger_1: {node_id: 1, model: TK-A40, bus: hand, kp: 12.5, heartbeat: 50}
+  finger_2: {node_id: 2, model: TK-A40, bus: hand}
 """
 # bus -> node ID -> (kp, kd, mode, heartbeat) once commissioned
 HELD = {"arm": {1: (35.0, 2.0, 32, 100), 2: (20.0, 1.5, 32, 100), 3: (20.0, 1.5, 8, 100)},
         "hand": {1: (12.5, 1.5, 32, 50), 2: (20.0, 1.5, 32, 100)}}
-BAUD = {"arm": 1, "hand": 0}  # 500k, 250k
+BAUD = {"arm": 1, "hand": 0}  # the index of 500k, 250k
+BUSES = ["arm", "arm", "arm", "hand", "hand"]  # each joint's, in file order
 
 
-def bench(sim: Sim, tmp_path: Path, name: str, count: int) -> Sim:
-    """A bench of its own (own channel and state file) with a factory batch (LSS)."""
-    s = sim if name == "arm" else Sim(f"{sim.channel}-{name}", tmp_path / f"{name}.json")
-    r = invoke("--sim-state", str(s.state), "sim", "init", "--factory", str(count), "--lss",
-               "--wire", "instant")
+def bench(sim: Sim, arm: int = 3, hand: int = 2, *extra: str) -> None:
+    r = sim.sim("init", "--bus", f"arm:factory={arm}", "--bus", f"hand:factory={hand}",
+                "--lss", "--wire", "instant", *extra)
     assert r.exit_code == 0, r.stderr
-    return s
 
 
-def actuators(s: Sim) -> list[dict[str, Any]]:
-    r = invoke("--sim-state", str(s.state), "sim", "status", "--json")
-    assert r.exit_code == 0, r.stderr
-    return [a for a in r.json["actuators"] if a["kind"] == "tk"]
-
-
-@contextlib.contextmanager
-def links(benches: dict[str, Sim], rates: dict[str, int]) -> Iterator[dict[str, Link]]:
-    from tkcli import bus as connect
-    from tkcli.device.model import load_model
-
-    model = load_model()
-    with contextlib.ExitStack() as stack:
-        out = {}
-        for name, s in benches.items():
-            config = connect.resolve("sim", s.channel, rates[name], 0.05, environ={})
-            out[name] = stack.enter_context(connect.open_link(config, model,
-                                                              sim_state=s.state))
-        yield out
-
-
-def test_two_buses_are_commissioned_from_factory_batches_in_one_run(sim: Sim,
-                                                                     tmp_path: Path) -> None:
-    from tkcli.ops import commission as one
-    from tkcli.ops import commission_buses as job
-    from tkcli.ops.job import JobContext
-    from tkcli.ops.robot import load_robot
-    from tkcli.render import commission as render
-
+def robot(tmp_path: Path) -> Path:
     path = tmp_path / "biped.yaml"
     path.write_text(TWO_BUSES, encoding="utf-8")
-    benches = {"arm": bench(sim, tmp_path, "arm", 3), "hand": bench(sim, tmp_path, "hand", 2)}
-    with links(benches, {"arm": 500_000, "hand": 250_000}) as by_bus:
-        robot = load_robot(path, next(iter(by_bus.values())).model)
-        options = one.Options(lss_timeout=FAST_LSS, records_dir=tmp_path / "records")
-        plan = job.plan(by_bus, robot, options)
-        assert plan.parallel and plan.buses == ["arm", "hand"]
-        result = job.run(by_bus, plan, JobContext())
-    assert result.failure() is None, result.failure()
-    assert result.status == "commissioned"
-    doc = render.document(result)
+    return path
+
+
+def tk(sim: Sim, bus: str) -> dict[int, dict[str, Any]]:
+    r = sim.sim("status", "--bus", bus, "--json")
+    assert r.exit_code == 0, r.stderr
+    return {a["node_id"]: a for a in r.json["actuators"] if a["kind"] == "tk"}
+
+
+def commissioned(sim: Sim, bus: str) -> None:
+    """After a power-cycle: every joint of the bus at its ID, rate, gains and mode."""
+    assert sim.sim("power-cycle", "--bus", bus, "all").exit_code == 0
+    held = tk(sim, bus)
+    assert sorted(held) == sorted(HELD[bus])
+    for n, (kp, kd, mode, heartbeat) in HELD[bus].items():
+        e = held[n]["eeprom"]
+        assert (float(e["kp"]), float(e["kd"])) == (kp, kd)
+        assert (e["control_mode"], e["heartbeat"], e["baud"]) == (mode, heartbeat, BAUD[bus])
+        assert held[n]["enable_count"] == 0  # nothing in commissioning enables a drive
+
+
+@pytest.fixture
+def recorders(sim: Sim) -> Iterator[dict[str, Recorder]]:
+    recs = {name: Recorder(sim.bus_channel(name)) for name in ("arm", "hand")}
+    yield recs
+    for rec in recs.values():
+        rec.close()
+
+
+def test_a_two_bus_robot_is_commissioned_from_factory_batches_on_both_buses(
+        sim: Sim, tmp_path: Path) -> None:
+    bench(sim)
+    r = sim(*FAST, "commission", robot(tmp_path), *LSS_FAST, "--yes", "--json")
+    assert r.exit_code == 0, r.stderr
+    doc = r.json
     check_schema(doc)
-    assert [j["bus"] for j in doc["joints"]] == ["arm", "arm", "arm", "hand", "hand"]
-    assert all(j["verified"] and j["assigned_by"] == "lss" for j in doc["joints"])
+    assert doc["status"] == "commissioned" and doc["exit_code"] == 0
+    assert [j["bus"] for j in doc["joints"]] == BUSES
+    assert all(j["verified"] and j["assigned_by"] == "lss" and j["status"] == "at_id"
+               for j in doc["joints"])
     assert [s["status"] for s in doc["stages"]] == ["done"] * 7
     assert [b["name"] for b in doc["buses"]] == ["arm", "hand"]
     assert all([s["status"] for s in b["stages"]] == ["done"] * 6 for b in doc["buses"])
-    record = json.loads(Path(doc["files"]["record"]).read_text())
+    assert [b["bitrate"] for b in doc["buses"]] == [500_000, 250_000]
+    assert doc["bitrate"] is None  # the buses run at different rates
+    record = json.loads(Path(doc["files"]["record"]).read_text(encoding="utf-8"))
     check_schema(record)
-    assert record["joints"] == doc["joints"]
-    report = Path(doc["files"]["report"]).read_text()
+    assert record == doc  # the record is the --json document
+    report = Path(doc["files"]["report"]).read_text(encoding="utf-8")
     assert "### Bus arm" in report and "### Bus hand" in report
+    assert "| finger_1 | 1 |" in report
     for name in ("arm", "hand"):
-        trace = Path(doc["files"][f"trace.{name}"]).read_text().splitlines()
-        assert len(trace) > 20
-    for name, s in benches.items():
-        assert invoke("--sim-state", str(s.state), "sim", "power-cycle", "all").exit_code == 0
-        held = {a["node_id"]: a for a in actuators(s)}
-        assert sorted(held) == sorted(HELD[name])
-        for n, (kp, kd, mode, heartbeat) in HELD[name].items():
-            e = held[n]["eeprom"]
-            assert (float(e["kp"]), float(e["kd"])) == (kp, kd)
-            assert (e["control_mode"], e["heartbeat"]) == (mode, heartbeat)
-            assert e["baud"] == BAUD[name]
-        assert all(a["enable_count"] == 0 for a in actuators(s))
+        trace = Path(doc["files"][f"trace.{name}"]).read_text(encoding="utf-8").splitlines()
+        assert len(trace) > 20 and {ln.split()[-1] for ln in trace} == {"T", "R"}
+    for name in ("arm", "hand"):
+        commissioned(sim, name)
 
 
-def test_one_failing_bus_is_exit_7_naming_it_and_the_other_is_commissioned(
+def test_one_failing_bus_is_exit_7_naming_it_and_the_other_bus_is_commissioned(
         sim: Sim, tmp_path: Path) -> None:
-    """The hand's batch has one actuator too few: its stage 2 fails, the arm goes on."""
-    from tkcli.ops import commission as one
-    from tkcli.ops import commission_buses as job
-    from tkcli.ops.job import JobContext
-    from tkcli.ops.robot import load_robot
-    from tkcli.render import commission as render
-
-    path = tmp_path / "biped.yaml"
-    path.write_text(TWO_BUSES, encoding="utf-8")
-    benches = {"arm": bench(sim, tmp_path, "arm", 3), "hand": bench(sim, tmp_path, "hand", 1)}
-    with links(benches, {"arm": 500_000, "hand": 250_000}) as by_bus:
-        robot = load_robot(path, next(iter(by_bus.values())).model)
-        options = one.Options(lss_timeout=FAST_LSS, records_dir=tmp_path / "records")
-        result = job.run(by_bus, job.plan(by_bus, robot, options), JobContext())
-    err = result.failure()
-    assert err is not None and err.exit_code == 7
-    assert err.message.startswith("bus hand: ") and "bus(es) arm done" in err.message
-    doc = render.document(result)
+    """The hand's batch is one actuator short: its stage 2 fails, the arm goes on; the human
+    report has a stage table per bus and the joints with their bus."""
+    bench(sim, 3, 1)
+    r = sim(*FAST, "commission", robot(tmp_path), *LSS_FAST, "--yes")
+    assert r.exit_code == 7, r.stderr
+    assert "bus hand: stage 2 (assign)" in r.stderr and "bus(es) arm done" in r.stderr
+    out = r.stdout
+    assert "commission biped-01 (full) on 2 buses" in out
+    assert out.index("bus arm:") < out.index("bus hand:") < out.index("stage 7 (record): done")
+    line = next(t for t in r.lines() if t.startswith("finger_1"))
+    assert line.split()[:3] == ["finger_1", "hand", "1"]
+    commissioned(sim, "arm")
+    doc = json.loads(sorted((tmp_path / "records").glob("*.json"))[-1].read_text())
     check_schema(doc)
-    statuses = {b["name"]: b["status"] for b in doc["buses"]}
-    assert statuses == {"arm": "commissioned", "hand": "failed"}
-    assert doc["exit_code"] == 7
-    assert sorted(a["node_id"] for a in actuators(benches["arm"])) == [1, 2, 3]
+    assert {b["name"]: b["status"] for b in doc["buses"]} == \
+        {"arm": "commissioned", "hand": "failed"}
+    assert doc["exit_code"] == 7 and doc["stages"][1]["status"] == "failed"
+
+
+def test_a_resumed_run_finishes_the_failed_bus_and_skips_the_done_one(
+        sim: Sim, tmp_path: Path) -> None:
+    bench(sim, 3, 2, "--unplugged")
+    serials = sorted(a["serial"] for a in sim.nodes())
+    hand = sorted(a["serial"] for a in sim.nodes() if a["bus"] == "hand")
+    for serial in serials:
+        if serial != hand[-1]:
+            assert sim.sim("plug", str(serial)).exit_code == 0
+    first = sim(*FAST, "commission", robot(tmp_path), *LSS_FAST, "--yes", "--json")
+    assert first.exit_code == 7, first.stderr
+    result = first.json["error"]["result"]
+    assert {b["name"]: b["status"] for b in result["buses"]} == \
+        {"arm": "commissioned", "hand": "failed"}, first.stderr
+    record = result["files"]["record"]
+    assert sim.sim("plug", str(hand[-1])).exit_code == 0
+    r = sim(*FAST, "commission", robot(tmp_path), *LSS_FAST, "--yes", "--json", "--resume", record)
+    assert r.exit_code == 0, r.stderr
+    doc = r.json
+    check_schema(doc)
+    arm, hand_bus = doc["buses"]
+    assert [s["status"] for s in arm["stages"]][1:] == ["skipped"] * 5, arm["stages"]
+    assert [s["status"] for s in hand_bus["stages"]] == ["done"] * 6
+    assert doc["files"]["record"] == record and len(doc["attempts"]) == 2
+    for name in ("arm", "hand"):
+        commissioned(sim, name)
+
+
+def test_a_dry_run_reads_only_and_shows_each_bus(sim: Sim, tmp_path: Path,
+                                                 recorders: dict[str, Recorder]) -> None:
+    bench(sim)
+    r = sim(*FAST, "commission", robot(tmp_path), *LSS_FAST, "--dry-run", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    texts = [s["text"] for s in r.json["steps"]]
+    assert any(t.startswith("bus arm (") for t in texts)
+    assert any(t.startswith("bus hand (") for t in texts)
+    assert recorders["arm"].sent() == [] and recorders["hand"].sent() == []
+    assert not (tmp_path / "records").exists()

@@ -69,6 +69,14 @@ class BusesPlan:
         return list(self.plans)
 
     @property
+    def bus(self) -> str:
+        return "; ".join(f"{b}: {p.bus}" for b, p in self.plans.items())
+
+    @property
+    def simulated(self) -> bool:
+        return all(p.simulated for p in self.plans.values())
+
+    @property
     def parallel(self) -> bool:
         """A person asked for each actuator: one bus at a time."""
         return not self.options.interactive
