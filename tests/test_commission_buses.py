@@ -99,12 +99,15 @@ def test_a_two_bus_robot_is_commissioned_from_factory_batches_on_both_buses(
     assert record == doc  # the record is the --json document
     report = Path(doc["files"]["report"]).read_text(encoding="utf-8")
     assert "### Bus arm" in report and "### Bus hand" in report
-    assert "| finger_1 | 1 |" in report
+    assert "| finger_1 | hand | 1 |" in report
     for name in ("arm", "hand"):
         trace = Path(doc["files"][f"trace.{name}"]).read_text(encoding="utf-8").splitlines()
         assert len(trace) > 20 and {ln.split()[-1] for ln in trace} == {"T", "R"}
     for name in ("arm", "hand"):
         commissioned(sim, name)
+        conf = doc["files"][f"configuration.{name}"]
+        r = sim.on(name)("-b", {"arm": "500k", "hand": "250k"}[name], "diff", conf)
+        assert r.exit_code == 0, r.stdout + r.stderr  # the configuration held
 
 
 def test_one_failing_bus_is_exit_7_naming_it_and_the_other_bus_is_commissioned(

@@ -266,8 +266,10 @@ def files_for(plan: BusesPlan, stamp: str) -> dict[str, str]:
     while base.with_suffix(".json").exists():
         n += 1
         base = d / f"{plan.robot.name}-{stamp}-{n}"
-    out = {"record": str(base.with_suffix(".json")), "report": str(base.with_suffix(".md")),
-           "configuration": str(base.with_suffix(".bus.yaml"))}
+    out = {"record": str(base.with_suffix(".json")), "report": str(base.with_suffix(".md"))}
+    # the configuration read back: a bus file per bus (a bus file is one bus's nodes)
+    out.update({f"configuration.{b}": str(base.with_suffix(f".{b}.bus.yaml"))
+                for b in plan.plans})
     if plan.options.trace:
         out.update({f"trace.{b}": str(base.with_suffix(f".{b}.log")) for b in plan.plans})
     return out
@@ -308,21 +310,16 @@ def write_record(res: BusesResult, *, quiet: bool = False) -> dict[str, str]:
     try:
         write_atomic(Path(res.files["record"]), json.dumps(doc, indent=1) + "\n")
         write_atomic(Path(res.files["report"]), markdown_buses(doc))
-        read_back = [r for r in res.results.values() if r.read_back]
-        if read_back and "configuration" in res.files:
-            write_atomic(Path(res.files["configuration"]), _configurations(res))
+        for b, r in res.results.items():
+            path = res.files.get(f"configuration.{b}")
+            if r.read_back and path is not None:
+                write_atomic(Path(path), configuration(r))
     except OSError as exc:
         if quiet:
             return res.files
         raise UsageError(f"cannot write the record {res.files['record']}: {exc}",
                          hint="give --records a directory you can write") from None
     return res.files
-
-
-def _configurations(res: BusesResult) -> str:
-    """The configuration read back, a bus file per bus in one YAML stream."""
-    return "".join(f"# bus {b}\n---\n" + configuration(r) for b, r in res.results.items()
-                   if r.read_back)
 
 
 # -- the document ----------------------------------------------------------------------------
@@ -400,8 +397,8 @@ def record_document_buses(res: BusesResult) -> dict[str, Any]:
         "warnings": [f"bus {b}: {w}" for b, d in per_bus.items() for w in d["warnings"]],
         "attempts": [*res.attempts, attempt],
         "files": {k: v for k, v in res.files.items()
-                  if k != "configuration" or any(r.read_back for r in res.results.values())
-                  or Path(v).exists()},
+                  if not k.startswith("configuration.") or _read_back(res, k) or
+                  Path(v).exists()},
         "buses": [{"name": b, "bus": d["bus"], "simulated": d["simulated"],
                    "bitrate": d["bitrate"], "bitrate_text": d["bitrate_text"],
                    "status": d["status"], "joints": [j["name"] for j in d["joints"]],
@@ -415,6 +412,11 @@ def record_document_buses(res: BusesResult) -> dict[str, Any]:
     if doc["error"] is not None:
         doc["error"].pop("result", None)
     return doc
+
+
+def _read_back(res: BusesResult, key: str) -> bool:
+    r = res.results.get(key.partition(".")[2])
+    return r is not None and bool(r.read_back)
 
 
 def _missing_bus(res: BusesResult, bus: str) -> dict[str, Any]:
@@ -460,6 +462,10 @@ def markdown_buses(doc: dict[str, Any]) -> str:
                   f"- joints: {', '.join(b['joints'])}"]
         if b["trace"]:
             lines.append(f"- frame trace (candump): `{b['trace']}`")
+        conf = doc["files"].get(f"configuration.{b['name']}")
+        if conf:
+            lines.append(f"- configuration as read back (tkcli-bus, for `tkcli --bus "
+                         f"{b['name']} diff` and `apply`): `{conf}`")
         if b["error"]:
             lines.append(f"- error: {b['error']['message']}")
         lines += ["", "| # | stage | status | time | summary |", "|---|---|---|---|---|"]

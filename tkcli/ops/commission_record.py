@@ -243,10 +243,13 @@ def markdown(doc: dict[str, Any]) -> str:
              f"({doc['duration_s']} s); tkcli {doc['tool_version']}", ""]
     if doc["error"]:
         lines += [f"**Error:** {doc['error']['message']}", ""]
+    several = bool(doc.get("buses"))  # a robot on several buses: each joint's bus too
     lines += ["## Joints", "",
-              "| joint | node | serial | model | firmware | mode | kp | kd | theta_ref "
-              "| tau_sat | heartbeat | fault | winding °C |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| joint | " + ("bus | " if several else "") + "node | serial | model | "
+              "firmware | mode | kp | kd | theta_ref | tau_sat | heartbeat | fault | "
+              "winding °C |",
+              "|---|" + ("---|" if several else "") + "---|---|---|---|---|---|---|---|---|"
+              "---|---|---|"]
     for j in doc["joints"]:
         g = j["gains"] or {}
         fault = "none" if j["faulted"] is False else (j["fault"] or {}).get("name", "?") \
@@ -255,7 +258,8 @@ def markdown(doc: dict[str, Any]) -> str:
         def v(x: Any) -> str:
             return "?" if x is None else f"{x:g}" if isinstance(x, float) else str(x)
 
-        lines.append(f"| {j['name']} | {j['node_id']} | {v(j['serial'])} | {j['model']} | "
+        bus = f"{j.get('bus', '')} | " if several else ""
+        lines.append(f"| {j['name']} | {bus}{j['node_id']} | {v(j['serial'])} | {j['model']} | "
                      f"{v(j['firmware_version'])} | {v(j['control_mode'])} | "
                      f"{v(g.get('kp'))} | {v(g.get('kd'))} | {v(g.get('theta_ref'))} | "
                      f"{v(g.get('tau_sat'))} | {v(j['heartbeat_ms'])} | {fault} | "
