@@ -20,7 +20,7 @@ from tkcli.schemas import load, names
 FILES = sorted(p.name for p in resources.files("tkcli.schemas").iterdir()
                if p.name.endswith(".json"))
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
-SHARED = {"common", "error", "plan"}  # not one command's: every command's
+SHARED = {"common", "error", "plan", "buses"}  # not one command's: every command's
 GROUPS = ("sim", "sdo", "faults", "backups", "lss")  # faults: --clear and --watch documents
 
 

@@ -168,9 +168,16 @@ def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) ->
     """One command line through the click tree and the error boundary: its exit code.
 
     ``rt`` is the Runtime it runs in (a batch line's: the batch's open bus, --yes...)."""
+    from tkcli.cli.fanout import FanOut
+
     rt = rt or Runtime()
     try:
-        cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
+        try:
+            cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
+        except FanOut:  # --bus a,b: the line again on each bus, in parallel
+            from tkcli.cli import fanout
+
+            return fanout.run(args, rt, prog_name)
         return 0
     except click.exceptions.Exit as exc:
         return int(exc.exit_code)
@@ -205,12 +212,12 @@ def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) ->
 def _report(rt: Runtime, kind: str, message: str, hint: str | None, code: int,
             doc: dict[str, Any] | None = None) -> int:
     line = f"error: {message}" + (f" ({hint})" if hint else "")
-    click.echo(line, err=True)
+    if rt.sink is None:  # one bus of several: the merged report says it (tkcli.cli.fanout)
+        click.echo(line, err=True)
     if rt.json and not rt.emitted:
         from tkcli.render.common import schema
-        from tkcli.render.output import dump_json
 
         err = doc or {"type": kind, "message": message, "hint": hint, "node": None,
                       "exit_code": code}
-        dump_json({"schema": schema("error"), "error": err})
+        rt.emit({"schema": schema("error"), "error": err})
     return code

@@ -55,6 +55,11 @@ class Runtime:
     debug: bool = False
     sim_state: Path | None = None
     bus: str | None = None  # --bus / TKCLI_BUS as given: NAME, a,b or all (tkcli.cli.buses)
+    # one bus of a --bus a,b run (tkcli.cli.fanout): its open Link, its name, and where
+    # the documents go instead of stdout
+    bus_link: Link | None = None
+    bus_name: str | None = None
+    sink: Callable[[dict[str, Any]], None] | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     auto_bitrate: bool = False  # -b auto: find the rate (listen-only first) before the job
     autobaud: Any = None  # what -b auto found (tkcli.ops.autobaud.AutoResult)
@@ -133,6 +138,18 @@ class Runtime:
         from tkcli import bus as connect
         from tkcli.cli import interrupt
 
+        if self.bus_link is not None:  # one bus of several (tkcli.cli.fanout)
+            yield self.bus_link
+            return
+        if self.bus is not None:
+            from tkcli.cli.buses import several
+
+            if several(self):
+                from tkcli.cli import fanout
+
+                ctx = click.get_current_context()
+                fanout.check(self, ctx.info_name or "", ctx.params)
+                raise fanout.FanOut()
         auto = (self.auto_bitrate and bitrate is None) or find_rates
         if self.bus is not None:  # a named bus (tkcli.cli.buses)
             from tkcli.cli.buses import single_config
@@ -326,7 +343,10 @@ class Runtime:
     def emit(self, doc: dict[str, Any]) -> None:
         from tkcli.render.output import dump_json
 
-        dump_json(doc)
+        if self.sink is not None:
+            self.sink(doc)
+        else:
+            dump_json(doc)
         self.emitted = True
 
     def finish(self, result: HasFailure, renderer: Renderer) -> None:
