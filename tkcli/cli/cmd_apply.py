@@ -15,6 +15,7 @@ Examples:
   tkcli -i sim apply bus.yaml --yes --save     # write differences, verify, save
   tkcli -i sim apply soft --nodes 1-6 --yes    # a built-in gain profile
   tkcli -i sim apply ~/.local/state/tkcli/backups/FILE.yaml --save   # restore a backup
+  tkcli apply robot.yaml --yes --save          # a robot file: its buses in parallel
 
 \b
 Every node is identified first: a foreign device or an ID two devices share
@@ -24,7 +25,8 @@ written (heartbeat, gains, mode), each read back; with --save each node is backe
 up, then saved once. Nodes are done in parallel. A node pinned to another serial
 is skipped (exit 7). apply never changes a bitrate: if a node's baud differs from
 the file it stops before writing anything and points at `tkcli set-baud`. Several
-nodes need --yes off a terminal.""")
+nodes need --yes off a terminal. A robot file (tkcli-robot: 1) applies its joints'
+gains, mode and heartbeat on each of its buses at once (exit code: the worst bus).""")
 @click.argument("file", shell_complete=complete_profile_files)
 @click.option("--nodes", type=NODES, default=None, metavar="NODES",
               help="Apply only to these nodes of the file; for a gain profile, the nodes "
@@ -38,6 +40,13 @@ def apply(file: str, nodes: NodeList | None, save: bool, dry_run: bool, yes: boo
     from tkcli.render import apply as render_apply
 
     rt = runtime()
+    from tkcli.ops.robot_buses import is_robot_file
+
+    if is_robot_file(file):  # the whole robot, its buses in parallel
+        from tkcli.cli import robot_run
+
+        robot_run.apply(rt, file, nodes, save, dry_run, yes)
+        return
     source = load_file(file, rt.model)
     ids = nodes.as_list() if nodes is not None else None
     if nodes is None or ids is not None:

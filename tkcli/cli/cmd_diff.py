@@ -14,6 +14,7 @@ Examples:
   tkcli -i sim diff bus.yaml            # exit 0: the bus matches; 9: differences
   tkcli -i sim diff bus.yaml --nodes 3
   tkcli -i sim diff soft --nodes 1-6    # a gain profile against nodes 1-6
+  tkcli diff robot.yaml                 # a robot file: every bus, in parallel
 
 REAL32 values (gains) are equal within float32 precision (relative 1e-6), the
 comparison apply uses, so diff finds nothing exactly where apply would write
@@ -32,6 +33,13 @@ def diff(file: str, nodes: NodeList | None) -> None:
     from tkcli.render import diff as render_diff
 
     rt = runtime()
+    from tkcli.ops.robot_buses import is_robot_file
+
+    if is_robot_file(file):  # the whole robot, its buses in parallel
+        from tkcli.cli import robot_run
+
+        robot_run.diff(rt, file, nodes)
+        return
     source = load_file(file, rt.model)
     ids = nodes.as_list() if nodes is not None else None
     if nodes is None or ids is not None:

@@ -90,7 +90,7 @@ def run(args: list[str], rt: Runtime, prog_name: str) -> int:
         for name, link in links.items():
             if isinstance(link, TkError):
                 parts[name].code = link.exit_code
-                parts[name].docs.append(_error_doc(link))
+                parts[name].docs.append(error_doc(link))
                 continue
             t = threading.Thread(target=_one, args=(args, rt, link, parts[name], prog_name),
                                  daemon=True, name=f"tkcli-bus-{name}")
@@ -98,7 +98,7 @@ def run(args: list[str], rt: Runtime, prog_name: str) -> int:
             threads.append(t)
         for t in threads:
             t.join()
-    return _report(rt, args, [parts[b.name] for b in named])
+    return report(rt, [parts[b.name] for b in named])
 
 
 def _one(args: list[str], rt: Runtime, link: Link, part: Part, prog_name: str) -> None:
@@ -116,7 +116,7 @@ def _one(args: list[str], rt: Runtime, link: Link, part: Part, prog_name: str) -
     part.code = run_line(list(args), prog_name, child)
 
 
-def _error_doc(exc: Any) -> dict[str, Any]:
+def error_doc(exc: Any) -> dict[str, Any]:
     from tkcli.render.common import schema
 
     return {"schema": schema("error"), "error": exc.as_dict()}
@@ -137,7 +137,8 @@ def worst(codes: list[int]) -> int:
     return 7
 
 
-def _report(rt: Runtime, args: list[str], parts: list[Part]) -> int:
+def report(rt: Runtime, parts: list[Part], *, human: bool = True) -> int:
+    """Print the merged result (0), or raise the merged failure (the worst code)."""
     from tkcli.errors import TkError
     from tkcli.render import buses as render
 
@@ -147,10 +148,10 @@ def _report(rt: Runtime, args: list[str], parts: list[Part]) -> int:
     if code == 0:
         if rt.json:
             rt.emit(doc)
-        else:
+        elif human:
             render.human(parts, rt.out())
         return 0
-    if not rt.json:
+    if not rt.json and human:
         render.human(parts, rt.out())
     failed = [p for p in parts if p.code]
     first = failed[0].error or {}

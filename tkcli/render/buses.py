@@ -12,7 +12,7 @@ if TYPE_CHECKING:
     from tkcli.cli.fanout import Part
 
 # what a row shows of a node, in this order, where the command's documents have it
-COLUMNS = ("model", "serial", "firmware_version", "status", "nmt_state", "drive_state",
+COLUMNS = ("model", "serial", "firmware_version", "status", "equal", "nmt_state", "drive_state",
            "control_mode", "winding_temp_c", "fault", "error")
 
 
