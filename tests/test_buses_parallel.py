@@ -120,3 +120,18 @@ def test_worst_exit_code_rule() -> None:
     assert worst([4, 4]) == 4
     assert worst([4, 5]) == 7
     assert worst([8, 130]) == 130
+
+
+def test_dump_on_two_buses_one_file_each(two_buses: Sim, tmp_path: Path) -> None:
+    r = two_buses.on("all")("dump", "all", "-o", tmp_path / "one.yaml")
+    assert r.exit_code == 2 and "{bus}" in r.stderr
+    r = two_buses.on("all")("dump", "all", "-o", tmp_path / "dump-{bus}.yaml", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    for part in r.json["buses"]:
+        check_schema(part["document"])
+    import yaml
+
+    arm = yaml.safe_load((tmp_path / "dump-arm.yaml").read_text())
+    hand = yaml.safe_load((tmp_path / "dump-hand.yaml").read_text())
+    assert sorted(arm["nodes"]) == [1, 2, 3, 4, 5, 6] and sorted(hand["nodes"]) == [1, 2, 3]

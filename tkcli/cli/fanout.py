@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from tkcli.link import Link
 
 # node-addressed commands that run on each bus
-READS = {"scan", "info", "get", "status", "faults"}
+READS = {"scan", "info", "get", "status", "faults", "dump"}
 # write commands: only with NODES `all` (node 3 of two buses is two actuators)
 WRITES = {"set-impedance", "mode", "save"}
 COMMANDS = READS | WRITES
@@ -41,6 +41,10 @@ def check(rt: Runtime, command: str, params: dict[str, Any]) -> None:
                          "several; give one bus (--bus NAME)",
                          hint="commands that run on several buses: "
                               f"{', '.join(sorted(COMMANDS))}")
+    output = params.get("output")
+    if command == "dump" and output is not None and "{bus}" not in str(output):
+        raise UsageError(f"dump -o {output} on several buses: one file per bus needs {{bus}} "
+                         "in the path, e.g. -o dump-{bus}.yaml")
     nodes = params.get("nodes")
     if command in WRITES and getattr(nodes, "ids", None) is not None:
         raise UsageError(f"{command} {nodes.describe() if nodes is not None else ''} on "
@@ -113,7 +117,8 @@ def _one(args: list[str], rt: Runtime, link: Link, part: Part, prog_name: str) -
     child.bus_link = link
     child.sink = part.docs.append
     child.bus_name = part.bus
-    part.code = run_line(list(args), prog_name, child)
+    # `dump -o dump-{bus}.yaml`: each bus its own file
+    part.code = run_line([a.replace("{bus}", part.bus) for a in args], prog_name, child)
 
 
 def error_doc(exc: Any) -> dict[str, Any]:

@@ -32,7 +32,8 @@ REGENERATE = "python -m tkcli.cli.manpages"
 GLOBAL_NOTE = ("The global options \\fB\\-i\\fR, \\fB\\-c\\fR, \\fB\\-b\\fR, "
                "\\fB\\-\\-timeout\\fR, "
                "\\fB\\-\\-sim\\-state\\fR and \\fB\\-\\-debug\\fR go before the command name; "
-               "see \\fBtkcli\\fR(1). \\fB\\-\\-json\\fR works before or after it.")
+               "see \\fBtkcli\\fR(1). \\fB\\-\\-json\\fR and \\fB\\-\\-bus\\fR work before or "
+               "after it.")
 
 ENVIRONMENT: list[tuple[str, str]] = [
     ("TKCLI_INTERFACE", "Default for -i/--interface: a python-can interface name "
@@ -42,6 +43,8 @@ ENVIRONMENT: list[tuple[str, str]] = [
     ("TKCLI_BITRATE", "Default for -b/--bitrate: 250000, 250k, 500k or 1M."),
     ("TKCLI_TIMEOUT", "Default for --timeout, the SDO response timeout in seconds (0.3)."),
     ("TKCLI_SIM_STATE", "Default for --sim-state, the state file of the virtual actuators."),
+    ("TKCLI_BUS", "Default for --bus: a bus of the buses file (or, with -i sim, of the sim "
+                  "bench), several as a,b, or all (the command runs on each in parallel)."),
     ("NO_COLOR", "When set (to anything), no colour, boxes or live displays, even on a "
                  "terminal."),
     ("XDG_STATE_HOME", "Base of the state directory (default ~/.local/state): the sim state "
@@ -84,6 +87,9 @@ FILES: list[tuple[str, str]] = [
     ("$XDG_STATE_HOME/tkcli/backups/",
      "A node's configuration, written before every persistent change, named by serial "
      "number and UTC time; tkcli apply FILE restores it."),
+    ("$XDG_CONFIG_HOME/tkcli/buses.yaml",
+     "Named buses (format tkcli-buses): per bus its interface, channel and bitrate; "
+     "--bus NAME selects one, --bus a,b or all runs a command on several in parallel."),
     ("$XDG_CONFIG_HOME/tkcli/models/*.json",
      "Additional actuator models (rated torque, SI scaling) for your hardware."),
 ]
