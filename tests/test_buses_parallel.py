@@ -135,3 +135,13 @@ def test_dump_on_two_buses_one_file_each(two_buses: Sim, tmp_path: Path) -> None
     arm = yaml.safe_load((tmp_path / "dump-arm.yaml").read_text())
     hand = yaml.safe_load((tmp_path / "dump-hand.yaml").read_text())
     assert sorted(arm["nodes"]) == [1, 2, 3, 4, 5, 6] and sorted(hand["nodes"]) == [1, 2, 3]
+
+
+def test_batch_refuses_bus(two_buses: Sim, tmp_path: Path) -> None:
+    script = tmp_path / "lines.txt"
+    script.write_text("scan\n")
+    r = invoke("--bus", "arm", "batch", script)
+    assert r.exit_code == 2 and "batch" in r.stderr
+    script.write_text("--bus arm scan\n")
+    r = invoke("-i", "sim", "-c", two_buses.channel, "batch", script)
+    assert r.exit_code != 0 and "--bus arm in a batch" in r.stdout + r.stderr

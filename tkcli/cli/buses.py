@@ -63,6 +63,13 @@ def refuse_several(rt: Runtime, command: str) -> None:
                          "several; give one bus (--bus NAME)")
 
 
+def refuse_in_batch(rt: Runtime) -> None:
+    """A batch holds one bus open for all its lines: --bus is not for a batch (yet)."""
+    if rt.shared is not None:
+        raise UsageError(f"--bus {rt.bus} in a batch: a batch runs every line on the one "
+                         "bus it holds open; run the batch with -i/-c/-b instead")
+
+
 def named(rt: Runtime, names: list[str]) -> list[NamedBus]:
     """The buses ``names`` stand for: with -i sim the sim bench's (``all``: every bus
     the bench has), else the buses file's (UsageError for an unknown one)."""

@@ -128,6 +128,9 @@ def cli(ctx: click.Context, interface: str | None, channel: str | None,
         debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
+    if rt.bus is not None and ctx.invoked_subcommand == "batch":
+        raise click.UsageError("--bus (or TKCLI_BUS) with batch: a batch runs every line on "
+                               "one bus; give it -i/-c/-b", ctx)
     rt.interface = interface.strip().lower() if interface else None
     rt.auto_bitrate = bitrate == "auto"
     rt.channel, rt.timeout = channel, timeout

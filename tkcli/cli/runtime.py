@@ -142,7 +142,9 @@ class Runtime:
             yield self.bus_link
             return
         if self.bus is not None:
-            from tkcli.cli.buses import several
+            from tkcli.cli.buses import refuse_in_batch, several
+
+            refuse_in_batch(self)
 
             if several(self):
                 from tkcli.cli import fanout
