@@ -129,6 +129,9 @@ def cli(ctx: click.Context, interface: str | None, channel: str | None,
         debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
+    if rt.bus is not None and ctx.invoked_subcommand == "batch":
+        raise click.UsageError("--bus (or TKCLI_BUS) with batch: a batch runs every line on "
+                               "one bus; give it -i/-c/-b", ctx)
     rt.interface = interface.strip().lower() if interface else None
     rt.auto_bitrate = bitrate == "auto"
     rt.channel, rt.timeout = channel, timeout
@@ -169,9 +172,16 @@ def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) ->
     """One command line through the click tree and the error boundary: its exit code.
 
     ``rt`` is the Runtime it runs in (a batch line's: the batch's open bus, --yes...)."""
+    from tkcli.cli.fanout import FanOut
+
     rt = rt or Runtime()
     try:
-        cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
+        try:
+            cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
+        except FanOut:  # --bus a,b: the line again on each bus, in parallel
+            from tkcli.cli import fanout
+
+            return fanout.run(args, rt, prog_name)
         return 0
     except click.exceptions.Exit as exc:
         return int(exc.exit_code)
@@ -206,12 +216,12 @@ def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) ->
 def _report(rt: Runtime, kind: str, message: str, hint: str | None, code: int,
             doc: dict[str, Any] | None = None) -> int:
     line = f"error: {message}" + (f" ({hint})" if hint else "")
-    click.echo(line, err=True)
+    if rt.sink is None:  # one bus of several: the merged report says it (tkcli.cli.fanout)
+        click.echo(line, err=True)
     if rt.json and not rt.emitted:
         from tkcli.render.common import schema
-        from tkcli.render.output import dump_json
 
         err = doc or {"type": kind, "message": message, "hint": hint, "node": None,
                       "exit_code": code}
-        dump_json({"schema": schema("error"), "error": err})
+        rt.emit({"schema": schema("error"), "error": err})
     return code
