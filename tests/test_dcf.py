@@ -91,3 +91,18 @@ def test_dump_dcf_of_a_silent_node_writes_the_others_and_exits_7(sim: Sim) -> No
     assert r.exit_code == 7, r.stderr
     check_schema(r.json["error"]["result"])
     assert sorted(os.listdir("dcf")) == ["tk-node-3.dcf", "tk-node-5.dcf"]
+
+
+def test_dump_dcf_on_two_buses_writes_a_directory_per_bus(two_buses: Sim) -> None:
+    """`--bus all`: the dump runs on each bus; `{bus}` in -o gives each its directory, and
+    each DCF has its bus's bitrate."""
+    r = two_buses("--bus", "all", "dump", "all", "--format", "dcf", "-o", "dcf-{bus}",
+                  "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    assert sorted(os.listdir("dcf-arm")) == [f"tk-node-{n}.dcf" for n in range(1, 7)]
+    assert sorted(os.listdir("dcf-hand")) == [f"tk-node-{n}.dcf" for n in range(1, 4)]
+    assert imported(Path("dcf-hand/tk-node-3.dcf")).bitrate == 500_000
+    assert imported(Path("dcf-arm/tk-node-3.dcf")).bitrate == 1_000_000
+    r = two_buses("--bus", "all", "dump", "all", "--format", "dcf", "-o", "dcf")
+    assert r.exit_code == 2 and "{bus}" in r.stderr

@@ -10,8 +10,10 @@ status and trace), ONE Markdown report with a section per bus, and a candump tra
 bus (``<record>.<bus>.log``: a trace is one bus's frames). ``--resume RECORD`` continues
 each bus after its own last finished stage.
 
-The exit code (§6, §15): 130 when interrupted; every bus failing with one code: that code;
-else, some buses failed: 7, naming each failed bus and its error.
+The exit code (§6, §15), as ``--bus a,b`` gives it for other commands: 130 when
+interrupted; every bus failing with one code: that code; only a fault (8) or a mismatch (9)
+beside successes: 8 (else 9); else, some buses failed: 7, naming each failed bus and its
+error.
 """
 
 from __future__ import annotations
@@ -179,6 +181,9 @@ class BusesResult:
         codes = {e.exit_code for e in failed.values()}
         if len(failed) >= len(self.plan.plans) and len(codes) == 1:
             return type(first)(text, hint=first.hint, node=first.node)
+        if codes <= {8, 9}:  # a fault or a mismatch is all there is (as cli.fanout.worst)
+            worst = next(e for e in failed.values() if e.exit_code == min(codes))
+            return type(worst)(text, hint=worst.hint, node=worst.node)
         ok = [b for b in self.plan.plans if b not in failed]
         return PartialFailure(text + (f"; bus(es) {', '.join(ok)} done" if ok else ""),
                               node=first.node,
