@@ -45,6 +45,8 @@ def test_dump_dcf_imports_with_the_node_id_bitrate_gains_and_mode(sim: Sim) -> N
         assert od[0x2020].value == int(ram["control_mode"])
         assert od[0x1017].value == int(ram["heartbeat"])
         assert od.device_information.product_name == doc["nodes"][node - 1]["model"]
+        rated = {"TK-A80": 80.0, "TK-A40": 40.0}[doc["nodes"][node - 1]["model"]]
+        assert od[0x2013].default == rated
         text = f.read_text()
         assert "[DeviceComissioning]" in text
         assert f"LSS_SerialNumber=0x{doc['nodes'][node - 1]['serial']:08X}" in text

@@ -122,6 +122,10 @@ def test_two_buses_give_two_bus_configurations_with_a_dcf_per_joint() -> None:
             assert od[0x2002].value == {250_000: 0, 500_000: 1, 1_000_000: 2}[bitrate]
             assert od[0x2020].value == mode
             assert od[0x1017].value == heartbeat
+            rated = 80.0 if od.device_information.product_name == "TK-A80" else 40.0
+            assert od[0x2013].default == rated  # tau_sat: "model max", 0 to rated torque
+            assert f"[2013]\nParameterName=Impedance tau_sat\nObjectType=0x7\n" \
+                f"DataType=0x0008\nAccessType=rw\nDefaultValue={rated}\n" in dcf.read_text()
             for index, want in ((0x2010, kp), (0x2011, kd), (0x2013, tau_sat)):
                 if want is None:
                     assert od[index].value is None  # the robot file leaves it alone

@@ -47,6 +47,17 @@ class DcfNode:
     product_code: int | None = None
     product_name: str | None = None
     description: str | None = None
+    # per object, EDS keys whose value this device's model sets (tau_sat's HighLimit and
+    # DefaultValue are the model's rated torque: "0 – rated torque", "model max")
+    entries: Mapping[tuple[int, int], Mapping[str, str]] = field(default_factory=dict)
+
+
+def rated_torque_entries(model: DeviceModel, rated_nm: float) -> dict[tuple[int, int],
+                                                                      dict[str, str]]:
+    """tau_sat's range and default for an actuator model of ``rated_nm``."""
+    p = model.param("tau_sat")
+    text = repr(real32(rated_nm))
+    return {(p.index, p.subindex): {"HighLimit": text, "DefaultValue": text}}
 
 
 def file_name(node: DcfNode) -> str:
@@ -93,6 +104,8 @@ def dcf_text(model: DeviceModel, eds_text: str, node: DcfNode, *, dcf_name: str,
     wanted = object_values(model, node)
     sections = {_section_key(i, s, model.objects[i].kind != "var"): v
                 for (i, s), v in wanted.items()}
+    own = {_section_key(i, s, model.objects[i].kind != "var"): dict(e)
+           for (i, s), e in node.entries.items()}
     info = {
         "FileName": dcf_name,
         "LastEDS": Path(model.eds_path).name,
@@ -134,8 +147,10 @@ def dcf_text(model: DeviceModel, eds_text: str, node: DcfNode, *, dcf_name: str,
                 pending.update(info)
             elif current == "DeviceInfo":
                 pending.update(device)
-            elif current.upper() in sections:
-                pending["ParameterValue"] = sections[current.upper()]
+            else:
+                pending.update(own.get(current.upper(), {}))
+                if current.upper() in sections:
+                    pending["ParameterValue"] = sections[current.upper()]
             out.append(line)
             continue
         if current == "<skip>":
@@ -149,7 +164,7 @@ def dcf_text(model: DeviceModel, eds_text: str, node: DcfNode, *, dcf_name: str,
         out.append(line)
     if current is not None:
         close_section()
-    missing = set(sections) - {s.upper() for s in _sections(eds_text)}
+    missing = (set(sections) | set(own)) - {s.upper() for s in _sections(eds_text)}
     if missing:
         raise ValueError(f"the EDS has no object {', '.join(sorted(missing))}")
     while out and not out[-1].strip():

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tkcli.device.dcf import DcfNode, dcf_text, file_name, read_eds_text
+from tkcli.device.dcf import DcfNode, dcf_text, file_name, rated_torque_entries, read_eds_text
 from tkcli.device.model import DeviceModel, Value
 from tkcli.errors import UsageError
 from tkcli.ops.backup import NodeConfig
@@ -21,7 +21,8 @@ GAINS = ("kp", "kd", "theta_ref", "tau_sat")
 
 
 def node_of_config(model: DeviceModel, cfg: NodeConfig, *, bus: str,
-                   product_code: int | None, product_name: str | None) -> DcfNode:
+                   product_code: int | None, product_name: str | None,
+                   rated_nm: float | None = None) -> DcfNode:
     """A live node's DCF: every value of its configuration (the bus file's, as read)."""
     values: dict[str, Value] = {g: float(getattr(cfg, g)) for g in GAINS}
     values["control_mode"] = cfg.control_mode
@@ -33,14 +34,16 @@ def node_of_config(model: DeviceModel, cfg: NodeConfig, *, bus: str,
     return DcfNode(cfg.node_id, bitrate, values, network=bus,
                    serial=cfg.serial, product_code=product_code, product_name=product_name,
                    description=f"Tendonkindle {product_name or 'TK actuator'}, node "
-                               f"{cfg.node_id} as dumped by tkcli")
+                               f"{cfg.node_id} as dumped by tkcli",
+                   entries=rated_torque_entries(model, rated_nm) if rated_nm else {})
 
 
-def node_of_joint(robot: Robot, joint: Joint) -> DcfNode:
+def node_of_joint(model: DeviceModel, robot: Robot, joint: Joint) -> DcfNode:
     """A joint's DCF: its node ID, its bus's bitrate and the values the robot file sets
     (defaults, profile, the joint's own); what the file leaves alone keeps the EDS default
     and no ParameterValue."""
     s = joint.settings
+    actuator = model.model_for(joint.product_code)
     values: dict[str, Value] = dict(s.gains)
     if s.mode is not None:
         values["control_mode"] = s.mode
@@ -52,7 +55,9 @@ def node_of_joint(robot: Robot, joint: Joint) -> DcfNode:
                    network=bus.name, net_number=net_number, serial=joint.serial,
                    product_code=joint.product_code, product_name=joint.model,
                    description=f"Tendonkindle {joint.model}, joint {joint.name} of robot "
-                               f"{robot.name}")
+                               f"{robot.name}",
+                   entries=rated_torque_entries(model, actuator.rated_torque_nm)
+                   if actuator is not None else {})
 
 
 def texts(model: DeviceModel, nodes: Sequence[DcfNode], *, prefix: str = "",
@@ -79,7 +84,8 @@ def write_dcfs(model: DeviceModel, directory: Path, bus: str,
         nodes.append(node_of_config(
             model, cfg, bus=bus,
             product_code=actuator.product_code if actuator else None,
-            product_name=actuator.name if actuator else None))
+            product_name=actuator.name if actuator else None,
+            rated_nm=actuator.rated_torque_nm if actuator else None))
     files = texts(model, nodes)
     try:
         return tuple(write_files(directory, files))

@@ -156,7 +156,7 @@ def plan(robot: Robot, directory: Path, model: DeviceModel, *,
         if not joints:
             continue
         config = bus_config_name(robot, bus_name)
-        nodes = [node_of_joint(robot, j) for j in joints]
+        nodes = [node_of_joint(model, robot, j) for j in joints]
         files.update(texts(model, nodes, prefix=f"{config}/", now=now))
         mid = master_id(robot, bus_name, master)
         document = bus_yml(robot, spec, joints, mid, model)
@@ -191,7 +191,7 @@ def bus_yml(robot: Robot, spec: BusSpec, joints: Sequence[Joint], mid: int,
     """One bus's configuration, in ros2_canopen's documented keys only."""
     nodes: dict[str, dict[str, Any]] = {}
     for j in joints:
-        dcf = file_name(node_of_joint(robot, j))
+        dcf = file_name(node_of_joint(model, robot, j))
         entry: dict[str, Any] = {"node_id": j.node_id, "dcf": dcf}
         if j.serial is not None:
             entry["serial_number"] = j.serial
