@@ -169,3 +169,34 @@ def test_a_dry_run_reads_only_and_shows_each_bus(sim: Sim, tmp_path: Path,
     assert any(t.startswith("bus hand (") for t in texts)
     assert recorders["arm"].sent() == [] and recorders["hand"].sent() == []
     assert not (tmp_path / "records").exists()
+
+
+def test_next_steps_assign_one_actuator_per_bus_side_by_side(sim: Sim, tmp_path: Path) -> None:
+    """Without LSS, one joint at a time on each bus: every `--next` run assigns the one
+    factory-fresh actuator plugged into each bus; then one run finishes both buses."""
+    text = TWO_BUSES.replace("factory: {node_id: unconfigured, bitrate: 1M}",
+                             "factory: {node_id: 1, bitrate: 1M}")
+    path = robot(tmp_path)
+    path.write_text(text, encoding="utf-8")
+    r = sim.sim("init", "--bus", "arm:factory=3", "--bus", "hand:factory=2", "--unplugged",
+                "--wire", "instant")
+    assert r.exit_code == 0, r.stderr
+    by_bus: dict[str, list[int]] = {"arm": [], "hand": []}
+    for a in sim.nodes():
+        by_bus[a["bus"]].append(a["serial"])
+    left = None
+    for step in range(3):
+        for serials in by_bus.values():
+            if step < len(serials):
+                assert sim.sim("plug", str(sorted(serials)[step])).exit_code == 0
+        r = sim(*FAST, "commission", path, "--next", "--yes", "--json")
+        assert r.exit_code == 0, r.stderr
+        check_schema(r.json)
+        left = r.json["joints_left"]
+    assert left == [] and r.json["status"] == "assigned"
+    r = sim(*FAST, "commission", path, "--yes", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    assert {j["assigned_by"] for j in r.json["joints"]} <= {"found", "set-node-id"}
+    for name in ("arm", "hand"):
+        commissioned(sim, name)
