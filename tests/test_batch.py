@@ -80,8 +80,8 @@ def test_commissioning_script_as_batch_equals_separate_invocations(
     (tmp_path / "alone").mkdir()
     monkeypatch.chdir(tmp_path / "alone")  # dump -o arm.yaml lands here
     assert invoke("--sim-state", alone_state, "sim", "init").exit_code == 0
-    alone = [invoke(*base, "--sim-state", alone_state, *words).exit_code
-             for words in commands]
+    runs = [invoke(*base, "--sim-state", alone_state, *words) for words in commands]
+    alone = [r.exit_code for r in runs]
 
     batch_state = tmp_path / "batch.json"
     (tmp_path / "batch").mkdir()
@@ -92,7 +92,9 @@ def test_commissioning_script_as_batch_equals_separate_invocations(
     summary = docs[-1]["summary"]
     in_batch = [d["exit_code"] for d in docs[:-1]]
 
-    assert in_batch == alone
+    assert in_batch == alone, [
+        (i, " ".join(words), runs[i].stdout + runs[i].stderr, docs[i])
+        for i, words in enumerate(commands) if in_batch[i] != alone[i]]
     assert summary["run"] == 60 and summary["not_run"] == []
     # the script meets an absent node (4), a fault (8) and a difference (9) on purpose
     assert sorted(set(alone)) == [0, 4, 8, 9]
