@@ -199,3 +199,13 @@ def test_a_bus_that_cannot_be_opened_is_its_error(two_buses: Sim) -> None:
         assert isinstance(links["gone"], BusError)
         found = buses.on_each(links, lambda name, link: sorted(link.probe(range(1, 8))))
     assert found["hand"] == [1, 2, 3] and isinstance(found["gone"], BusError)
+
+
+def test_plug_next_on_a_bus(sim: Sim) -> None:
+    r = sim.sim("init", "--bus", "arm:factory=2", "--bus", "hand:factory=2", "--unplugged")
+    assert r.exit_code == 0, r.stderr
+    r = sim.sim("plug", "--next", "--bus", "hand", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    plugged = [(a["bus"], a["plugged"]) for a in sim.nodes()]
+    assert plugged == [("arm", False), ("arm", False), ("hand", True), ("hand", False)]

@@ -433,10 +433,12 @@ def sim_power_cycle(nodes: NodeList | None, serials: tuple[int, ...]) -> None:
 Examples:
   tkcli sim init --factory 6 --unplugged
   tkcli sim plug --next            # connect the next unplugged actuator
-  tkcli sim plug 24110005          # or one by serial""")
+  tkcli sim plug 24110005          # or one by serial
+  tkcli sim plug --next --bus hand # the next one on bus hand""")
 @click.argument("serial", type=click.IntRange(0, 0xFFFFFFFF), required=False)
 @click.option("--next", "next_", is_flag=True,
               help="The next unplugged actuator, in the order of `sim status`.")
+@sim_bus_option
 @json_option
 def sim_plug(serial: int | None, next_: bool) -> None:
     """Connect an actuator to the bench's cable: it powers up (RAM from EEPROM) and sends
@@ -447,9 +449,12 @@ def sim_plug(serial: int | None, next_: bool) -> None:
     ctx = click.get_current_context()
     if (serial is None) == (not next_):
         raise click.UsageError("give a SERIAL or --next", ctx)
+    from tkcli.cli.buses import selection
+    from tkcli.sim.buses import sub
+
     rt = runtime()
     with _bench() as bench:
-        done = plug(rt.model, bench, serial)
+        done = plug(rt.model, sub(bench, selection(rt)), serial)
     rt.report(render_sim.plug_document("plug", rt.sim_state_path, done),
               lambda out: render_sim.plug_human("plug", done, out))
 

@@ -171,7 +171,8 @@ class BenchState:
         a possible value (a wrong type, NaN, a code out of range)."""
         if not isinstance(d, dict) or d.get("format") != FORMAT \
                 or d.get("version") not in (VERSION, BUSES_VERSION):
-            raise ValueError(f"not a {FORMAT} v{VERSION} or v{BUSES_VERSION} file")
+            raise ValueError(f"not a {FORMAT} v{VERSION} file (nor v{BUSES_VERSION}, the "
+                             "bench of several buses)")
         acts = d.get("actuators", [])
         if not isinstance(acts, list):
             raise ValueError("actuators: not a list")
