@@ -137,7 +137,8 @@ EXIT_CODES: list[tuple[int, str]] = [
     (4, "no response: node absent or timed out"),
     (5, "refused by the device: SDO abort (code shown), invalid answer, LSS error"),
     (6, "verification failed: read-back differs, node did not reappear at its new ID or bitrate"),
-    (7, "partial: a multi-node or multi-parameter job where some parts failed (each listed)"),
+    (7, "partial: a multi-node or multi-parameter job where some parts failed (each listed); "
+        "with `--bus a,b`, some buses failed and others did not"),
     (8, "fault active: faults found, or --clear could not clear them"),
     (9, "mismatch: diff found differences, scan --expect found another set, the node is "
         "not a TK actuator, two devices share the ID"),
