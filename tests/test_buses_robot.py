@@ -70,3 +70,26 @@ def test_apply_of_a_robot_with_a_bus_missing_from_the_bench_is_exit_2(
     assert sim.sim("init", "--bus", "arm:1-6").exit_code == 0
     r = sim("apply", robot_file(tmp_path), "--yes")
     assert r.exit_code == 2 and "hand" in r.stderr
+
+
+def test_dump_of_a_two_bus_robot_reads_its_joints_on_each_bus(
+        two_buses: Sim, tmp_path: Path) -> None:
+    import yaml
+
+    path = robot_file(tmp_path)
+    r = two_buses("dump", path, "-o", tmp_path / "one.yaml")
+    assert r.exit_code == 2 and "{bus}" in r.stderr
+    r = two_buses("dump", path, "-o", tmp_path / "dump-{bus}.yaml", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    for part in r.json["buses"]:
+        check_schema(part["document"])
+    assert [(n["bus"], n["node_id"]) for n in r.json["nodes"]] == \
+        [("arm", 1), ("arm", 2), ("hand", 1), ("hand", 3)]
+    arm = yaml.safe_load((tmp_path / "dump-arm.yaml").read_text())
+    assert sorted(arm["nodes"]) == [1, 2]
+    # the dumped files diff clean against their buses
+    assert two_buses.on("arm")("diff", tmp_path / "dump-arm.yaml").exit_code == 0
+    human = two_buses("dump", path)
+    assert human.exit_code == 0, human.stderr
+    assert "# bus arm" in human.stdout and "# bus hand" in human.stdout

@@ -1,4 +1,4 @@
-"""``apply ROBOT.yaml`` and ``diff ROBOT.yaml``: the whole robot at once, its buses in
+"""``apply``, ``diff`` and ``dump`` of ``ROBOT.yaml``: the whole robot at once, its buses in
 parallel (DESIGN §12, §15). Each bus gets the bus file of its joints
 (:func:`tkcli.ops.robot_buses.bus_files`) and the command's own job (plan + run) on its own
 Link, in a thread of its own; the result is one ``tkcli.buses/1`` document (each bus's
@@ -8,8 +8,13 @@ own document inside) or a table with a bus column, and the worst exit code (§6)
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import click
+
+from tkcli.cli.types import NodesType
 from tkcli.errors import TkError, UsageError
 
 if TYPE_CHECKING:
@@ -108,3 +113,55 @@ def _report(rt: Runtime, parts: list[Part], human: bool = True) -> None:
     from tkcli.cli.fanout import report
 
     report(rt, parts, human=human)
+
+
+class NodesOrRobot(NodesType):
+    """NODES, or a robot file (``dump ROBOT.yaml``: the robot's joints on each bus)."""
+
+    name = "nodes"
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> Any:
+        from tkcli.ops.robot_buses import is_robot_file
+
+        if isinstance(value, str) and is_robot_file(value):
+            return RobotFile(value)
+        return super().convert(value, param, ctx)
+
+
+@dataclass(frozen=True)
+class RobotFile:
+    path: str
+
+
+def dump(rt: Runtime, file: str, output: Path | None) -> None:
+    """The robot's joints on each bus, read in parallel: one bus file per bus (``-o`` with
+    ``{bus}`` in the path), or on stdout each bus's bus file after a ``# bus NAME`` line."""
+    from tkcli import buses
+    from tkcli.cli import buses as cli_buses
+    from tkcli.ops import dump as job
+    from tkcli.ops.robot import load_robot
+    from tkcli.render import dump as render_dump
+
+    if output is not None and "{bus}" not in str(output):
+        raise UsageError(f"dump -o {output} of a robot on several buses: one file per bus "
+                         "needs {bus} in the path, e.g. -o dump-{bus}.yaml")
+    robot = load_robot(file, rt.model)
+
+    def one(name: str, link: Link) -> Any:
+        ids = sorted(j.node_id for j in robot.joints_on(name))
+        where = None if output is None else Path(str(output).replace("{bus}", name))
+        return job.run(link, job.plan(link, ids, where), rt.job_context())
+
+    with cli_buses.open_many(rt, cli_buses.of_robot(rt, robot)) as links:
+        results = buses.on_each(links, one)
+    if output is None and not rt.json:
+        out = rt.out()
+        for name, r in results.items():
+            if not isinstance(r, TkError):
+                out.line(f"# bus {name}")
+                render_dump.human(r, out)
+        _report(rt, [_part(n, r, render_dump.document) for n, r in results.items()],
+                human=False)
+        return
+    _report(rt, [_part(n, r, render_dump.document) for n, r in results.items()])
