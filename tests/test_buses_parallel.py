@@ -145,3 +145,15 @@ def test_batch_refuses_bus(two_buses: Sim, tmp_path: Path) -> None:
     script.write_text("--bus arm scan\n")
     r = invoke("-i", "sim", "-c", two_buses.channel, "batch", script)
     assert r.exit_code != 0 and "--bus arm in a batch" in r.stdout + r.stderr
+
+
+def test_dry_run_on_several_buses_sends_nothing(two_buses: Sim,
+                                                bus_recorders: dict[str, Recorder]) -> None:
+    r = two_buses.on("all")("save", "all", "--dry-run")
+    assert r.exit_code == 0, r.stderr
+    assert "arm bus: sim bus arm" in r.stdout and "hand bus: sim bus hand" in r.stdout
+    r = two_buses.on("all")("save", "all", "--dry-run", "--json")
+    check_schema(r.json)
+    for part in r.json["buses"]:
+        check_schema(part["document"])
+    assert all(rec.sent() == [] for rec in bus_recorders.values())

@@ -67,6 +67,10 @@ def _cell(value: Any) -> str:
 
 
 def human(parts: list[Part], out: Out) -> None:
+    if parts and all(str((p.document or {}).get("schema", "")).startswith("tkcli.plan/")
+                     or p.document is None for p in parts):
+        _plans(parts, out)
+        return
     for p in parts:
         doc = p.document
         if doc is not None and isinstance(doc.get("bus"), str):
@@ -97,3 +101,16 @@ def _param(node: dict[str, Any], key: str) -> Any:
     if isinstance(value, dict) and "value" in value:
         return value["value"]
     return value
+
+
+def _plans(parts: list[Part], out: Out) -> None:
+    """Dry runs: each bus's sequence, as the command's own dry run numbers it."""
+    for p in parts:
+        doc = p.document
+        if doc is None:
+            out.line(f"bus {p.bus}: exit {p.code}: {(p.error or {}).get('message', 'failed')}")
+            continue
+        out.line(f"{p.bus} " + bus_line(str(doc.get("bus")), bool(doc.get("simulated"))))
+        out.line("dry run: nothing is sent. The sequence would be:")
+        for i, step in enumerate(doc.get("steps", []), 1):
+            out.line(f"  {i}. {step.get('text')}")
