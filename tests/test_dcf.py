@@ -108,3 +108,12 @@ def test_dump_dcf_on_two_buses_writes_a_directory_per_bus(two_buses: Sim) -> Non
     assert imported(Path("dcf-arm/tk-node-3.dcf")).bitrate == 1_000_000
     r = two_buses("--bus", "all", "dump", "all", "--format", "dcf", "-o", "dcf")
     assert r.exit_code == 2 and "{bus}" in r.stderr
+
+
+def test_dump_dcf_of_a_robot_file_points_to_export(sim: Sim, recorder: Recorder) -> None:
+    Path("robot.yaml").write_text("tkcli-robot: 1\nname: r\nbus: {bitrate: 1M}\n"
+                                  "factory: {node_id: 1, bitrate: 1M}\n"
+                                  "joints:\n  knee: {node_id: 3, model: TK-A80}\n")
+    r = sim("dump", "robot.yaml", "--format", "dcf", "-o", "dcf")
+    assert r.exit_code == 2 and "export ros2-canopen" in r.stderr
+    assert recorder.tool_frames() == [] and not Path("dcf").exists()
