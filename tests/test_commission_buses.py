@@ -200,3 +200,17 @@ def test_next_steps_assign_one_actuator_per_bus_side_by_side(sim: Sim, tmp_path:
     assert {j["assigned_by"] for j in r.json["joints"]} <= {"found", "set-node-id"}
     for name in ("arm", "hand"):
         commissioned(sim, name)
+
+
+def test_the_library_commissions_a_robot_on_several_buses(sim: Sim, tmp_path: Path) -> None:
+    from tkcli import api
+
+    bench(sim)
+    result = api.commission_robot(robot(tmp_path), lss_timeout=0.001, timeout=0.05,
+                                  sim_state=sim.state, sim_channel=sim.channel,
+                                  records_dir=tmp_path / "records",
+                                  backup_dir=tmp_path / "backups", environ={})
+    assert result.status == "commissioned"
+    assert sorted(result.results) == ["arm", "hand"]
+    for name in ("arm", "hand"):
+        commissioned(sim, name)

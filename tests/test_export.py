@@ -206,3 +206,11 @@ def test_the_files_are_written_all_or_none() -> None:
     Path("file").write_text("x")
     r = export(str(robot_file()), "-o", "file")
     assert r.exit_code == 2 and "not a directory" in r.stderr
+
+
+def test_the_library_exports_too() -> None:
+    from tkcli import api
+
+    result = api.export_ros2_canopen(robot_file(), "lib", environ={})
+    assert [b.name for b in result.plan.buses] == ["arm", "hand"]
+    assert Path("lib/hand/bus.yml").is_file() and Path("lib/joints.md").is_file()

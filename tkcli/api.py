@@ -361,6 +361,76 @@ def connect(interface: str | None = None, channel: str | None = None,
         yield Bus(link, ctx)
 
 
+def export_ros2_canopen(robot: str | Path, directory: str | Path, *,
+                        master_id: int | None = None,
+                        environ: Mapping[str, str] | None = None) -> Any:
+    """ros2_canopen's bus.yml per bus, a DCF per joint and the namespace table of a robot
+    file, written into ``directory`` (all files or none). No bus needed.
+    -> export_ros2.ExportResult"""
+    from tkcli.ops import export_ros2 as job
+    from tkcli.ops.robot import load_robot
+
+    env = dict(os.environ if environ is None else environ)
+    model = load_model(str(paths.config_dir(env) / "models"))
+    plan = job.plan(load_robot(robot, model), Path(directory), model, master=master_id)
+    return job.run(plan)
+
+
+def commission_robot(robot: str | Path, *, next_: bool = False,
+                     resume: str | Path | None = None,
+                     records_dir: str | Path | None = None, cut_off_devices: bool = False,
+                     allow_enabled: bool = False, boot_timeout: float = 3.0,
+                     lss_timeout: float | None = None, timeout: float | None = None,
+                     sim_state: str | Path | None = None, sim_channel: str | None = None,
+                     backup_dir: str | Path | None = None,
+                     events: Callable[[Event], None] | None = None,
+                     environ: Mapping[str, str] | None = None, check: bool = True) -> Any:
+    """Commission a robot whose joints are on several buses (DESIGN §12, §15): every bus of
+    the robot file opened (``interface: sim``: the sim bench's bus of that name, on
+    ``sim_channel`` as ``-i sim -c`` gives it), each bus's stages side by side, one record.
+    -> commission_buses.BusesResult"""
+    from tkcli import buses
+    from tkcli.ops import commission as one
+    from tkcli.ops import commission_buses as job
+    from tkcli.ops.commission_record import load_record
+    from tkcli.ops.robot import load_robot
+
+    env = dict(os.environ if environ is None else environ)
+    model = load_model(str(paths.config_dir(env) / "models"))
+    r = load_robot(robot, model)
+    state = Path(sim_state) if sim_state is not None else (
+        Path(env["TKCLI_SIM_STATE"]) if env.get("TKCLI_SIM_STATE") else
+        paths.sim_state_file(env))
+    previous = None
+    if resume is not None:
+        previous = job.load_buses_record(resume, load_record(resume))
+    options = one.Options(next_=next_, cut_off_devices=cut_off_devices,
+                          allow_enabled=allow_enabled, boot_timeout=boot_timeout,
+                          lss_timeout=lss_timeout,
+                          records_dir=Path(records_dir) if records_dir is not None else None)
+    ctx = JobContext(backup_dir=_backup_dir(backup_dir, env))
+    if events is not None:
+        ctx.events = events
+    named = []
+    for name, spec in r.buses.items():
+        if r.joints_on(name):
+            nb = buses.from_spec(spec)
+            named.append(buses.sim_bus(name, sim_channel, spec.bitrate) if nb.simulated
+                         else nb)
+    with buses.open_buses(named, model, timeout=timeout, sim_state=state) as opened:
+        links = {}
+        for name, got in opened.items():
+            if isinstance(got, TkError):
+                raise got
+            links[name] = got
+        result = job.run(links, job.plan(links, r, options, resume=previous), ctx)
+    failure = result.failure()
+    if check and failure is not None:
+        failure.result = result
+        raise failure
+    return result
+
+
 def _backup_dir(backup_dir: str | Path | None, environ: Mapping[str, str] | None) -> Path:
     if backup_dir is not None:
         return Path(backup_dir)
