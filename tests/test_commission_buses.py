@@ -214,3 +214,35 @@ def test_the_library_commissions_a_robot_on_several_buses(sim: Sim, tmp_path: Pa
     assert sorted(result.results) == ["arm", "hand"]
     for name in ("arm", "hand"):
         commissioned(sim, name)
+
+
+def test_a_next_step_on_two_buses_sends_each_bus_exactly_its_planned_frames(
+        sim: Sim, tmp_path: Path, recorders: dict[str, Recorder]) -> None:
+    text = TWO_BUSES.replace("factory: {node_id: unconfigured, bitrate: 1M}",
+                             "factory: {node_id: 1, bitrate: 1M}")
+    path = robot(tmp_path)
+    path.write_text(text, encoding="utf-8")
+    r = sim.sim("init", "--bus", "arm:factory=3", "--bus", "hand:factory=2", "--unplugged",
+                "--wire", "instant")
+    assert r.exit_code == 0, r.stderr
+    first = {a["bus"]: a["serial"] for a in sorted(sim.nodes(), key=lambda a: -a["serial"])}
+    for serial in first.values():
+        assert sim.sim("plug", str(serial)).exit_code == 0
+    dry = sim(*FAST, "commission", path, "--next", "--dry-run", "--json")
+    assert dry.exit_code == 0, dry.stderr
+    check_schema(dry.json)
+    assert recorders["arm"].sent() == [] and recorders["hand"].sent() == []
+    planned: dict[str, list[str]] = {}
+    bus = None
+    for step in dry.json["steps"]:  # each bus's steps follow its "bus NAME (...)" note
+        text = step["text"]
+        if step["kind"] == "note" and text.startswith("bus ") and text.endswith("):"):
+            bus = text.split()[1]
+            continue
+        if bus is not None and step["kind"] in {"write", "save", "restore", "nmt"}:
+            planned.setdefault(bus, []).extend(step["frames"])
+    assert sorted(planned) == ["arm", "hand"]
+    r = sim(*FAST, "commission", path, "--next", "--yes")
+    assert r.exit_code == 0, r.stderr
+    for name in ("arm", "hand"):
+        assert recorders[name].sent() == planned[name]
