@@ -13,7 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import Recorder, Sim, check_schema
+from conftest import Recorder, Sim, check_schema, stop_at
+
+from tkcli.link import Link
 
 FAST = ("--timeout", "0.05")
 LSS_FAST = ("--lss-timeout", "0.001")
@@ -246,3 +248,36 @@ def test_a_next_step_on_two_buses_sends_each_bus_exactly_its_planned_frames(
     assert r.exit_code == 0, r.stderr
     for name in ("arm", "hand"):
         assert recorders[name].sent() == planned[name]
+
+
+def test_an_interrupt_stops_both_buses_with_an_account_per_bus_and_resume_finishes(
+        sim: Sim, tmp_path: Path) -> None:
+    """The library's Ctrl-C (the stop event) set when a bus enters stage 4: exit 130, each
+    bus says how far it got; --resume finishes both."""
+    from tkcli import buses
+    from tkcli.device.model import load_model
+    from tkcli.ops import commission as one
+    from tkcli.ops import commission_buses as job
+    from tkcli.ops.robot import load_robot
+
+    bench(sim)
+    path = robot(tmp_path)
+    model = load_model()
+    rb = load_robot(path, model)
+    named = [buses.sim_bus(n, sim.channel, spec.bitrate) for n, spec in rb.buses.items()]
+    options = one.Options(lss_timeout=0.001, records_dir=tmp_path / "records")
+    with buses.open_buses(named, model, timeout=0.05, sim_state=sim.state) as opened:
+        links = {n: link for n, link in opened.items() if isinstance(link, Link)}
+        result = job.run(links, job.plan(links, rb, options), stop_at("configure"))
+    err = result.failure()
+    assert err is not None and err.exit_code == 130
+    assert "bus arm: " in err.message and "bus hand: " in err.message
+    record = result.files["record"]
+    doc = json.loads(Path(record).read_text(encoding="utf-8"))
+    check_schema(doc)
+    assert doc["status"] == "interrupted"
+    r = sim(*FAST, "commission", path, *LSS_FAST, "--yes", "--json", "--resume", record)
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    for name in ("arm", "hand"):
+        commissioned(sim, name)
