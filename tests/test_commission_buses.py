@@ -281,3 +281,18 @@ def test_an_interrupt_stops_both_buses_with_an_account_per_bus_and_resume_finish
     check_schema(r.json)
     for name in ("arm", "hand"):
         commissioned(sim, name)
+
+
+def test_a_bus_that_cannot_be_opened_stops_before_anything_is_sent(
+        sim: Sim, tmp_path: Path, recorders: dict[str, Recorder]) -> None:
+    bench(sim)
+    path = robot(tmp_path)
+    path.write_text(TWO_BUSES.replace("  hand: {interface: sim, bitrate: 250k}\n",
+                                      "  hand: {interface: sim, bitrate: 250k}\n"
+                                      "  leg: {interface: sim, bitrate: 1M}\n")
+                    + "  knee: {node_id: 1, model: TK-A80, bus: leg}\n", encoding="utf-8")
+    r = sim(*FAST, "commission", path, *LSS_FAST, "--yes")
+    assert r.exit_code == 2, r.stderr  # the sim bench has no bus leg
+    assert "no bus 'leg'" in r.stderr
+    assert recorders["arm"].tool_frames() == [] and recorders["hand"].tool_frames() == []
+    assert not (tmp_path / "records").exists()
