@@ -296,3 +296,14 @@ def test_a_bus_that_cannot_be_opened_stops_before_anything_is_sent(
     assert "no bus 'leg'" in r.stderr
     assert recorders["arm"].tool_frames() == [] and recorders["hand"].tool_frames() == []
     assert not (tmp_path / "records").exists()
+
+
+def test_a_records_directory_that_cannot_be_written_is_exit_2_before_any_frame(
+        sim: Sim, tmp_path: Path, recorders: dict[str, Recorder]) -> None:
+    bench(sim)
+    (tmp_path / "taken").write_text("a file, not a directory\n")
+    r = sim(*FAST, "commission", robot(tmp_path), *LSS_FAST, "--yes", "--records",
+            tmp_path / "taken")
+    assert r.exit_code == 2, r.stderr
+    assert "cannot write the trace" in r.stderr
+    assert recorders["arm"].tool_frames() == [] and recorders["hand"].tool_frames() == []

@@ -163,8 +163,6 @@ class BusesResult:
             err = r.failure()
             if err is not None:
                 out[bus] = err
-        if self.record_stage is not None and self.record_stage.failure is not None:
-            out["record"] = self.record_stage.failure
         return out
 
     def failure(self) -> TkError | None:
@@ -174,9 +172,13 @@ class BusesResult:
                                hint="`tkcli commission ROBOT --resume RECORD` continues each "
                                     "bus after its last finished stage")
         failed = self.bus_failures()
+        record = self.record_stage.failure if self.record_stage is not None else None
         if not failed:
-            return None
+            return record if record is None else \
+                type(record)(f"stage 7 (record): {record.message}", hint=record.hint)
         text = "; ".join(f"bus {b}: {e.message}" for b, e in failed.items())
+        if record is not None:
+            text += f"; stage 7 (record): {record.message}"
         first = next(iter(failed.values()))
         codes = {e.exit_code for e in failed.values()}
         if len(failed) >= len(self.plan.plans) and len(codes) == 1:
