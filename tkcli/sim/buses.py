@@ -23,7 +23,6 @@ from tkcli.errors import TkError, UsageError
 from tkcli.sim.state import (
     BUS_NAME,
     DEFAULT_BUS,
-    UNCONFIGURED,
     ActuatorState,
     BenchState,
     SimBus,
@@ -170,8 +169,7 @@ def merge_buses(model: DeviceModel, parts: list[tuple[BusPlan, BenchState]]) -> 
 
 
 def _renumbered(model: DeviceModel, a: ActuatorState, uid: int, bus: str) -> ActuatorState:
-    node_id = a.node_id if a.node_id != UNCONFIGURED else UNCONFIGURED
-    new = new_actuator(model, uid, node_id, a.baud, kind=a.kind)
+    new = new_actuator(model, uid, a.node_id, a.baud, kind=a.kind)
     new.lss, new.plugged, new.bus = a.lss, a.plugged, bus
     return new
 
