@@ -116,7 +116,6 @@ def _one(args: list[str], rt: Runtime, link: Link, part: Part, prog_name: str) -
     child._model = rt.model
     child.bus_link = link
     child.sink = part.docs.append
-    child.bus_name = part.bus
     # `dump -o dump-{bus}.yaml`: each bus its own file
     part.code = run_line([a.replace("{bus}", part.bus) for a in args], prog_name, child)
 

@@ -55,10 +55,9 @@ class Runtime:
     debug: bool = False
     sim_state: Path | None = None
     bus: str | None = None  # --bus / TKCLI_BUS as given: NAME, a,b or all (tkcli.cli.buses)
-    # one bus of a --bus a,b run (tkcli.cli.fanout): its open Link, its name, and where
+    # one bus of a --bus a,b run (tkcli.cli.fanout): its open Link, and where
     # the documents go instead of stdout
     bus_link: Link | None = None
-    bus_name: str | None = None
     sink: Callable[[dict[str, Any]], None] | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     auto_bitrate: bool = False  # -b auto: find the rate (listen-only first) before the job
