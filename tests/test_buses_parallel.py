@@ -87,6 +87,13 @@ def test_commands_that_work_on_one_bus_refuse_several(
     assert all(rec.tool_frames() == [] for rec in bus_recorders.values())
 
 
+def test_auto_bitrate_on_several_buses_is_exit_2(two_buses: Sim,
+                                                 bus_recorders: dict[str, Recorder]) -> None:
+    r = invoke("-i", "sim", "-c", two_buses.channel, "-b", "auto", "--bus", "all", "scan")
+    assert r.exit_code == 2 and "-b auto" in r.stderr
+    assert all(rec.frames == [] for rec in bus_recorders.values())
+
+
 def test_a_bus_that_cannot_be_opened_exits_7_with_the_others_results(
         two_buses: Sim, isolated: Path) -> None:
     path = isolated / "config" / "tkcli" / "buses.yaml"

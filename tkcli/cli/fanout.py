@@ -41,6 +41,9 @@ def check(rt: Runtime, command: str, params: dict[str, Any]) -> None:
                          "several; give one bus (--bus NAME)",
                          hint="commands that run on several buses: "
                               f"{', '.join(sorted(COMMANDS))}")
+    if rt.auto_bitrate:
+        raise UsageError(f"-b auto with --bus {rt.bus}: find each bus's rate on its own "
+                         "(--bus NAME -b auto scan), then name it in the buses file")
     output = params.get("output")
     if command == "dump" and output is not None and "{bus}" not in str(output):
         raise UsageError(f"dump -o {output} on several buses: one file per bus needs {{bus}} "
