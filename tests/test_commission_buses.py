@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from conftest import Recorder, Sim, check_schema, stop_at
 
 from tkcli.link import Link
@@ -105,6 +106,23 @@ def test_a_two_bus_robot_is_commissioned_from_factory_batches_on_both_buses(
     for name in ("arm", "hand"):
         trace = Path(doc["files"][f"trace.{name}"]).read_text(encoding="utf-8").splitlines()
         assert len(trace) > 20 and {ln.split()[-1] for ln in trace} == {"T", "R"}
+    # the hand-off: bus.yml and the DCFs name the very actuators commissioned
+    r = sim("export", "ros2-canopen", robot(tmp_path), "-o", "ros2", "--record",
+            doc["files"]["record"], "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    serials = {j["name"]: j["serial"] for j in doc["joints"]}
+    for name in ("arm", "hand"):
+        nodes = yaml.safe_load((Path("ros2") / name / "bus.yml").read_text())["nodes"]
+        assert {k: v["serial_number"] for k, v in nodes.items()} == \
+            {k: serials[k] for k in nodes}
+        for joint, entry in nodes.items():
+            dcf = (Path("ros2") / name / entry["dcf"]).read_text()
+            assert f"LSS_SerialNumber=0x{serials[joint]:08X}" in dcf
+    other = tmp_path / "other.yaml"
+    other.write_text(TWO_BUSES.replace("name: biped-01", "name: biped-02"), encoding="utf-8")
+    r = sim("export", "ros2-canopen", other, "-o", "other", "--record", doc["files"]["record"])
+    assert r.exit_code == 2 and "not 'biped-02'" in r.stderr and not Path("other").exists()
     for name in ("arm", "hand"):
         commissioned(sim, name)
         conf = doc["files"][f"configuration.{name}"]

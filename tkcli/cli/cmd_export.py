@@ -23,6 +23,7 @@ def export() -> None:
 Examples:
   tkcli export ros2-canopen arm.yaml -o my_robot_config/config
   tkcli export ros2-canopen arm.yaml -o out --master-id 100 --json
+  tkcli export ros2-canopen arm.yaml -o out --record records/arm-01-20250101T120000Z.json
 
 \b
 Writes, for ros2_canopen's configuration package (config/{bus_config_name}/...):
@@ -39,11 +40,15 @@ opened.""")
 @click.argument("robot_file", metavar="ROBOT.yaml")
 @click.option("-o", "--output", "directory", type=click.Path(path_type=Path), required=True,
               metavar="DIR", help="The directory to write into (created if missing).")
+@click.option("--record", type=click.Path(path_type=Path), metavar="RECORD",
+              help="A commissioning record (records/ROBOT-UTC.json): each joint's serial "
+                   "from it (bus.yml serial_number, the DCF's LSS_SerialNumber).")
 @click.option("--master-id", type=click.IntRange(1, 127), metavar="N",
               help="The ros2_canopen master's node ID on every bus (default: the highest "
                    "ID 1-127 no joint or device uses).")
 @json_option
-def ros2_canopen(robot_file: str, directory: Path, master_id: int | None) -> None:
+def ros2_canopen(robot_file: str, directory: Path, record: Path | None,
+                 master_id: int | None) -> None:
     """Write ros2_canopen's bus.yml per bus, a DCF per joint and the namespace table."""
     from tkcli.ops import export_ros2 as job
     from tkcli.ops.robot import load_robot
@@ -51,5 +56,14 @@ def ros2_canopen(robot_file: str, directory: Path, master_id: int | None) -> Non
 
     rt = runtime()
     robot = load_robot(robot_file, rt.model)
+    if record is not None:
+        from tkcli.errors import UsageError
+        from tkcli.ops.commission_record import load_record
+
+        done = load_record(record)
+        if done.robot != robot.name:
+            raise UsageError(f"{record} is a record of robot {done.robot!r}, not "
+                             f"{robot.name!r}", hint="give the record of this robot")
+        robot = job.with_serials(robot, done.serials, str(record))
     plan = job.plan(robot, directory, rt.model, master=master_id)
     rt.finish(job.run(plan), render)

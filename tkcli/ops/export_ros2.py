@@ -20,6 +20,7 @@ source); ``tests/test_export.py`` checks every key written against them.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import math
 from collections.abc import Sequence
@@ -139,6 +140,22 @@ def master_id(robot: Robot, bus: str, wanted: int | None) -> int:
                              f"{bus}; choose an ID no joint or device uses")
         return wanted
     return max(n for n in range(1, 128) if n not in used)
+
+
+def with_serials(robot: Robot, serials: dict[int, str], source: str) -> Robot:
+    """The robot with each joint's serial from a commissioning record (serial -> joint),
+    so that bus.yml's ``serial_number`` and the DCF's ``LSS_SerialNumber`` name the very
+    actuator commissioned; a joint the robot file pins must agree."""
+    by_joint = {name: serial for serial, name in serials.items()}
+    joints = []
+    for j in robot.joints:
+        got = by_joint.get(j.name)
+        if got is not None and j.serial is not None and got != j.serial:
+            raise UsageError(f"{source}: joint {j.name} was commissioned with serial {got}, "
+                             f"but {robot.source} pins serial {j.serial}",
+                             hint="give the record of this robot's last commissioning")
+        joints.append(dataclasses.replace(j, serial=got if got is not None else j.serial))
+    return dataclasses.replace(robot, joints=tuple(joints))
 
 
 def plan(robot: Robot, directory: Path, model: DeviceModel, *,
