@@ -214,3 +214,14 @@ def test_the_library_exports_too() -> None:
     result = api.export_ros2_canopen(robot_file(), "lib", environ={})
     assert [b.name for b in result.plan.buses] == ["arm", "hand"]
     assert Path("lib/hand/bus.yml").is_file() and Path("lib/joints.md").is_file()
+
+
+def test_a_symlinked_file_is_written_through_keeping_the_link() -> None:
+    Path("real").mkdir()
+    (Path("real") / "joints.md").write_text("old\n")
+    Path("out").mkdir()
+    (Path("out") / "joints.md").symlink_to(Path("..") / "real" / "joints.md")
+    r = export(str(robot_file()), "-o", "out")
+    assert r.exit_code == 0, r.stderr
+    assert (Path("out") / "joints.md").is_symlink()
+    assert (Path("real") / "joints.md").read_text().startswith("# arm-01: joints")

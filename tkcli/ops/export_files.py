@@ -1,6 +1,7 @@
 """Writing a set of files into a directory as one change (DESIGN §7): all of them or none.
 
-Every target is checked first (only regular, writable files are replaced), then every file
+Every target is checked first (only regular, writable files are replaced; through a
+symlink its target), then every file
 is written and synced as a temporary file beside its target, and only when all of them are
 on disk are they renamed into place (renames within one directory). An error before the
 renames removes the temporaries and the directories this call created: the directory is
@@ -38,10 +39,9 @@ def write_files(directory: Path, files: Mapping[str, str | bytes]) -> list[Path]
     Returns the paths written; raises OSError (nothing changed) when one cannot be."""
     from tkcli.files import check_replaceable
 
-    targets = [(directory / name, content) for name, content in files.items()]
-    for path, _ in targets:
-        if path.exists() or path.is_symlink():
-            check_replaceable(path)
+    # through a symlink its target is written (the link stays), as tkcli.files does
+    targets = [(check_replaceable(directory / name), content)
+               for name, content in files.items()]
     created: list[Path] = []
     staged: list[tuple[str, Path]] = []
     umask = os.umask(0)
