@@ -42,6 +42,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sdo": ("tkcli.cli.cmd_sdo:sdo", "Raw SDO read and write of any object."),
     "nmt": ("tkcli.cli.cmd_nmt:nmt", "Send NMT commands (start, stop, preop, reset...)."),
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
+    "trace": ("tkcli.cli.cmd_trace:trace", "Decode bus traffic, live or from a log file."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
 }
 
@@ -105,17 +106,28 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.option("--sim-state", envvar="TKCLI_SIM_STATE", metavar="PATH",
               type=click.Path(dir_okay=False, path_type=Path),
               help="State file of the virtual actuators. [env: TKCLI_SIM_STATE]")
+@click.option("--record", envvar="TKCLI_RECORD", metavar="FILE",
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="Write every frame this invocation sends and receives to FILE "
+                   "(.log candump, .asc, .blf, .trc, .csv); decode it with `tkcli trace "
+                   "FILE`. [env: TKCLI_RECORD]")
 @click.option("--json", "json_", is_flag=True, expose_value=False, callback=set_json,
               help="Output one JSON document (streams: one object per line).")
 @click.option("--debug", is_flag=True, help="Show tracebacks and library logs.")
 @click.pass_context
 def cli(ctx: click.Context, interface: str | None, channel: str | None, bitrate: int | None,
-        timeout: float | None, sim_state: Path | None, debug: bool) -> None:
+        timeout: float | None, sim_state: Path | None, record: Path | None,
+        debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
     rt.interface = interface.strip().lower() if interface else None
     rt.channel, rt.bitrate, rt.timeout = channel, bitrate, timeout
     rt.sim_state, rt.debug = sim_state, debug
+    if record is not None:
+        from tkcli.link.record import check_target
+
+        check_target(record)
+        rt.record = record
     _quiet_libraries(debug)
 
 
@@ -142,6 +154,19 @@ def main(argv: list[str] | None = None) -> None:
 
 def run(args: list[str], prog_name: str = "tkcli") -> int:
     rt = Runtime()
+    code = 1
+    try:
+        code = _run(rt, args, prog_name)
+    finally:
+        try:
+            rt.close_recording()
+        except OSError as exc:
+            click.echo(f"error: the --record file could not be written: {exc}", err=True)
+            code = code or 2
+    return code
+
+
+def _run(rt: Runtime, args: list[str], prog_name: str) -> int:
     try:
         cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
         return 0

@@ -53,7 +53,9 @@ class Runtime:
     debug: bool = False
     sim_state: Path | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
+    record: Path | None = None  # --record FILE: every frame of every bus opened
     _model: Any = field(default=None, repr=False)
+    _recording: Any = field(default=None, repr=False)
 
     @property
     def simulated(self) -> bool:
@@ -95,8 +97,38 @@ class Runtime:
 
         config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
                                  self.timeout, environ={})
-        with connect.open_link(config, self.model, sim_state=self.sim_state_path) as link:
+        with connect.open_link(config, self.model, sim_state=self.sim_state_path) as link, \
+                self._recorded(link):
             yield link
+
+    @contextlib.contextmanager
+    def _recorded(self, link: Link) -> Iterator[None]:
+        """With --record, the link's frames go to the recording (one per invocation)."""
+        if self.record is None:
+            yield
+            return
+        if self._recording is None:
+            from tkcli.link.record import Recording
+
+            self._recording = Recording(self.record)
+        channel = "sim" if link.config.simulated else \
+            "remote" if link.config.interface == "remote" else link.config.channel
+        try:
+            self._recording.start(channel)
+        except OSError as exc:
+            raise UsageError(f"--record {self.record}: cannot write: "
+                             f"{exc.strerror or exc}") from None
+        link.observers.append(self._recording.observe)
+        try:
+            yield
+        finally:
+            link.observers.remove(self._recording.observe)
+
+    def close_recording(self) -> None:
+        """Finish the --record file (at the end of the invocation, whatever happened)."""
+        if self._recording is not None:
+            rec, self._recording = self._recording, None
+            rec.close()
 
     def job_context(self) -> JobContext:
         from tkcli.ops.job import JobContext

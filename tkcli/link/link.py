@@ -31,6 +31,10 @@ class Frame(NamedTuple):
     cob_id: int
     data: bytes
     timestamp: float
+    # only observers see these kinds (captures get data frames only)
+    remote: bool = False  # an RTR frame (node guarding)
+    error: bool = False  # an error frame: cob_id 0, no data
+    extended: bool = False  # a 29-bit identifier
 
 
 class Capture:
@@ -100,6 +104,7 @@ class Link:
         # the in-process sim: True while it holds frames it has not answered yet
         self.peer_busy: Callable[[], bool] | None = None
         self.frames_sent = 0
+        self.listen_only = False  # trace: any send is refused (a bug, never a frame)
         self.error_frames = 0
         self.served_sim = False
 
@@ -215,12 +220,13 @@ class Link:
     def _deliver(self, msg: Any) -> None:
         if msg.is_error_frame:
             self.error_frames += 1
+            self._observe("rx", Frame(0, b"", msg.timestamp, error=True))
             return
+        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp,
+                      remote=bool(msg.is_remote_frame), extended=bool(msg.is_extended_id))
+        self._observe("rx", frame)
         if msg.is_remote_frame:
             return
-        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
-        for obs in list(self.observers):
-            obs("rx", frame)
         with self._captures_lock:
             caps = list(self._captures)
         for c in caps:
@@ -236,6 +242,11 @@ class Link:
             return False
         queue = getattr(self._bus, "queue", None)
         return queue is None or queue.unfinished_tasks == 0
+
+    def check(self) -> None:
+        """Raise the bus error if the receive side died (adapter gone, server closed)."""
+        if self.failure is not None:
+            raise self._gone()
 
     def _wake_all(self) -> None:
         with self._captures_lock:
@@ -255,6 +266,8 @@ class Link:
     def send(self, frame: CanFrame) -> None:
         if self._bus is None:
             raise BusError("the bus is not open")
+        if self.listen_only:
+            raise BusError(f"this link listens only; it does not send ({frame.text})")
         if self.failure is not None:
             raise self._gone()
         import can
@@ -262,6 +275,10 @@ class Link:
         msg = can.Message(arbitration_id=frame.cob_id, data=frame.data, is_extended_id=False)
         try:
             with self._send_lock:
+                # observed before it goes out, so an observer (--record) has the request
+                # before the answer can arrive
+                if self.observers:
+                    self._observe("tx", Frame(frame.cob_id, frame.data, time.time()))
                 self._bus.send(msg)
         except Exception as exc:
             if type(exc).__name__ == "WebsocketClosed" or self.config.interface == "remote":
@@ -271,10 +288,10 @@ class Link:
                            hint="check the adapter and the bus (bus-off? transmit queue "
                                 "full?)") from None
         self.frames_sent += 1
-        if self.observers:
-            sent = Frame(frame.cob_id, frame.data, time.time())
-            for obs in list(self.observers):
-                obs("tx", sent)
+
+    def _observe(self, direction: str, frame: Frame) -> None:
+        for obs in list(self.observers):
+            obs(direction, frame)
 
     @contextlib.contextmanager
     def capture(self, accept: Callable[[int, bytes], bool] | None = None) -> Iterator[Capture]:

@@ -1,0 +1,304 @@
+"""Frames in, events out: the CANopen services of CiA 301/305 and the TK objects.
+
+``feed`` takes frames in trace order; events come out of ``out`` in time order: an event
+that happens while an SDO transfer is open waits until that transfer's own event (timed
+at its request) is out, so lines never go back in time.
+"""
+
+from __future__ import annotations
+
+import datetime
+import heapq
+import struct
+from collections.abc import Callable
+
+from tkcli.device.emcy import TK_FORM, decode_emcy, error_class, error_register_bits
+from tkcli.device.model import DeviceModel
+from tkcli.link.frames import NMT_NAMES, NMT_STATES
+from tkcli.trace import events as ev
+from tkcli.trace.events import Event, Fields
+from tkcli.trace.objects import TK, NodeBook
+from tkcli.trace.pdo import PdoBook
+from tkcli.trace.source import ERROR, EXTENDED, REMOTE
+from tkcli.trace.transfers import SdoTracker
+
+LSS_MASTER, LSS_SLAVE = 0x7E5, 0x7E4
+TIME_COB = 0x100
+_EXPIRY_STEP = 0.01  # s of trace time between checks for unanswered SDO requests
+_TIME_EPOCH = datetime.datetime(1984, 1, 1, tzinfo=datetime.timezone.utc)  # CiA 301 TIME
+
+# CiA 305 command specifiers (canopen-notes §2.2)
+_LSS_MASTER = {
+    0x04: "switch state global", 0x40: "switch state selective: vendor",
+    0x41: "switch state selective: product", 0x42: "switch state selective: revision",
+    0x43: "switch state selective: serial", 0x11: "configure node-ID",
+    0x13: "configure bit timing", 0x15: "activate bit timing",
+    0x17: "store configuration", 0x5A: "inquire vendor", 0x5B: "inquire product",
+    0x5C: "inquire revision", 0x5D: "inquire serial", 0x5E: "inquire node-ID",
+    0x46: "identify remote slave: vendor", 0x47: "identify remote slave: product",
+    0x48: "identify remote slave: revision low", 0x49: "identify remote slave: revision high",
+    0x4A: "identify remote slave: serial low", 0x4B: "identify remote slave: serial high",
+    0x4C: "identify non-configured remote slave", 0x51: "fastscan",
+}
+_LSS_SLAVE = {
+    0x44: "switch state selective: confirmed", 0x11: "configure node-ID: answer",
+    0x13: "configure bit timing: answer", 0x17: "store configuration: answer",
+    0x5A: "vendor", 0x5B: "product", 0x5C: "revision", 0x5D: "serial", 0x5E: "node-ID",
+    0x4F: "identify: a slave answers", 0x50: "identify non-configured: a slave answers",
+}
+# services whose byte 1-4 is a U32 (identity parts) or byte 1 a value (mode, node-ID,
+# an answer's error code)
+_LSS_WORD_MASTER = {0x40, 0x41, 0x42, 0x43, 0x46, 0x47, 0x48, 0x49, 0x4A, 0x4B}
+_LSS_WORD_SLAVE = {0x5A, 0x5B, 0x5C, 0x5D}
+_LSS_BYTE_MASTER = {0x04, 0x11}
+_LSS_BYTE_SLAVE = {0x5E, 0x11, 0x13, 0x17}
+
+
+def _kinds() -> tuple[list[str], list[int | None]]:
+    """The kind and the node of each 11-bit COB-ID (CiA 301's pre-defined connection set)."""
+    kind: list[str] = []
+    node: list[int | None] = []
+    for cob in range(2048):
+        n: int | None = cob & 0x7F
+        if cob == 0:
+            k, n = ev.NMT, None
+        elif cob == 0x80:
+            k, n = ev.SYNC, None
+        elif 0x81 <= cob <= 0xFF:
+            k = ev.EMCY
+        elif cob == TIME_COB:
+            k, n = ev.TIME, None
+        elif 0x181 <= cob <= 0x57F and n:
+            k = ev.PDO
+        elif 0x581 <= cob <= 0x5FF or 0x601 <= cob <= 0x67F:
+            k = ev.SDO
+        elif 0x701 <= cob <= 0x77F:
+            k = ev.HB
+        elif cob in (LSS_MASTER, LSS_SLAVE):
+            k, n = ev.LSS, None
+        else:
+            k, n = ev.RAW, None
+        kind.append(k)
+        node.append(n)
+    return kind, node
+
+
+KIND_OF, NODE_OF = _kinds()
+
+
+def frame_kind(cob: int, flags: int) -> tuple[str, int | None]:
+    """The kind and node a frame counts under in the statistics."""
+    if flags & ERROR:
+        return ev.ERROR, None
+    if flags & EXTENDED or cob > 0x7FF:
+        return ev.RAW, None
+    return KIND_OF[cob], NODE_OF[cob]
+
+
+class Decoder:
+    """Decodes one trace; see the module docstring."""
+
+    def __init__(self, model: DeviceModel, *, tk_nodes: frozenset[int] = frozenset(),
+                 tk_all: bool = False, all_heartbeats: bool = False,
+                 sdo_timeout: float = 1.0) -> None:
+        self.model = model
+        self.book = NodeBook(model, tk_nodes, tk_all)
+        self.pdos = PdoBook(self.book)
+        self.out: list[Event] = []
+        self._held: list[Event] = []
+        self._seq = 0
+        self.sdo = SdoTracker(self.book, self.pdos, self._emit, self._next_seq, sdo_timeout)
+        self.all_heartbeats = all_heartbeats
+        self._states: dict[int, int] = {}
+        self._checked = 0.0
+        handlers: list[Callable[[float, int, bytes], None]] = []
+        for cob in range(2048):
+            k = KIND_OF[cob]
+            handlers.append({ev.NMT: self._nmt, ev.SYNC: self._sync, ev.EMCY: self._emcy,
+                             ev.TIME: self._time, ev.PDO: self._pdo, ev.HB: self._hb,
+                             ev.LSS: self._lss}.get(k, self._raw))
+        for cob in range(0x581, 0x600):
+            handlers[cob] = self._sdo_answer
+        for cob in range(0x601, 0x680):
+            handlers[cob] = self._sdo_request
+        self._handlers = handlers
+
+    # -- the stream --------------------------------------------------------------------------
+
+    def feed(self, t: float, cob: int, data: bytes, flags: int) -> None:
+        if flags:
+            self._special(t, cob, data, flags)
+        elif cob < 2048:
+            self._handlers[cob](t, cob, data)
+        else:
+            self._raw(t, cob, data)
+        if self.sdo.open and t - self._checked > _EXPIRY_STEP:
+            self._checked = t
+            self.sdo.expire(t)
+
+    def advance(self, t: float) -> None:
+        """Trace time has moved on with no frame (live): unanswered requests expire."""
+        if self.sdo.open:
+            self.sdo.expire(t)
+
+    def finish(self) -> None:
+        """The trace ended: open transfers are unanswered; every held event comes out."""
+        self.sdo.finish()
+        self._release()
+
+    def take(self) -> list[Event]:
+        out, self.out = self.out, []
+        return out
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def _emit(self, event: Event) -> None:
+        if self.sdo.open or self._held:
+            heapq.heappush(self._held, event)
+            self._release()
+        else:
+            self.out.append(event)
+
+    def _release(self) -> None:
+        held = self._held
+        oldest = self.sdo.oldest()
+        if oldest is None:
+            while held:
+                self.out.append(heapq.heappop(held))
+            return
+        while held and (held[0].t, held[0].seq) < oldest:
+            self.out.append(heapq.heappop(held))
+
+    def _event(self, t: float, kind: str, node: int | None, fields: Fields, cob: int,
+               data: bytes) -> None:
+        self._seq += 1
+        self._emit(Event(t, kind, node, fields, [(cob, data)], self._seq))
+
+    # -- services ----------------------------------------------------------------------------
+
+    def _special(self, t: float, cob: int, data: bytes, flags: int) -> None:
+        if flags & ERROR:
+            self._event(t, ev.ERROR, None, {}, cob, data)
+            return
+        if flags & REMOTE and not flags & EXTENDED and 0x701 <= cob <= 0x77F:
+            if self.all_heartbeats:
+                self._event(t, ev.HB, cob - 0x700, {"guard_request": True, "nmt_state": None,
+                                                    "nmt_state_value": None,
+                                                    "previous": None, "boot_up": False},
+                            cob, data)
+            return
+        self._raw(t, cob, data, flags)
+
+    def _raw(self, t: float, cob: int, data: bytes, flags: int = 0) -> None:
+        self._event(t, ev.RAW, None, {"data_hex": data.hex().upper(),
+                                      "extended": bool(flags & EXTENDED),
+                                      "remote": bool(flags & REMOTE)}, cob, data)
+
+    def _nmt(self, t: float, cob: int, data: bytes) -> None:
+        if len(data) != 2:
+            self._raw(t, cob, data)
+            return
+        cs, target = data[0], data[1]
+        self._event(t, ev.NMT, target or None,
+                    {"command": NMT_NAMES.get(cs, "unknown"), "command_value": cs,
+                     "command_hex": f"0x{cs:02X}", "broadcast": target == 0},
+                    cob, data)
+
+    def _sync(self, t: float, cob: int, data: bytes) -> None:
+        if len(data) > 1:
+            self._raw(t, cob, data)
+            return
+        self._event(t, ev.SYNC, None, {"counter": data[0] if data else None}, cob, data)
+
+    def _time(self, t: float, cob: int, data: bytes) -> None:
+        if len(data) != 6:
+            self._raw(t, cob, data)
+            return
+        ms = struct.unpack_from("<I", data)[0] & 0x0FFFFFFF
+        days = struct.unpack_from("<H", data, 4)[0]
+        at = _TIME_EPOCH + datetime.timedelta(days=days, milliseconds=ms)
+        self._event(t, ev.TIME, None, {"ms_after_midnight": ms, "days_since_1984": days,
+                                       "time": at.isoformat().replace("+00:00", "Z")},
+                    cob, data)
+
+    def _hb(self, t: float, cob: int, data: bytes) -> None:
+        node = cob - 0x700
+        if len(data) != 1:
+            self._raw(t, cob, data)
+            return
+        state = data[0] & 0x7F
+        previous = self._states.get(node)
+        if state == previous and not self.all_heartbeats:
+            return
+        self._states[node] = state
+        fields: Fields = {"guard_request": False,
+                          "nmt_state": NMT_STATES.get(state, "unknown"),
+                          "nmt_state_value": state,
+                          "previous": None if previous is None or state == 0 else
+                          NMT_STATES.get(previous, "unknown"),
+                          "boot_up": state == 0}
+        if data[0] & 0x80:
+            fields["toggle"] = True
+        self._event(t, ev.HB, node, fields, cob, data)
+
+    def _emcy(self, t: float, cob: int, data: bytes) -> None:
+        node = cob - 0x80
+        em = decode_emcy(self.model, data)
+        if em is None:
+            self._raw(t, cob, data)
+            return
+        tk = self.book.info(node).kind == TK
+        fields: Fields = {
+            "error_code": em.code, "error_code_hex": f"0x{em.code:04X}",
+            "error_class": error_class(em.code),
+            "error_register": em.error_register,
+            "error_register_hex": f"0x{em.error_register:02X}",
+            "error_register_bits": list(error_register_bits(em.error_register)),
+            "manufacturer_hex": em.manufacturer.hex().upper(),
+            "reset": em.reset, "form": em.form if tk else "cia301"}
+        fault = None
+        if tk and em.tk_code:
+            fault = self.model.fault(em.tk_code)
+            if em.form == TK_FORM:
+                fields["error_class"] = None  # the code is the TK code itself, no CiA class
+        elif not tk and em.tk_code and self.book.info(node).kind != "foreign":
+            fields["note"] = (f"node {node} not identified as a TK actuator: the "
+                              f"manufacturer field is not read as a TK fault (--tk {node} "
+                              "if it is one)")
+        self._seq += 1
+        self._emit(Event(t, ev.EMCY, node, fields, [(cob, data)], self._seq, fault))
+
+    def _pdo(self, t: float, cob: int, data: bytes) -> None:
+        which = self.pdos.which(cob)
+        if which is None:
+            self._raw(t, cob, data)
+            return
+        node, tpdo, number = which
+        self._event(t, ev.PDO, node, self.pdos.decode(node, tpdo, number, data), cob, data)
+
+    def _lss(self, t: float, cob: int, data: bytes) -> None:
+        if not data:
+            self._raw(t, cob, data)
+            return
+        cs = data[0]
+        master = cob == LSS_MASTER
+        service = (_LSS_MASTER if master else _LSS_SLAVE).get(cs)
+        fields: Fields = {"from": "master" if master else "slave", "cs": cs,
+                          "cs_hex": f"0x{cs:02X}",
+                          "service": service or f"command 0x{cs:02X}",
+                          "data_hex": data.hex().upper(), "value": None}
+        words = _LSS_WORD_MASTER if master else _LSS_WORD_SLAVE
+        octets = _LSS_BYTE_MASTER if master else _LSS_BYTE_SLAVE
+        if cs in words and len(data) >= 5:
+            fields["value"] = struct.unpack_from("<I", data, 1)[0]
+        elif cs in octets and len(data) >= 2:
+            fields["value"] = data[1]
+        self._event(t, ev.LSS, None, fields, cob, data)
+
+    def _sdo_request(self, t: float, cob: int, data: bytes) -> None:
+        self.sdo.request(t, cob - 0x600, data)
+
+    def _sdo_answer(self, t: float, cob: int, data: bytes) -> None:
+        self.sdo.answer(t, cob - 0x580, data)

@@ -1,0 +1,196 @@
+"""Which dictionary a node's objects are read with, and their values in SI units.
+
+A node is a TK actuator for the trace when its identity answer in the trace says so
+(0x1018:1 = the TK vendor ID), when it answers 0x1018:4 with the serial of a TK actuator
+seen earlier under another ID (a node-ID change), or when the user names it (``--tk``).
+An identity answer of another vendor makes it foreign, whatever ``--tk`` said: the device
+said so. Only on a TK actuator are 0x2000-0x9FFF read with the TK EDS (names, types, SI
+units); on every node 0x1000-0x1FFF are CiA 301 objects (DESIGN §3.1); anything else is
+shown as its bytes.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from tkcli.device import cia402, codec
+from tkcli.device.model import ActuatorModel, DeviceModel, Param
+from tkcli.trace import cia301
+from tkcli.trace.events import JsonValue
+
+TK, FOREIGN, UNKNOWN = "tk", "foreign", "unknown"
+CIA301_END = 0x2000
+IDENTITY = 0x1018
+VENDOR, PRODUCT, SERIAL = 1, 2, 4
+SIGNATURES = {b"save": "save", b"load": "load"}  # 0x1010 / 0x1011 sub 1+
+
+
+@dataclass
+class NodeInfo:
+    kind: str = UNKNOWN
+    vendor: int | None = None
+    product: int | None = None
+    serial: int | None = None
+    declared: bool = False  # named with --tk
+    actuator: ActuatorModel | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ObjInfo:
+    name: str | None  # the tkcli parameter name, else the dictionary's name
+    dtype: str | None  # the codec type; None: shown as bytes
+    param: Param | None
+    dictionary: str  # "tk", "cia301" or "raw"
+
+
+@dataclass(frozen=True, slots=True)
+class Decoded:
+    value: JsonValue  # SI units, enums by name, codes in hex (like `get`)
+    raw: JsonValue  # the value on the wire, by its type (None when it is ``value``)
+    unit: str | None
+    text: str  # as a person reads it: "35.0 Nm/rad", "0x1000 (Over-temperature)"
+    invalid: str | None = None  # why the bytes cannot be the object's value
+
+
+class NodeBook:
+    """What the trace knows about each node."""
+
+    def __init__(self, model: DeviceModel, tk_nodes: frozenset[int] = frozenset(),
+                 tk_all: bool = False) -> None:
+        self.model = model
+        self._declared = tk_nodes
+        self._tk_all = tk_all
+        self.nodes: dict[int, NodeInfo] = {}
+        self._serials: dict[int, NodeInfo] = {}  # serial -> what it was seen as
+        self._objects: dict[tuple[bool, int, int], ObjInfo] = {}
+
+    def info(self, node: int) -> NodeInfo:
+        n = self.nodes.get(node)
+        if n is None:
+            declared = self._tk_all or node in self._declared
+            n = self.nodes[node] = NodeInfo(kind=TK if declared else UNKNOWN,
+                                            declared=declared)
+        return n
+
+    def is_tk(self, node: int) -> bool:
+        n = self.nodes.get(node)
+        if n is None:
+            return self.info(node).kind == TK
+        return n.kind == TK
+
+    def learn(self, node: int, index: int, sub: int, data: bytes) -> str | None:
+        """An upload answer that tells the node's identity; the news, if any."""
+        if index != IDENTITY or len(data) < 4 or sub not in (VENDOR, PRODUCT, SERIAL):
+            return None
+        n = self.info(node)
+        value = struct.unpack_from("<I", data)[0]
+        if sub == VENDOR:
+            n.vendor = value
+            was = n.kind
+            n.kind = TK if value == self.model.vendor_id else FOREIGN
+            if n.serial is not None:
+                self._serials[n.serial] = n
+            if n.kind == was:
+                return None
+            if n.kind == TK:
+                return f"node {node} is a TK actuator"
+            return f"node {node} is not a TK actuator (vendor 0x{value:08X}): CiA 301 only"
+        if sub == PRODUCT:
+            n.product = value
+            n.actuator = self.model.model_for(value) if n.kind == TK else None
+            if n.actuator is not None:
+                return f"node {node} is a {n.actuator.name}"
+            return None
+        n.serial = value
+        seen = self._serials.get(value)
+        if n.kind != UNKNOWN or seen is None or seen.kind == UNKNOWN:
+            if n.kind != UNKNOWN:
+                self._serials[value] = n
+            return None
+        # the actuator seen earlier under another ID (set-node-id): same identity
+        n.kind, n.vendor, n.product, n.actuator = seen.kind, seen.vendor, seen.product, \
+            seen.actuator
+        self._serials[value] = n
+        return f"node {node} is serial {value}, seen before as a " + \
+            ("TK actuator" if n.kind == TK else "foreign device")
+
+    # -- objects -----------------------------------------------------------------------------
+
+    def resolve(self, node: int, index: int, sub: int) -> ObjInfo:
+        tk = self.is_tk(node)
+        key = (tk, index, sub)
+        got = self._objects.get(key)
+        if got is None:
+            got = self._objects[key] = self._resolve(tk, index, sub)
+        return got
+
+    def _resolve(self, tk: bool, index: int, sub: int) -> ObjInfo:
+        where = "tk" if index >= CIA301_END else "cia301"
+        if tk or index < CIA301_END:
+            ref = self.model.object_at(index, sub)
+            if ref is not None:
+                name = ref.param.name if ref.param is not None else ref.name
+                return ObjInfo(name, ref.dtype, ref.param, where)
+        if index < CIA301_END:
+            std = cia301.lookup(index, sub)
+            if std is not None:
+                return ObjInfo(std[0], std[1], None, "cia301")
+        return ObjInfo(None, None, None, "raw")
+
+    def decode(self, node: int, obj: ObjInfo, data: bytes, index: int = 0) -> Decoded:
+        """The value of ``data`` as ``obj`` says, in SI units on a TK actuator."""
+        if 0x1010 <= index <= 0x1011 and bytes(data[:4]) in SIGNATURES and len(data) == 4:
+            sig = SIGNATURES[bytes(data)]
+            return Decoded(sig, None, None, f"'{sig}'")
+        dtype = obj.dtype
+        if dtype is None or dtype == "bytes":
+            return _as_bytes(data)
+        size = codec.size_of(dtype)
+        if size is not None and len(data) < size:
+            d = _as_bytes(data)
+            return Decoded(d.value, None, None, d.text,
+                           invalid=f"{len(data)} byte(s) for a {dtype}")
+        v = codec.decode(dtype, bytes(data if size is None else data[:size]))
+        if isinstance(v, float) and not math.isfinite(v):
+            return Decoded(None, None, obj.param.unit if obj.param else None, str(v),
+                           invalid=f"{v} is not a finite number")
+        if isinstance(v, bytes):
+            return _as_bytes(v)
+        if obj.param is not None:
+            return self._reading(node, obj.param, v)
+        if isinstance(v, str):
+            return Decoded(v, None, None, repr(v))
+        return Decoded(v, None, None, str(v))
+
+    def _reading(self, node: int, param: Param, v: int | float | str) -> Decoded:
+        from tkcli.ops.values import reading
+
+        r = reading(self.model, param, v, self.info(node).actuator)
+        value: JsonValue = r.value if not isinstance(r.value, bytes) else r.value.hex()
+        raw: JsonValue = v if r.value != v else None
+        text = r.shown()
+        if r.fault is not None:
+            text += f" ({r.fault.name})"
+        elif param.name == "statusword" and isinstance(v, int):
+            text += f" ({cia402.NAMES[cia402.decode_state(v)]})"
+        elif param.name == "controlword" and isinstance(v, int):
+            meaning = CONTROLWORDS.get(v)
+            if meaning:
+                text += f" ({meaning})"
+        elif isinstance(v, str):
+            text = repr(v)
+        return Decoded(value, raw, r.unit, text)
+
+
+CONTROLWORDS = {cia402.CW_CLEAR: "disable voltage, bit 7 low", 0x0080: "fault reset",
+                cia402.CW_FAULT_RESET: "fault reset edge, quick stop pattern",
+                0x0006: "shutdown", 0x0007: "switch on", 0x000F: "enable operation",
+                0x0002: "quick stop"}
+
+
+def _as_bytes(data: bytes) -> Decoded:
+    raw = bytes(data)
+    return Decoded(raw.hex().upper(), None, None,
+                   " ".join(f"{b:02X}" for b in raw) if raw else "(no data)")
