@@ -88,10 +88,10 @@ def trace(file: Path | None, nodes: NodeList | None, kinds: str | None,
     options = job.Options(filters, tk, tk_all, all_heartbeats, stats, interval,
                           rt.timeout or job.DEFAULT_SDO_TIMEOUT)
     out = rt.out()
-    sink = render.Sink(sys.stdout, as_json=rt.json, live=file is None, frames=show_frames)
     if file is not None:
         plan = job.plan_file(rt.model, file, options, bitrate=rt.bitrate)
         stream = job.run(None, plan, rt.job_context())
+        sink = render.Sink(plan, sys.stdout, as_json=rt.json, frames=show_frames)
         if not rt.json and not stats:
             out.line(render.header(plan))
         for e in stream:
@@ -108,6 +108,7 @@ def trace(file: Path | None, nodes: NodeList | None, kinds: str | None,
                 out.line(render.header(plan))
             out.note(render.listening(plan))
             stream = job.run(link, plan, ctx)
+            sink = render.Sink(plan, sys.stdout, as_json=rt.json, frames=show_frames)
             with ctrl_c_stops(ctx.stop):
                 for e in stream:
                     if not stats:

@@ -11,7 +11,7 @@ Times are seconds since the first frame of a file, or since a live trace started
 
 from __future__ import annotations
 
-from collections.abc import Generator, Iterator
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -175,49 +175,45 @@ def _decoder(plan: TracePlan) -> Decoder:
                    all_heartbeats=o.all_heartbeats, sdo_timeout=o.sdo_timeout)
 
 
-def _passed(plan: TracePlan, result: TraceResult, events: list[Event]) -> Iterator[Event]:
+def _passed(plan: TracePlan, result: TraceResult, batches: Iterable[list[Event]]) \
+        -> Iterator[Event]:
+    """The events the filters let through (counted; errors into the statistics)."""
     flt = plan.filters
     stats = result.stats
+    if stats is None and flt == Filters():
+        for batch in batches:
+            result.events += len(batch)
+            yield from batch
+        return
     until = flt.until
-    for e in events:
-        if until is not None and e.t > until:
-            continue
-        if flt.event(e):
-            result.events += 1
-            if stats is not None:
-                _count(stats, e)
-            yield e
+    for batch in batches:
+        for e in batch:
+            if until is not None and e.t > until:
+                continue
+            if flt.event(e):
+                result.events += 1
+                if stats is not None:
+                    _count(stats, e)
+                yield e
 
 
 def _file(plan: TracePlan, result: TraceResult) -> Generator[Event, None, TraceResult]:
     assert plan.file is not None
     dec = _decoder(plan)
-    feed, out = dec.feed, dec.out
     stats, flt = result.stats, plan.filters
-    until = flt.until
-    t0: float | None = None
-    t = 0.0
-    frames = 0
-    for ts, cob, data, flags in read_file(plan.file):
-        if t0 is None:
-            t0 = ts
-        t = ts - t0
-        if until is not None and t > until:
-            break
-        frames += 1
-        feed(t, cob, data, flags)
-        if stats is not None:
+    on_frame = None
+    if stats is not None:
+        add = stats.add
+
+        def on_frame(t: float, cob: int, data: bytes, flags: int) -> None:
             kind, node = frame_kind(cob, flags)
             if flt.frame(t, kind, node):
-                stats.add(t, cob, data, flags, node, kind)
-        if out:
-            ready = list(out)
-            out.clear()
-            yield from _passed(plan, result, ready)
-    dec.finish()
-    yield from _passed(plan, result, dec.take())
-    result.frames = frames
-    result.duration_s = t
+                add(t, cob, data, flags, node, kind)
+
+    yield from _passed(plan, result, dec.run(read_file(plan.file), until=flt.until,
+                                             on_frame=on_frame))
+    result.frames = dec.frames
+    result.duration_s = dec.last_t
     return result
 
 
@@ -252,12 +248,12 @@ def _live(link: Link, plan: TracePlan, ctx: job.JobContext, result: TraceResult)
                     if flt.frame(t, kind, node):
                         stats.add(t, cob, data, flags, node, kind)
             dec.advance(clock.now() - start)
-            yield from _passed(plan, result, dec.take())
+            yield from _passed(plan, result, (dec.take(),))
             if link.failure is not None:
                 break
         result.dropped = live.dropped
     dec.finish()
-    yield from _passed(plan, result, dec.take())
+    yield from _passed(plan, result, (dec.take(),))
     result.duration_s = clock.now() - start
     link.check()
     return result

@@ -8,7 +8,7 @@ scripts want: numbers in SI units, ``impedance``, ``500k``, ``0x0240``, ``2.4.1`
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from tkcli.device import codec
@@ -32,19 +32,29 @@ UNSCALED_UNITS = {"position": "counts", "velocity": "counts/s",
                   "torque": "per mille of rated torque"}
 
 
+def si_scale(param: Param, am: ActuatorModel | None) -> Callable[[int], float] | None:
+    """The SI scaling of ``param`` on one actuator model, bound once (trace decodes a
+    million PDO values with it); None when it has none or the model is unknown."""
+    if am is None:
+        return None
+    if param.scale == "position":
+        pos = am.position_to_si
+        return lambda raw: round(pos(raw), 6)
+    if param.scale == "velocity":
+        vel = am.velocity_to_si
+        return lambda raw: round(vel(raw), 6)
+    if param.scale == "torque":
+        tor = am.torque_to_si
+        return lambda raw: round(tor(raw), 4)
+    return None
+
+
 def to_si(param: Param, raw: Value, am: ActuatorModel | None) -> Value:
     """A CiA 402 actual value in SI units (rad, rad/s, Nm); unchanged without a model."""
     if param.scale is None or not isinstance(raw, int):
         return raw
-    if am is None:
-        return raw
-    if param.scale == "position":
-        return round(am.position_to_si(raw), 6)
-    if param.scale == "velocity":
-        return round(am.velocity_to_si(raw), 6)
-    if param.scale == "torque":
-        return round(am.torque_to_si(raw), 4)
-    return raw
+    scale = si_scale(param, am)
+    return raw if scale is None else scale(raw)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from tkcli.ops.trace import TracePlan, TraceResult
 from tkcli.render.common import bus_line, fault_doc, schema
 from tkcli.render.output import Out, plain_table
 from tkcli.trace.events import Event, Fields, FrameRef
+from tkcli.trace.objects import shown
 
 EVENT_SCHEMA = schema("trace")
 STATS_SCHEMA = schema("trace-stats")
@@ -111,14 +112,18 @@ def _pdo(e: Event) -> str:
     f = e.fields
     values = f.get("values")
     if not isinstance(values, list):
-        data = " ".join(f"{b:02X}" for b in bytes.fromhex(str(f["data_hex"]))) or "(no data)"
+        data = " ".join(f"{b:02X}" for b in e.frames[0][1]) or "(no data)"
         why = f.get("problem") or "mapping unknown"
         return f"{f['pdo']} {data} ({why})"
     parts = []
     for v in values:
         assert isinstance(v, dict)
-        parts.append(f"{v['name'] or v['object']} = {v['text']}")
+        parts.append(f"{v['name'] or v['object']} = {_value_text(v)}")
     return f"{f['pdo']} " + (", ".join(parts) if parts else "(nothing mapped)")
+
+
+def _value_text(v: dict[str, Any]) -> str:
+    return shown(v["value"], v["unit"], v["text"])
 
 
 def _lss(e: Event) -> str:
@@ -162,14 +167,20 @@ def event_line(e: Event, frames: bool = False) -> str:
     return line
 
 
-def event_doc(e: Event) -> dict[str, Any]:
+def event_doc(e: Event, bus: str, simulated: bool) -> dict[str, Any]:
     cob = e.frames[0][0] if e.frames else None
-    doc: dict[str, Any] = {"schema": EVENT_SCHEMA, "t": round(e.t, 6), "kind": e.kind,
+    doc: dict[str, Any] = {"schema": EVENT_SCHEMA, "bus": bus, "simulated": simulated,
+                           "t": round(e.t, 6), "kind": e.kind,
                            "node_id": e.node, "cob_id": cob,
                            "cob_id_hex": None if cob is None else f"0x{cob:03X}",
                            "text": event_text(e)}
     doc.update(e.fields)
-    if e.kind == "emcy":
+    if e.kind == "pdo":
+        doc["data_hex"] = e.frames[0][1].hex().upper()
+        values = doc["values"]
+        if isinstance(values, list):
+            doc["values"] = [{**v, "text": _value_text(v)} for v in values]
+    elif e.kind == "emcy":
         doc["fault"] = fault_doc(e.fault) if e.fault is not None else None
     doc["frames"] = [frame_text(fr) for fr in e.frames]
     return doc
@@ -178,15 +189,19 @@ def event_doc(e: Event) -> dict[str, Any]:
 class Sink:
     """Where the events go: lines or JSON lines, flushed per event only when live."""
 
-    def __init__(self, stream: TextIO, *, as_json: bool, live: bool, frames: bool) -> None:
+    def __init__(self, plan: TracePlan, stream: TextIO, *, as_json: bool,
+                 frames: bool) -> None:
         self.stream = stream
         self.as_json = as_json
-        self.live = live
+        self.live = plan.source == "live"
         self.frames = frames
+        self.bus = plan.bus
+        self.simulated = plan.simulated
 
     def write(self, e: Event) -> None:
         if self.as_json:
-            self.stream.write(json.dumps(event_doc(e), separators=(",", ":")) + "\n")
+            doc = event_doc(e, self.bus, self.simulated)
+            self.stream.write(json.dumps(doc, separators=(",", ":")) + "\n")
         else:
             self.stream.write(event_line(e, self.frames) + "\n")
         if self.live:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import datetime
 import heapq
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 
 from tkcli.device.emcy import TK_FORM, decode_emcy, error_class, error_register_bits
 from tkcli.device.model import DeviceModel
@@ -19,12 +19,13 @@ from tkcli.trace import events as ev
 from tkcli.trace.events import Event, Fields
 from tkcli.trace.objects import TK, NodeBook
 from tkcli.trace.pdo import PdoBook
-from tkcli.trace.source import ERROR, EXTENDED, REMOTE
+from tkcli.trace.source import ERROR, EXTENDED, REMOTE, RawFrame
 from tkcli.trace.transfers import SdoTracker
 
 LSS_MASTER, LSS_SLAVE = 0x7E5, 0x7E4
 TIME_COB = 0x100
 _EXPIRY_STEP = 0.01  # s of trace time between checks for unanswered SDO requests
+_BATCH = 256  # events handed on together from a log
 _TIME_EPOCH = datetime.datetime(1984, 1, 1, tzinfo=datetime.timezone.utc)  # CiA 301 TIME
 
 # CiA 305 command specifiers (canopen-notes §2.2)
@@ -111,6 +112,8 @@ class Decoder:
         self.all_heartbeats = all_heartbeats
         self._states: dict[int, int] = {}
         self._checked = 0.0
+        self.frames = 0  # read by run()
+        self.last_t = 0.0  # the time of the last frame run() read
         handlers: list[Callable[[float, int, bytes], None]] = []
         for cob in range(2048):
             k = KIND_OF[cob]
@@ -136,6 +139,45 @@ class Decoder:
             self._checked = t
             self.sdo.expire(t)
 
+    def run(self, frames: Iterable[RawFrame], *, until: float | None = None,
+            on_frame: Callable[[float, int, bytes, int], None] | None = None) \
+            -> Iterator[list[Event]]:
+        """Decode a whole trace: lists of events in time order, the held ones at its end.
+
+        Times are seconds since the first frame; frames after ``until`` are not read.
+        ``on_frame`` sees every frame read (the statistics). The hot path of a log: one
+        loop with every lookup bound once, the events handed on in batches."""
+        handlers = self._handlers
+        special, raw = self._special, self._raw
+        out = self.out
+        pending = self.sdo.open
+        t0: float | None = None
+        t = 0.0
+        count = 0
+        for ts, cob, data, flags in frames:
+            if t0 is None:
+                t0 = ts
+            t = ts - t0
+            if until is not None and t > until:
+                break
+            count += 1
+            if flags:
+                special(t, cob, data, flags)
+            elif cob < 2048:
+                handlers[cob](t, cob, data)
+            else:
+                raw(t, cob, data)
+            if on_frame is not None:
+                on_frame(t, cob, data, flags)
+            if pending and t - self._checked > _EXPIRY_STEP:
+                self._checked = t
+                self.sdo.expire(t)
+            if len(out) >= _BATCH:
+                yield self.take()
+        self.frames, self.last_t = count, t
+        self.finish()
+        yield self.take()
+
     def advance(self, t: float) -> None:
         """Trace time has moved on with no frame (live): unanswered requests expire."""
         if self.sdo.open:
@@ -147,7 +189,9 @@ class Decoder:
         self._release()
 
     def take(self) -> list[Event]:
-        out, self.out = self.out, []
+        """The events ready now (in time order)."""
+        out = list(self.out)
+        self.out.clear()
         return out
 
     def _next_seq(self) -> int:
@@ -271,12 +315,16 @@ class Decoder:
         self._emit(Event(t, ev.EMCY, node, fields, [(cob, data)], self._seq, fault))
 
     def _pdo(self, t: float, cob: int, data: bytes) -> None:
-        which = self.pdos.which(cob)
-        if which is None:
+        got = self.pdos.decode_frame(cob, data)
+        if got is None:
             self._raw(t, cob, data)
             return
-        node, tpdo, number = which
-        self._event(t, ev.PDO, node, self.pdos.decode(node, tpdo, number, data), cob, data)
+        self._seq += 1
+        e = Event(t, ev.PDO, got[0], got[1], [(cob, data)], self._seq)
+        if self.sdo.open or self._held:
+            self._emit(e)
+        else:
+            self.out.append(e)
 
     def _lss(self, t: float, cob: int, data: bytes) -> None:
         if not data:

@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from tkcli.device import cia402, codec
 from tkcli.device.model import ActuatorModel, DeviceModel, Param
+from tkcli.ops.values import reading, si_scale
 from tkcli.trace import cia301
 from tkcli.trace.events import JsonValue
 
@@ -25,6 +28,7 @@ CIA301_END = 0x2000
 IDENTITY = 0x1018
 VENDOR, PRODUCT, SERIAL = 1, 2, 4
 SIGNATURES = {b"save": "save", b"load": "load"}  # 0x1010 / 0x1011 sub 1+
+_CACHE_LIMIT = 8192  # entries of a lookup cache before it starts afresh (bounded memory)
 
 
 @dataclass
@@ -45,13 +49,23 @@ class ObjInfo:
     dictionary: str  # "tk", "cia301" or "raw"
 
 
-@dataclass(frozen=True, slots=True)
-class Decoded:
+class Decoded(NamedTuple):
     value: JsonValue  # SI units, enums by name, codes in hex (like `get`)
     raw: JsonValue  # the value on the wire, by its type (None when it is ``value``)
     unit: str | None
-    text: str  # as a person reads it: "35.0 Nm/rad", "0x1000 (Over-temperature)"
+    # as a person reads it: "0x1000 (Over-temperature)"; None: the value and its unit
+    text: str | None
     invalid: str | None = None  # why the bytes cannot be the object's value
+
+
+Converter = Callable[[int | float | str], Decoded]
+
+
+def shown(value: JsonValue, unit: str | None, text: str | None) -> str:
+    """What a person reads: the decoded text, else the value and its unit."""
+    if text is not None:
+        return text
+    return f"{value} {unit}" if unit else str(value)
 
 
 class NodeBook:
@@ -65,6 +79,7 @@ class NodeBook:
         self.nodes: dict[int, NodeInfo] = {}
         self._serials: dict[int, NodeInfo] = {}  # serial -> what it was seen as
         self._objects: dict[tuple[bool, int, int], ObjInfo] = {}
+        self.version = 0  # changes whenever what a node is changes (its values then too)
 
     def info(self, node: int) -> NodeInfo:
         n = self.nodes.get(node)
@@ -84,6 +99,7 @@ class NodeBook:
         """An upload answer that tells the node's identity; the news, if any."""
         if index != IDENTITY or len(data) < 4 or sub not in (VENDOR, PRODUCT, SERIAL):
             return None
+        self.version += 1
         n = self.info(node)
         value = struct.unpack_from("<I", data)[0]
         if sub == VENDOR:
@@ -123,6 +139,8 @@ class NodeBook:
         key = (tk, index, sub)
         got = self._objects.get(key)
         if got is None:
+            if len(self._objects) >= _CACHE_LIMIT:
+                self._objects.clear()
             got = self._objects[key] = self._resolve(tk, index, sub)
         return got
 
@@ -153,20 +171,62 @@ class NodeBook:
             return Decoded(d.value, None, None, d.text,
                            invalid=f"{len(data)} byte(s) for a {dtype}")
         v = codec.decode(dtype, bytes(data if size is None else data[:size]))
-        if isinstance(v, float) and not math.isfinite(v):
-            return Decoded(None, None, obj.param.unit if obj.param else None, str(v),
-                           invalid=f"{v} is not a finite number")
         if isinstance(v, bytes):
             return _as_bytes(v)
-        if obj.param is not None:
-            return self._reading(node, obj.param, v)
-        if isinstance(v, str):
-            return Decoded(v, None, None, repr(v))
-        return Decoded(v, None, None, str(v))
+        return self.value(node, obj, v)
+
+    def value(self, node: int, obj: ObjInfo, v: int | float | str) -> Decoded:
+        """A value decoded by its type, as a person reads it (SI units on a TK node)."""
+        return self.converter(node, obj)(v)
+
+    def converter(self, node: int, obj: ObjInfo) -> Converter:
+        """The function that turns ``obj``'s values on ``node`` into what a person reads;
+        valid until :attr:`version` changes (PDOs keep theirs)."""
+        param = obj.param
+        unit = param.unit if param is not None else None
+
+        def plain(v: int | float | str) -> Decoded:
+            if isinstance(v, float) and not math.isfinite(v):
+                return Decoded(None, None, unit, str(v), f"{v} is not a finite number")
+            if isinstance(v, str):
+                return Decoded(v, None, None, repr(v))
+            return Decoded(v, None, None, str(v))
+
+        if param is None:
+            return plain
+        scale = self.scaler(node, obj)
+        if scale is not None:  # measured values hardly repeat: no memo
+
+            def scaled(v: int | float | str) -> Decoded:
+                if not isinstance(v, int):
+                    return plain(v)
+                # text None: "value unit", made only where it is shown
+                return Decoded(scale(v), v, unit, None)
+
+            return scaled
+        memo: dict[int | float | str, Decoded] = {}
+
+        def remembered(v: int | float | str) -> Decoded:
+            got = memo.get(v)
+            if got is None:
+                if isinstance(v, float) and not math.isfinite(v):
+                    return plain(v)
+                if len(memo) >= _CACHE_LIMIT:
+                    memo.clear()
+                got = memo[v] = self._reading(node, param, v)
+            return got
+
+        return remembered
+
+    def scaler(self, node: int, obj: ObjInfo) -> Callable[[int], float] | None:
+        """The SI scaling of a measured value (position, velocity, torque) on ``node``;
+        None when it has none or the node's actuator model is not known."""
+        param = obj.param
+        if param is None or param.scale is None:
+            return None
+        return si_scale(param, self.info(node).actuator)
 
     def _reading(self, node: int, param: Param, v: int | float | str) -> Decoded:
-        from tkcli.ops.values import reading
-
         r = reading(self.model, param, v, self.info(node).actuator)
         value: JsonValue = r.value if not isinstance(r.value, bytes) else r.value.hex()
         raw: JsonValue = v if r.value != v else None

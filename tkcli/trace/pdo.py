@@ -10,10 +10,11 @@ changed. Without a mapping a PDO is shown as its bytes.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tkcli.trace.events import Fields, JsonValue
-from tkcli.trace.objects import NodeBook
+from tkcli.trace.objects import Converter, Decoded, NodeBook, ObjInfo
 
 RPDO_COMM, RPDO_MAP, TPDO_COMM, TPDO_MAP = 0x1400, 0x1600, 0x1800, 0x1A00
 PDO_SPAN = 0x200  # 512 PDOs of each kind
@@ -23,11 +24,36 @@ _DUMMY_END = 0x0008  # indices 0x0001-0x0007 map dummy entries (padding)
 Mapped = tuple[int, int, int]  # (index, sub, bits)
 
 
+# struct codes of the types a byte-aligned mapping can be unpacked with in one call
+_CODES = {("u8", 8): "B", ("i8", 8): "b", ("bool", 8): "B", ("u16", 16): "H",
+          ("i16", 16): "h", ("u32", 32): "I", ("i32", 32): "i", ("real32", 32): "f",
+          ("u64", 64): "Q", ("i64", 64): "q", ("real64", 64): "d"}
+_UNSIGNED = {8: "B", 16: "H", 32: "I", 64: "Q"}
+_MEMO_LIMIT = 4096  # value objects kept per mapped entry
+
+Maker = Callable[[int | float], JsonValue]  # raw -> {object, name, value, unit, text}
+Values = Callable[[bytes], list[JsonValue]]  # a frame's data -> its value objects
+
+
+@dataclass
+class _Compiled:
+    """A mapping made ready for the frames: one function from the data to the value
+    objects (one struct unpack for a byte-aligned mapping), or None: bit fields, decoded
+    one by one."""
+
+    version: int
+    name: str  # TPDO1
+    items: list[tuple[str, ObjInfo, int, int, int]]  # (object, info, index, offset, bits)
+    values: Values | None
+    need: int  # bytes the mapping needs
+
+
 @dataclass
 class _Pdo:
     entries: dict[int, Mapped] = field(default_factory=dict)
     count: int | None = None
     learned: bool = False
+    compiled: _Compiled | None = None
 
     def mapping(self) -> list[Mapped] | None:
         if self.count is None:
@@ -42,11 +68,39 @@ def default_cob(tpdo: bool, number: int, node: int) -> int:
     return (0x180 if tpdo else 0x200) + 0x100 * (number - 1) + node
 
 
+def _unpacker(unpack: struct.Struct, makers: list[Maker]) -> Values:
+    """data -> value objects, specialised for the usual one to four entries (the hot path
+    of a trace of a running robot is this function)."""
+    u = unpack.unpack_from
+    if len(makers) == 1:
+        (m0,) = makers
+        return lambda data: [m0(u(data)[0])]
+    if len(makers) == 2:
+        m0, m1 = makers
+
+        def two(data: bytes) -> list[JsonValue]:
+            r0, r1 = u(data)
+            return [m0(r0), m1(r1)]
+
+        return two
+    if len(makers) == 3:
+        m0, m1, m2 = makers
+
+        def three(data: bytes) -> list[JsonValue]:
+            r0, r1, r2 = u(data)
+            return [m0(r0), m1(r1), m2(r2)]
+
+        return three
+    return lambda data: [m(r) for m, r in zip(makers, u(data))]
+
+
 class PdoBook:
     def __init__(self, book: NodeBook) -> None:
         self.book = book
         self._pdos: dict[tuple[int, bool, int], _Pdo] = {}
         self._cobs: dict[int, tuple[int, bool, int]] = {}  # learned COB-ID -> PDO
+        # COB-ID -> (node, its compiled PDO, the PDO's values function)
+        self._fast: dict[int, tuple[int, _Compiled, Values]] = {}
 
     def learn(self, node: int, index: int, sub: int, data: bytes) -> None:
         """A confirmed write or an answered read of a PDO parameter."""
@@ -55,6 +109,8 @@ class PdoBook:
             if mapping <= index < mapping + PDO_SPAN:
                 pdo = self._pdo(node, tpdo, index - mapping + 1)
                 pdo.learned = True
+                pdo.compiled = None
+                self._fast.clear()
                 if sub == 0 and data:
                     pdo.count = data[0]
                 elif sub >= 1 and len(data) >= 4:
@@ -69,6 +125,7 @@ class PdoBook:
                         del self._cobs[k]
                 if not cob & COB_INVALID:
                     self._cobs[cob & 0x7FF] = (node, tpdo, number)
+                self._fast.clear()
                 return
 
     def _pdo(self, node: int, tpdo: bool, number: int) -> _Pdo:
@@ -98,44 +155,116 @@ class PdoBook:
                 pdo.entries[sub] = (value >> 16, (value >> 8) & 0xFF, value & 0xFF)
         return pdo
 
-    def which(self, cob: int) -> tuple[int, bool, int] | None:
-        """(node, is a TPDO, number) of a frame in the PDO range."""
+    def decode_frame(self, cob: int, data: bytes) -> tuple[int, Fields] | None:
+        """(node, fields) of a frame in the PDO range; None when it is no PDO."""
+        fast = self._fast.get(cob)
+        if fast is not None and fast[1].version == self.book.version:
+            node, c, values = fast
+            try:
+                return node, {"pdo": c.name, "values": values(data)}
+            except struct.error:
+                return node, self._short(c, data)
         got = self._cobs.get(cob)
-        if got is not None:
-            return got
-        fc = cob >> 7
-        if 3 <= fc <= 10:
-            return cob & 0x7F, fc % 2 == 1, (fc - 3) // 2 + 1
-        return None
+        if got is None:
+            fc = cob >> 7
+            if not 3 <= fc <= 10:
+                return None
+            got = (cob & 0x7F, fc % 2 == 1, (fc - 3) // 2 + 1)
+        return got[0], self.decode(got[0], got[1], got[2], data, cob)
 
-    def decode(self, node: int, tpdo: bool, number: int, data: bytes) -> Fields:
+    def decode(self, node: int, tpdo: bool, number: int, data: bytes,
+               cob: int | None = None) -> Fields:
+        """The PDO's mapped values (``values`` None when the mapping is not known)."""
         pdo = self._pdo(node, tpdo, number)
-        if self.book.is_tk(node) and not pdo.learned and pdo.count is None:
-            # the node was found to be TK after this PDO was first seen
-            self._pdos[(node, tpdo, number)] = pdo = self._defaults(node, tpdo, number)
-        name = f"{'TPDO' if tpdo else 'RPDO'}{number}"
-        mapping = pdo.mapping()
-        fields: Fields = {"pdo": name, "data_hex": data.hex().upper()}
-        if mapping is None:
-            fields["values"] = None
-            return fields
-        whole = int.from_bytes(data, "little")
-        offset = 0
+        c = pdo.compiled
+        if c is None or c.version != self.book.version:
+            if self.book.is_tk(node) and not pdo.learned and pdo.count is None:
+                # the node was found to be TK after this PDO was first seen
+                self._pdos[(node, tpdo, number)] = pdo = self._defaults(node, tpdo, number)
+            c = pdo.compiled = self._compile(node, tpdo, number, pdo)
+            if c is None:
+                return {"pdo": f"{'TPDO' if tpdo else 'RPDO'}{number}", "values": None}
+        if len(data) < c.need:
+            return self._short(c, data)
+        if c.values is not None:
+            if cob is not None:
+                self._fast[cob] = (node, c, c.values)
+            return {"pdo": c.name, "values": c.values(data)}
         values: list[JsonValue] = []
+        whole = int.from_bytes(data, "little")
+        for obj_text, obj, index, offset, bits in c.items:
+            chunk = ((whole >> offset) & ((1 << bits) - 1)).to_bytes((bits + 7) // 8,
+                                                                    "little")
+            d = self.book.decode(node, obj, chunk, index)
+            values.append({"object": obj_text, "name": obj.name, "value": d.value,
+                           "unit": d.unit, "text": d.text})
+        return {"pdo": c.name, "values": values}
+
+    @staticmethod
+    def _short(c: _Compiled, data: bytes) -> Fields:
+        return {"pdo": c.name, "values": None,
+                "problem": f"{len(data)} byte(s), the mapping needs {c.need}"}
+
+    def _compile(self, node: int, tpdo: bool, number: int, pdo: _Pdo) -> _Compiled | None:
+        mapping = pdo.mapping()
+        if mapping is None:
+            return None
+        items = []
+        makers = []
+        codes = ["<"]
+        aligned = True
+        offset = 0
         for index, sub, bits in mapping:
-            if offset + bits > 8 * len(data):
-                fields["values"] = None
-                fields["problem"] = (f"{len(data)} byte(s), the mapping needs "
-                                     f"{(offset + bits + 7) // 8}")
-                return fields
-            if index >= _DUMMY_END:
-                chunk = ((whole >> offset) & ((1 << bits) - 1)).to_bytes((bits + 7) // 8,
-                                                                        "little")
-                obj = self.book.resolve(node, index, sub)
-                d = self.book.decode(node, obj, chunk, index)
-                values.append({"object": f"0x{index:04X}" + (f":{sub}" if sub else ""),
-                               "name": obj.name, "value": d.value, "unit": d.unit,
-                               "text": d.text})
+            if index < _DUMMY_END:  # padding
+                codes.append(f"{bits // 8}x" if bits % 8 == 0 else "?")
+                aligned = aligned and bits % 8 == 0
+                offset += bits
+                continue
+            obj = self.book.resolve(node, index, sub)
+            code = _CODES.get((obj.dtype or "", bits)) if obj.dtype is not None else \
+                _UNSIGNED.get(bits)
+            if code is None or offset % 8:
+                aligned = False
+            codes.append(code or "?")
+            obj_text = f"0x{index:04X}" + (f":{sub}" if sub else "")
+            items.append((obj_text, obj, index, offset, bits))
+            makers.append(self._maker(node, obj_text, obj))
             offset += bits
-        fields["values"] = values
-        return fields
+        values = _unpacker(struct.Struct("".join(codes)), makers) if aligned and makers \
+            else None
+        return _Compiled(self.book.version, f"{'TPDO' if tpdo else 'RPDO'}{number}", items,
+                         values, (offset + 7) // 8)
+
+    def _maker(self, node: int, obj_text: str, obj: ObjInfo) -> Maker:
+        """raw -> ``{object, name, value, unit, text}`` for one mapped entry. A measured
+        value (position...) is scaled per frame; every other value object is made once per
+        raw value and shared by the events that carry it (nobody changes them)."""
+        name = obj.name
+        conv: Converter = self.book.converter(node, obj) if obj.dtype is not None else \
+            _hex_value
+        scale = self.book.scaler(node, obj)
+        if scale is not None and obj.dtype in ("i8", "i16", "i32", "i64", "u8", "u16", "u32"):
+            unit = obj.param.unit if obj.param is not None else None
+            return lambda raw: {"object": obj_text, "name": name,
+                                "value": scale(raw),  # type: ignore[arg-type]
+                                "unit": unit, "text": None}
+        memo: dict[int | float, JsonValue] = {}
+
+        def remembered(raw: int | float) -> JsonValue:
+            got = memo.get(raw)
+            if got is None:
+                if len(memo) >= _MEMO_LIMIT:
+                    memo.clear()
+                d = conv(raw)
+                got = memo[raw] = {"object": obj_text, "name": name, "value": d.value,
+                                   "unit": d.unit, "text": d.text}
+            return got
+
+        return remembered
+
+
+def _hex_value(raw: int | float | str) -> Decoded:
+    """A mapped object outside every dictionary the node is read with: its bits."""
+    if not isinstance(raw, int):
+        return Decoded(raw, None, None, str(raw))
+    return Decoded(f"0x{raw:X}", None, None, f"0x{raw:X}")

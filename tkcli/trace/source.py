@@ -97,30 +97,39 @@ def parse_candump(lines: IO[str], name: str) -> Iterator[RawFrame]:
             continue
         try:
             stamp = parts[0]
-            ts = float(stamp[1:-1])
-            ident, _, payload = parts[2].partition("#")
-            cob = int(ident, 16)
-            flags = 0
-            if len(ident) > 3:
-                if cob & _CAN_ERR_FLAG and not cob & _CAN_EFF_FLAG and len(ident) == 8:
-                    yield ts, 0, b"", ERROR
-                    continue
-                flags = EXTENDED
-                cob &= 0x1FFFFFFF
-            if payload[:1] in ("R", "r"):
-                yield ts, cob, b"", flags | REMOTE
+            ident, sep, payload = parts[2].partition("#")
+            if len(ident) == 3 and sep and stamp[0] == "(" and stamp[-1] == ")" and \
+                    (not payload or payload[0] not in "Rr#"):
+                # the common case: an 11-bit data frame
+                yield float(stamp[1:-1]), int(ident, 16), fromhex(payload), 0
                 continue
-            if payload[:1] == "#":  # CAN FD: one flags nibble, then the data
-                flags |= FD
-                payload = payload[2:]
-            data = fromhex(payload)
+            frame = _unusual(stamp, ident, sep, payload)
         except (ValueError, IndexError):
-            raise UsageError(f"{name} line {lineno}: not a candump -L frame: "
-                             f"{line.strip()[:80]!r}") from None
-        if stamp[0] != "(" or stamp[-1] != ")":
+            frame = None
+        if frame is None:
             raise UsageError(f"{name} line {lineno}: not a candump -L frame: "
                              f"{line.strip()[:80]!r}")
-        yield ts, cob, data, flags
+        yield frame
+
+
+def _unusual(stamp: str, ident: str, sep: str, payload: str) -> RawFrame | None:
+    """Error, remote, extended and CAN FD frames; None when the line is no frame."""
+    if not sep or stamp[0] != "(" or stamp[-1] != ")" or not ident:
+        return None
+    ts = float(stamp[1:-1])
+    cob = int(ident, 16)
+    flags = 0
+    if len(ident) > 3:
+        if cob & _CAN_ERR_FLAG and not cob & _CAN_EFF_FLAG and len(ident) == 8:
+            return ts, 0, b"", ERROR
+        flags = EXTENDED
+        cob &= 0x1FFFFFFF
+    if payload[:1] in ("R", "r"):
+        return ts, cob, b"", flags | REMOTE
+    if payload[:1] == "#":  # CAN FD: one flags nibble, then the data
+        flags |= FD
+        payload = payload[2:]
+    return ts, cob, bytes.fromhex(payload), flags
 
 
 def _python_can(info: FileInfo) -> Iterator[RawFrame]:

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from tkcli.link.aborts import abort_text
 from tkcli.link.frames import format_object
 from tkcli.trace.events import SDO, Event, Fields, FrameRef
-from tkcli.trace.objects import NodeBook
+from tkcli.trace.objects import NodeBook, shown
 from tkcli.trace.pdo import PdoBook
 
 MAX_FRAMES = 64  # frames kept per transfer (a long domain transfer keeps its first ones)
@@ -279,7 +279,8 @@ class SdoTracker:
                           "dictionary": obj.dictionary, "result": result}
         if data is not None and (data or action == "read"):
             d = self.book.decode(node, obj, data, index)
-            fields.update(value=d.value, raw=d.raw, unit=d.unit, value_text=d.text,
+            fields.update(value=d.value, raw=d.raw, unit=d.unit,
+                          value_text=shown(d.value, d.unit, d.text),
                           data_hex=data.hex().upper())
             if d.invalid is not None:
                 fields["invalid"] = d.invalid
