@@ -270,6 +270,17 @@ class Bus:
         return job.run(self.link, job.plan(self.link, node_list(nodes), duration, poll),
                        self.context)
 
+    def trace(self, *, nodes: Nodes | None = None, kinds: Sequence[str] | None = None,
+              until: float | None = None, tk: Nodes | None = None,
+              all_heartbeats: bool = False, stats: bool = False) -> Any:
+        """A Stream of the decoded events on this bus (listen-only: the bus link then
+        refuses to send), until ``until`` s or the context's stop event. -> TraceResult"""
+        from tkcli.ops import trace as job
+
+        options = _trace_options(nodes, kinds, None, until, tk, all_heartbeats, stats,
+                                 1.0, None)
+        return job.run(self.link, job.plan_live(self.link, options), self.context)
+
 
 @contextlib.contextmanager
 def connect(interface: str | None = None, channel: str | None = None,
@@ -299,4 +310,43 @@ def connect(interface: str | None = None, channel: str | None = None,
         yield Bus(link, ctx)
 
 
-__all__ = ["Bus", "TkError", "connect", "node_list"]
+def _trace_options(nodes: Nodes | None, kinds: Sequence[str] | None, since: float | None,
+                   until: float | None, tk: Nodes | None, all_heartbeats: bool,
+                   stats: bool, interval: float, sdo_timeout: float | None) -> Any:
+    from tkcli.ops import trace as job
+
+    ids = node_list(nodes) if nodes is not None else None
+    tk_ids = node_list(tk) if tk is not None else ()
+    return job.Options(job.Filters(frozenset(ids) if ids else None,
+                                   job.parse_kinds(",".join(kinds)) if kinds else None,
+                                   since, until),
+                       frozenset(tk_ids or ()), tk is not None and tk_ids is None,
+                       all_heartbeats, stats, interval,
+                       sdo_timeout or job.DEFAULT_SDO_TIMEOUT)
+
+
+def trace(path: str | Path, *, nodes: Nodes | None = None, kinds: Sequence[str] | None = None,
+          since: float | None = None, until: float | None = None, tk: Nodes | None = None,
+          all_heartbeats: bool = False, stats: bool = False, interval: float = 1.0,
+          bitrate: int | str | None = None, sdo_timeout: float | None = None) -> Any:
+    """Decode a log file (candump .log, .asc, .blf, .trc, .csv): a Stream of events
+    (``Event.kind``, ``.node``, ``.fields`` as in ``tkcli trace --json``), then its
+    TraceResult (``.stats`` with ``stats=True``; ``bitrate`` for the bus load). No bus is
+    opened.
+
+        stream = api.trace("run.log", nodes=[3], kinds=["sdo"])
+        for event in stream:
+            print(event.t, event.fields["object"], event.fields["value"])
+    """
+    from tkcli.device.model import parse_bitrate
+    from tkcli.ops import trace as job
+    from tkcli.ops.job import JobContext
+
+    options = _trace_options(nodes, kinds, since, until, tk, all_heartbeats, stats,
+                             interval, sdo_timeout)
+    rate = parse_bitrate(bitrate) if isinstance(bitrate, str) else bitrate
+    plan = job.plan_file(load_model(), Path(path), options, bitrate=rate)
+    return job.run(None, plan, JobContext())
+
+
+__all__ = ["Bus", "TkError", "connect", "node_list", "trace"]

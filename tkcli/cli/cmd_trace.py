@@ -78,7 +78,8 @@ def trace(file: Path | None, nodes: NodeList | None, kinds: str | None,
         raise click.UsageError("--frames is for the human form; --json has the frames")
     if stats and show_frames:
         raise click.UsageError("--stats shows no events; --frames does not combine with it")
-    if file is not None and rt.record is not None:
+    if file is not None and rt.record_given:
+        # (TKCLI_RECORD is left alone here: a file trace opens no bus, records nothing)
         raise click.UsageError("--record records a bus; `trace FILE` reads a file and no "
                                "bus (python-can's can.logconvert converts log formats)")
     filters = job.Filters(frozenset(nodes.ids) if nodes is not None and nodes.ids else None,

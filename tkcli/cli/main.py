@@ -128,6 +128,8 @@ def cli(ctx: click.Context, interface: str | None, channel: str | None, bitrate:
 
         check_target(record)
         rt.record = record
+        rt.record_given = ctx.get_parameter_source("record") is \
+            click.core.ParameterSource.COMMANDLINE
     _quiet_libraries(debug)
 
 

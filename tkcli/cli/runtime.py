@@ -54,6 +54,7 @@ class Runtime:
     sim_state: Path | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     record: Path | None = None  # --record FILE: every frame of every bus opened
+    record_given: bool = False  # --record on the command line (not TKCLI_RECORD)
     _model: Any = field(default=None, repr=False)
     _recording: Any = field(default=None, repr=False)
 

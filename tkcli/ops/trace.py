@@ -22,7 +22,14 @@ from tkcli.ops import job
 from tkcli.ops.stream import Stream
 from tkcli.trace.decoder import Decoder, frame_kind
 from tkcli.trace.events import KINDS, SDO, Event
-from tkcli.trace.source import FileInfo, LiveFrames, RawFrame, check_file, read_file
+from tkcli.trace.source import (
+    FileInfo,
+    LiveFrames,
+    RawFrame,
+    check_file,
+    identities,
+    read_file,
+)
 from tkcli.trace.stats import Stats
 from tkcli.trace.transfers import ABORT, INVALID, NO_ANSWER
 
@@ -210,6 +217,7 @@ def _file(plan: TracePlan, result: TraceResult) -> Generator[Event, None, TraceR
             if flt.frame(t, kind, node):
                 add(t, cob, data, flags, node, kind)
 
+    dec.book.preload(identities(plan.file))
     yield from _passed(plan, result, dec.run(read_file(plan.file), until=flt.until,
                                              on_frame=on_frame))
     result.frames = dec.frames

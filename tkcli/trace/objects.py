@@ -11,6 +11,7 @@ shown as its bytes.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from collections.abc import Callable
@@ -33,6 +34,7 @@ _CACHE_LIMIT = 8192  # entries of a lookup cache before it starts afresh (bounde
 
 @dataclass
 class NodeInfo:
+    node: int
     kind: str = UNKNOWN
     vendor: int | None = None
     product: int | None = None
@@ -85,7 +87,7 @@ class NodeBook:
         n = self.nodes.get(node)
         if n is None:
             declared = self._tk_all or node in self._declared
-            n = self.nodes[node] = NodeInfo(kind=TK if declared else UNKNOWN,
+            n = self.nodes[node] = NodeInfo(node, kind=TK if declared else UNKNOWN,
                                             declared=declared)
         return n
 
@@ -94,6 +96,17 @@ class NodeBook:
         if n is None:
             return self.info(node).kind == TK
         return n.kind == TK
+
+    def preload(self, answers: list[tuple[int, int, bytes]]) -> None:
+        """Identity answers found anywhere in a file (:func:`source.identities`): what
+        the nodes are from the first frame on. What was seen when (the serials' history)
+        is left to the trace itself."""
+        first = NodeBook(self.model, self._declared, self._tk_all)
+        for node, sub, data in answers:
+            first.learn(node, IDENTITY, sub, data)
+        for node, info in first.nodes.items():
+            self.nodes[node] = dataclasses.replace(info)
+        self.version += 1
 
     def learn(self, node: int, index: int, sub: int, data: bytes) -> str | None:
         """An upload answer that tells the node's identity; the news, if any."""
@@ -104,12 +117,9 @@ class NodeBook:
         value = struct.unpack_from("<I", data)[0]
         if sub == VENDOR:
             n.vendor = value
-            was = n.kind
             n.kind = TK if value == self.model.vendor_id else FOREIGN
             if n.serial is not None:
                 self._serials[n.serial] = n
-            if n.kind == was:
-                return None
             if n.kind == TK:
                 return f"node {node} is a TK actuator"
             return f"node {node} is not a TK actuator (vendor 0x{value:08X}): CiA 301 only"
@@ -121,16 +131,15 @@ class NodeBook:
             return None
         n.serial = value
         seen = self._serials.get(value)
-        if n.kind != UNKNOWN or seen is None or seen.kind == UNKNOWN:
-            if n.kind != UNKNOWN:
-                self._serials[value] = n
-            return None
-        # the actuator seen earlier under another ID (set-node-id): same identity
-        n.kind, n.vendor, n.product, n.actuator = seen.kind, seen.vendor, seen.product, \
-            seen.actuator
         self._serials[value] = n
-        return f"node {node} is serial {value}, seen before as a " + \
-            ("TK actuator" if n.kind == TK else "foreign device")
+        if seen is None or seen is n:
+            return None
+        if n.kind == UNKNOWN and seen.kind != UNKNOWN:
+            # the actuator seen earlier under another ID (set-node-id): same identity
+            n.kind, n.vendor, n.product, n.actuator = seen.kind, seen.vendor, seen.product, \
+                seen.actuator
+        what = {TK: " (a TK actuator)", FOREIGN: " (not a TK actuator)"}.get(seen.kind, "")
+        return f"node {node} is serial {value}, seen before at node {seen.node}{what}"
 
     # -- objects -----------------------------------------------------------------------------
 

@@ -132,6 +132,67 @@ def _unusual(stamp: str, ident: str, sep: str, payload: str) -> RawFrame | None:
     return ts, cob, bytes.fromhex(payload), flags
 
 
+# an expedited 4-byte upload answer of 0x1018 sub 1 (vendor), 2 (product) or 4 (serial)
+_IDENTITY_MARK = "#4318100"
+_IDENTITY_SUBS = (1, 2, 4)
+_CHUNK = 1 << 20
+
+
+def identities(info: FileInfo) -> list[tuple[int, int, bytes]]:
+    """The first identity answers (vendor, product, serial) of each node in the file, in
+    file order: ``(node, sub, data)``. A file is read twice so that a node's frames before
+    its identity answer (an EMCY at power-up, a read the log caught first) are decoded
+    with the dictionary its identity names. Bounded: one answer per node and sub."""
+    first: dict[tuple[int, int], tuple[int, bytes]] = {}
+    position = 0
+    for node, sub, data in _identity_answers(info):
+        position += 1
+        first.setdefault((node, sub), (position, data))
+    return [(node, sub, data) for (node, sub), (_, data) in
+            sorted(first.items(), key=lambda kv: kv[1][0])]
+
+
+def _identity_answers(info: FileInfo) -> Iterator[tuple[int, int, bytes]]:
+    if info.suffix != ".log":
+        for _, cob, data, flags in _python_can(info):
+            if not flags and 0x581 <= cob <= 0x5FF and len(data) == 8 and \
+                    data[:3] == b"\x43\x18\x10" and data[3] in _IDENTITY_SUBS:
+                yield cob - 0x580, data[3], bytes(data[4:8])
+        return
+    # candump: find the answers by their text (C speed), parse only those lines
+    opener = gzip.open if info.compressed else open
+    with opener(info.path, "rt", encoding="ascii", errors="replace") as fh:
+        carry = ""
+        while True:
+            block = fh.read(_CHUNK)
+            if not block:
+                break
+            text = carry + block
+            cut = text.rfind("\n") + 1
+            text, carry = text[:cut], text[cut:]
+            yield from _marked(text)
+        yield from _marked(carry)
+
+
+def _marked(text: str) -> Iterator[tuple[int, int, bytes]]:
+    at = text.find(_IDENTITY_MARK)
+    while at >= 0:
+        start = text.rfind("\n", 0, at) + 1
+        end = text.find("\n", at)
+        end = len(text) if end < 0 else end
+        parts = text[start:end].split()
+        try:
+            ident, _, payload = parts[2].partition("#")
+            cob = int(ident, 16)
+            data = bytes.fromhex(payload)
+        except (ValueError, IndexError):
+            data, cob = b"", 0
+        if len(ident) == 3 and 0x581 <= cob <= 0x5FF and len(data) == 8 and \
+                data[3] in _IDENTITY_SUBS:
+            yield cob - 0x580, data[3], data[4:8]
+        at = text.find(_IDENTITY_MARK, end)
+
+
 def _python_can(info: FileInfo) -> Iterator[RawFrame]:
     import can
 
