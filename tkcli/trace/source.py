@@ -144,9 +144,7 @@ def identities(info: FileInfo) -> list[tuple[int, int, bytes]]:
     its identity answer (an EMCY at power-up, a read the log caught first) are decoded
     with the dictionary its identity names. Bounded: one answer per node and sub."""
     first: dict[tuple[int, int], tuple[int, bytes]] = {}
-    position = 0
-    for node, sub, data in _identity_answers(info):
-        position += 1
+    for position, (node, sub, data) in enumerate(_identity_answers(info)):
         first.setdefault((node, sub), (position, data))
     return [(node, sub, data) for (node, sub), (_, data) in
             sorted(first.items(), key=lambda kv: kv[1][0])]
