@@ -9,6 +9,8 @@ import contextlib
 import itertools
 import json
 import os
+import subprocess
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -283,3 +285,55 @@ def plan_frames(doc: dict[str, Any], node: int | None = None) -> list[str]:
     kinds = {"write", "save", "restore", "nmt"}
     return [f for s in doc["steps"] if s["kind"] in kinds
             and (node is None or s["node_id"] == node) for f in s["frames"]]
+
+
+# -- the sim shared by processes (`tkcli sim serve`) -------------------------------------------
+
+
+def tkcli_process(*args: str | Path, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    """tkcli in a process of its own (the environment is the test's isolated one)."""
+    return subprocess.run([sys.executable, "-m", "tkcli", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@dataclass
+class Served:
+    """`tkcli sim serve --port 0` in a subprocess: ``url`` for ``-i remote -c``."""
+
+    proc: subprocess.Popen[str]
+    url: str
+    state: Path
+
+    def tkcli(self, *args: str | Path, timeout: float = 60) \
+            -> subprocess.CompletedProcess[str]:
+        """A tkcli command against the served actuators, in a process of its own."""
+        return tkcli_process("-i", "remote", "-c", self.url, *args, timeout=timeout)
+
+
+@pytest.fixture
+def served(isolated: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Served]:
+    import re
+    import select
+
+    pytest.importorskip("can_remote")
+    state = isolated / "state" / "tkcli" / "sim-state.json"
+    proc = subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(state),
+                             "sim", "serve", "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], 30)
+        assert ready, "the server printed no URL within 30 s"
+        first = proc.stdout.readline()
+        m = re.search(r"on (ws://127\.0\.0\.1:\d+/)$", first.strip())
+        assert m, f"unexpected first line {first!r}"
+        monkeypatch.setenv("TKCLI_SIM_STATE", str(state))
+        yield Served(proc, m.group(1), state)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate(timeout=20)

@@ -107,8 +107,8 @@ def trace(file: Path | None, nodes: NodeList | None, kinds: str | None,
             ctx.stop = threading.Event()
             if not rt.json and not stats:
                 out.line(render.header(plan))
-            out.note(render.listening(plan))
             stream = job.run(link, plan, ctx)
+            out.note(render.listening(plan))  # true from here: the frames are queued
             sink = render.Sink(plan, sys.stdout, as_json=rt.json, frames=show_frames)
             with ctrl_c_stops(ctx.stop):
                 for e in stream:

@@ -173,7 +173,10 @@ def run(link: Link | None, plan: TracePlan, ctx: job.JobContext) -> Stream[Event
     if plan.source == "file":
         return Stream(_file(plan, result))
     assert link is not None
-    return Stream(_live(link, plan, ctx, result))
+    # listening from here on (not from the first iteration): whatever is sent after run()
+    # returned is in the trace
+    live = LiveFrames(link).attach()
+    return Stream(_live(link, live, plan, ctx, result))
 
 
 def _decoder(plan: TracePlan) -> Decoder:
@@ -225,8 +228,8 @@ def _file(plan: TracePlan, result: TraceResult) -> Generator[Event, None, TraceR
     return result
 
 
-def _live(link: Link, plan: TracePlan, ctx: job.JobContext, result: TraceResult) \
-        -> Generator[Event, None, TraceResult]:
+def _live(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
+          result: TraceResult) -> Generator[Event, None, TraceResult]:
     dec = _decoder(plan)
     clock = ctx.clock
     stats, flt = result.stats, plan.filters
@@ -234,7 +237,7 @@ def _live(link: Link, plan: TracePlan, ctx: job.JobContext, result: TraceResult)
     stop = ctx.stop
     start = clock.now()
     t0: float | None = None
-    with LiveFrames(link) as live:
+    with live:
         while True:
             elapsed = clock.now() - start
             if until is not None and elapsed >= until:

@@ -233,12 +233,18 @@ class LiveFrames:
         self.dropped = 0
         self._lock = threading.Lock()
 
-    def __enter__(self) -> LiveFrames:
-        self._link.observers.append(self._observe)
+    def attach(self) -> LiveFrames:
+        """Start queueing the link's frames (once); the ``with`` block detaches."""
+        if self._observe not in self._link.observers:
+            self._link.observers.append(self._observe)
         return self
 
+    def __enter__(self) -> LiveFrames:
+        return self.attach()
+
     def __exit__(self, *exc: object) -> None:
-        self._link.observers.remove(self._observe)
+        if self._observe in self._link.observers:
+            self._link.observers.remove(self._observe)
 
     def _observe(self, direction: str, frame: Frame) -> None:
         flags = (REMOTE if frame.remote else 0) | (ERROR if frame.error else 0) | \
