@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import struct
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 NODES = (1, 2, 3, 4, 5, 6)
@@ -136,21 +138,27 @@ def python_can_reader(path: Path) -> int:
     return count
 
 
-def _timed(fn: object, *args: object) -> tuple[float, object]:
-    t0 = time.perf_counter()
-    out = fn(*args)  # type: ignore[operator]
-    return time.perf_counter() - t0, out
+def _timed(fn: Callable[[Path], object], path: Path) -> tuple[float, float]:
+    """(wall s, CPU s) of ``fn(path)`` in this process."""
+    w, c = time.perf_counter(), time.process_time()
+    fn(path)
+    return time.perf_counter() - w, time.process_time() - c
 
 
-def _cli(path: Path, *args: str) -> float:
-    """`tkcli trace FILE ...` in a process of its own, stdout to /dev/null: wall seconds."""
-    t0 = time.perf_counter()
+def _cli(path: Path, *args: str) -> tuple[float, float]:
+    """`tkcli [-b 1M] trace FILE ...` in a process of its own, stdout to /dev/null:
+    (wall s, CPU s of the process)."""
+    pre, post = (["-b", "1M"], [a for a in args if a != "-b1M"]) if "-b1M" in args else \
+        ([], list(args))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w = time.perf_counter()
     with open(os.devnull, "w") as null:
-        subprocess.run([sys.executable, "-m", "tkcli", *args[:1], "trace", str(path),
-                        *args[1:]] if args and args[0] == "-b" else
-                       [sys.executable, "-m", "tkcli", "trace", str(path), *args],
+        subprocess.run([sys.executable, "-m", "tkcli", *pre, "trace", str(path), *post],
                        stdout=null, stderr=subprocess.DEVNULL, check=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - w
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
 
 PEAK = """
@@ -176,41 +184,46 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
+    med = statistics.median
     with tempfile.TemporaryDirectory() as tmp:
         big = Path(tmp) / "big.log"
         small = Path(tmp) / "small.log"
         n = generate(big, args.frames)
         generate(small, args.frames // 10)
-        print(f"log: {n} frames, {big.stat().st_size / 1e6:.1f} MB")
-        ours, base = [], []
-        frames = events = 0
-        for _ in range(args.repeat):
-            dt, got = _timed(decode, big)
-            frames, events = got  # type: ignore[misc]
-            ours.append(dt)
-            dt, _ = _timed(python_can_reader, big)
-            base.append(dt)
-        human = [_cli(big) for _ in range(args.repeat)]
-        as_json = [_cli(big, "--json") for _ in range(args.repeat)]
-        stats = [_cli(big, "-b", "1M", "--stats") for _ in range(args.repeat)]
-        med = statistics.median
-        print(f"decoded {frames} frames into {events} events")
-        print(f"{'':44} {'median s':>9} {'frames/s':>10} {'ratio':>6}")
-        rows = [("python-can CanutilsLogReader alone (baseline)", med(base)),
-                ("tkcli decoder (tkcli.ops.trace, every event)", med(ours)),
-                ("tkcli trace FILE > /dev/null (process)", med(human)),
-                ("tkcli trace FILE --json > /dev/null", med(as_json)),
-                ("tkcli -b 1M trace FILE --stats", med(stats))]
-        for name, sec in rows:
-            print(f"{name:44} {sec:9.3f} {frames / sec:10.0f} {med(base) / sec:6.2f}")
-        target = frames / med(ours)
-        print(f"target 200,000 frames/s for the decoder: {'MET' if target >= 200_000 else 'MISSED'}"
-              f" ({target:,.0f})")
+        frames, events = decode(big)
+        print(f"log: {n} frames, {big.stat().st_size / 1e6:.1f} MB; decoded into {events} "
+              "events")
+        runs: dict[str, list[tuple[float, float]]] = {
+            "python-can CanutilsLogReader alone (baseline)": [],
+            "tkcli decoder (tkcli.ops.trace, every event)": []}
+        for _ in range(args.repeat):  # interleaved: both see the same machine load
+            runs["python-can CanutilsLogReader alone (baseline)"].append(
+                _timed(python_can_reader, big))
+            runs["tkcli decoder (tkcli.ops.trace, every event)"].append(_timed(decode, big))
+        for name, extra in (("tkcli trace FILE > /dev/null", ()),
+                            ("tkcli trace FILE --json > /dev/null", ("--json",)),
+                            ("tkcli -b 1M trace FILE --stats", ("-b1M", "--stats"))):
+            runs[name] = [_cli(big, *extra) for _ in range(args.repeat)]
+        base_wall = med(w for w, _ in runs["python-can CanutilsLogReader alone (baseline)"])
+        base_cpu = med(c for _, c in runs["python-can CanutilsLogReader alone (baseline)"])
+        print(f"{'':46} {'wall s':>7} {'frames/s':>9} {'CPU s':>7} {'frames/s':>9} "
+              f"{'vs base':>7}")
+        for name, got in runs.items():
+            wall, cpu = med(w for w, _ in got), med(c for _, c in got)
+            print(f"{name:46} {wall:7.2f} {frames / wall:9,.0f} {cpu:7.2f} "
+                  f"{frames / cpu:9,.0f} {base_cpu / cpu:6.2f}x")
+        dec = runs["tkcli decoder (tkcli.ops.trace, every event)"]
+        wall_rate = frames / med(w for w, _ in dec)
+        cpu_rate = frames / med(c for _, c in dec)
+        verdict = "MET" if wall_rate >= 200_000 else "MISSED"
+        print(f"target: the decoder at >= 200,000 frames/s: {verdict} ({wall_rate:,.0f} "
+              f"frames/s wall, {cpu_rate:,.0f} frames/s of CPU; python-can's reader alone "
+              f"{frames / base_wall:,.0f} wall)")
         small_frames, small_rss = _peak(small)
         big_frames, big_rss = _peak(big)
-        print(f"peak RSS: {small_rss / 1024:.1f} MiB at {small_frames} frames, "
-              f"{big_rss / 1024:.1f} MiB at {big_frames} frames "
-              f"(ratio {big_rss / small_rss:.2f})")
+        print(f"peak RSS of the decoder: {small_rss / 1024:.1f} MiB at {small_frames:,} "
+              f"frames, {big_rss / 1024:.1f} MiB at {big_frames:,} frames "
+              f"(ratio {big_rss / small_rss:.2f}: independent of the length)")
 
 
 if __name__ == "__main__":

@@ -221,8 +221,13 @@ def _file(plan: TracePlan, result: TraceResult) -> Generator[Event, None, TraceR
                 add(t, cob, data, flags, node, kind)
 
     dec.book.preload(identities(plan.file))
-    yield from _passed(plan, result, dec.run(read_file(plan.file), until=flt.until,
-                                             on_frame=on_frame))
+    batches = dec.run(read_file(plan.file), until=flt.until, on_frame=on_frame)
+    if stats is None and flt == Filters():  # the hot path: every event, no detour
+        for batch in batches:
+            result.events += len(batch)
+            yield from batch
+    else:
+        yield from _passed(plan, result, batches)
     result.frames = dec.frames
     result.duration_s = dec.last_t
     return result

@@ -16,6 +16,7 @@ from tkcli.trace.objects import shown
 
 EVENT_SCHEMA = schema("trace")
 STATS_SCHEMA = schema("trace-stats")
+_LINE = json.JSONEncoder(separators=(",", ":"))  # one, not one per event (json.dumps)
 
 
 def frame_text(frame: FrameRef) -> str:
@@ -200,8 +201,7 @@ class Sink:
 
     def write(self, e: Event) -> None:
         if self.as_json:
-            doc = event_doc(e, self.bus, self.simulated)
-            self.stream.write(json.dumps(doc, separators=(",", ":")) + "\n")
+            self.stream.write(_LINE.encode(event_doc(e, self.bus, self.simulated)) + "\n")
         else:
             self.stream.write(event_line(e, self.frames) + "\n")
         if self.live:

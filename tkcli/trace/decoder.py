@@ -25,7 +25,7 @@ from tkcli.trace.transfers import SdoTracker
 LSS_MASTER, LSS_SLAVE = 0x7E5, 0x7E4
 TIME_COB = 0x100
 _EXPIRY_STEP = 0.01  # s of trace time between checks for unanswered SDO requests
-_BATCH = 256  # events handed on together from a log
+_BATCH = 32  # events handed on together (few: they die young, before the GC looks)
 _TIME_EPOCH = datetime.datetime(1984, 1, 1, tzinfo=datetime.timezone.utc)  # CiA 301 TIME
 
 # CiA 305 command specifiers (canopen-notes §2.2)
@@ -105,6 +105,7 @@ class Decoder:
         self.model = model
         self.book = NodeBook(model, tk_nodes, tk_all)
         self.pdos = PdoBook(self.book)
+        self._fast_pdos = self.pdos.fast
         self.out: list[Event] = []
         self._held: list[Event] = []
         self._seq = 0
@@ -315,12 +316,22 @@ class Decoder:
         self._emit(Event(t, ev.EMCY, node, fields, [(cob, data)], self._seq, fault))
 
     def _pdo(self, t: float, cob: int, data: bytes) -> None:
-        got = self.pdos.decode_frame(cob, data)
-        if got is None:
-            self._raw(t, cob, data)
-            return
+        # the hot path of a running robot's trace: a PDO whose mapping is compiled
+        fast = self._fast_pdos.get(cob)
+        if fast is not None and fast[1].version == self.book.version:
+            node = fast[0]
+            try:
+                fields: Fields = {"pdo": fast[1].name, "values": fast[2](data)}
+            except struct.error:
+                fields = self.pdos.decode(node, fast[3], fast[4], data)
+        else:
+            got = self.pdos.decode_frame(cob, data)
+            if got is None:
+                self._raw(t, cob, data)
+                return
+            node, fields = got
         self._seq += 1
-        e = Event(t, ev.PDO, got[0], got[1], [(cob, data)], self._seq)
+        e = Event(t, ev.PDO, node, fields, [(cob, data)], self._seq)
         if self.sdo.open or self._held:
             self._emit(e)
         else:

@@ -99,8 +99,9 @@ class PdoBook:
         self.book = book
         self._pdos: dict[tuple[int, bool, int], _Pdo] = {}
         self._cobs: dict[int, tuple[int, bool, int]] = {}  # learned COB-ID -> PDO
-        # COB-ID -> (node, its compiled PDO, the PDO's values function)
-        self._fast: dict[int, tuple[int, _Compiled, Values]] = {}
+        # COB-ID -> (node, its compiled PDO, the PDO's values function, TPDO?, number):
+        # what the decoder's hot path looks a PDO frame up in
+        self.fast: dict[int, tuple[int, _Compiled, Values, bool, int]] = {}
 
     def learn(self, node: int, index: int, sub: int, data: bytes) -> None:
         """A confirmed write or an answered read of a PDO parameter."""
@@ -110,7 +111,7 @@ class PdoBook:
                 pdo = self._pdo(node, tpdo, index - mapping + 1)
                 pdo.learned = True
                 pdo.compiled = None
-                self._fast.clear()
+                self.fast.clear()
                 if sub == 0 and data:
                     pdo.count = data[0]
                 elif sub >= 1 and len(data) >= 4:
@@ -125,7 +126,7 @@ class PdoBook:
                         del self._cobs[k]
                 if not cob & COB_INVALID:
                     self._cobs[cob & 0x7FF] = (node, tpdo, number)
-                self._fast.clear()
+                self.fast.clear()
                 return
 
     def _pdo(self, node: int, tpdo: bool, number: int) -> _Pdo:
@@ -157,13 +158,6 @@ class PdoBook:
 
     def decode_frame(self, cob: int, data: bytes) -> tuple[int, Fields] | None:
         """(node, fields) of a frame in the PDO range; None when it is no PDO."""
-        fast = self._fast.get(cob)
-        if fast is not None and fast[1].version == self.book.version:
-            node, c, values = fast
-            try:
-                return node, {"pdo": c.name, "values": values(data)}
-            except struct.error:
-                return node, self._short(c, data)
         got = self._cobs.get(cob)
         if got is None:
             fc = cob >> 7
@@ -188,7 +182,7 @@ class PdoBook:
             return self._short(c, data)
         if c.values is not None:
             if cob is not None:
-                self._fast[cob] = (node, c, c.values)
+                self.fast[cob] = (node, c, c.values, tpdo, number)
             return {"pdo": c.name, "values": c.values(data)}
         values: list[JsonValue] = []
         whole = int.from_bytes(data, "little")

@@ -9,12 +9,10 @@ however long the log is.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 
 MAX_BUCKETS = 600
 _CACHE_LIMIT = 1 << 16
-_RUNS = re.compile("0+|1+")
 # fixed tail of every frame: CRC delimiter, ACK slot and delimiter, EOF (7), intermission (3)
 _TAIL_BITS = 1 + 1 + 1 + 7 + 3
 _CRC_POLY = 0x4599  # CAN CRC-15: x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1
@@ -34,52 +32,96 @@ def _crc_table() -> list[int]:
 _CRC_TABLE = _crc_table()
 
 
-def _crc15(bits: int, count: int, data: bytes) -> int:
-    """CRC-15 of ``count`` leading bits (MSB first), then of ``data`` byte by byte."""
-    crc = 0
+def _crc_bits(crc: int, bits: int, count: int) -> int:
+    """The CRC-15 register after ``count`` more bits (MSB first)."""
     for i in range(count - 1, -1, -1):
         top = ((bits >> i) & 1) ^ ((crc >> 14) & 1)
         crc = (crc << 1) & 0x7FFF
         if top:
             crc ^= _CRC_POLY
-    for b in data:
-        crc = ((crc << 8) & 0x7FFF) ^ _CRC_TABLE[((crc >> 7) ^ b) & 0xFF]
     return crc
 
 
-def _stuff_bits(stream: str) -> int:
-    """Stuff bits a transmitter inserts into ``stream`` ('0'/'1' from SOF to the CRC's
-    end): one after every five equal bits, and a stuff bit counts toward the next run."""
-    count = 0
-    carry = 0
-    for m in _RUNS.finditer(stream):
-        run = m.end() - m.start() + carry
-        count += run // 5
-        carry = 1 if run % 5 == 0 else 0
+# Bit stuffing, 8 bits at a time. A state is (the last bit, how many equal bits end the
+# stream so far, 1-5); a stuff bit (the complement, after five equal bits) starts a run
+# of its own. _STUFF[state][byte] = (stuff bits inserted, the state after the byte).
+def _stuff_step(last: int, run: int, bit: int) -> tuple[int, int, int]:
+    run = run + 1 if bit == last else 1
+    if run == 5:
+        return 1, 1 - bit, 1
+    return 0, bit, run
+
+
+def _stuff_table() -> list[list[tuple[int, int]]]:
+    table = []
+    for state in range(12):  # last * 6 + run; run 0: no bit yet
+        last, run = divmod(state, 6)
+        row = []
+        for byte in range(256):
+            count, b_last, b_run = 0, last, run
+            for i in range(7, -1, -1):
+                n, b_last, b_run = _stuff_step(b_last, b_run, (byte >> i) & 1)
+                count += n
+            row.append((count, b_last * 6 + b_run))
+        table.append(row)
+    return table
+
+
+_STUFF = _stuff_table()
+
+
+def _stuff_bits(value: int, length: int) -> int:
+    """Stuff bits a transmitter inserts into the ``length`` bits of ``value`` (SOF to the
+    CRC's end, MSB first)."""
+    count, state = 0, 0
+    full, rest = divmod(length, 8)
+    for i in range(full):
+        n, state = _STUFF[state][(value >> (length - 8 * (i + 1))) & 0xFF]
+        count += n
+    last, run = divmod(state, 6)
+    for i in range(rest - 1, -1, -1):
+        n, last, run = _stuff_step(last, run, (value >> i) & 1)
+        count += n
     return count
+
+
+_HEAD_CRC: dict[tuple[int, int, int, bool], tuple[int, int, int]] = {}
+
+
+def _head(cob_id: int, rtr: int, dlc: int, extended: bool) -> tuple[int, int, int]:
+    """(bits, length, CRC register) of SOF, arbitration and control fields."""
+    key = (cob_id, rtr, dlc, extended)
+    got = _HEAD_CRC.get(key)
+    if got is not None:
+        return got
+    if extended:
+        base, ext = (cob_id >> 18) & 0x7FF, cob_id & 0x3FFFF
+        # SOF, base ID, SRR=1, IDE=1, extended ID, RTR, r1, r0, DLC
+        head = ((((((base << 1 | 1) << 1 | 1) << 18 | ext) << 1 | rtr) << 2) << 4) | dlc
+        length = 1 + 11 + 1 + 1 + 18 + 1 + 2 + 4
+    else:
+        # SOF, ID, RTR, IDE=0, r0=0, DLC
+        head = (((cob_id & 0x7FF) << 1 | rtr) << 2) << 4 | dlc
+        length = 1 + 11 + 1 + 2 + 4
+    got = (head, length, _crc_bits(0, head, length))
+    if len(_HEAD_CRC) < _CACHE_LIMIT:
+        _HEAD_CRC[key] = got
+    return got
 
 
 def frame_bits(cob_id: int, data: bytes, remote: bool = False, extended: bool = False,
                dlc: int | None = None) -> int:
     """Bits a classic CAN frame occupies on the wire, stuff bits and intermission included
     (a standard 8-byte frame: 111 plus 0 to 24 stuff bits)."""
-    n = dlc if dlc is not None else len(data)
     payload = b"" if remote else data
-    rtr = 1 if remote else 0
-    if extended:
-        base, ext = (cob_id >> 18) & 0x7FF, cob_id & 0x3FFFF
-        # SOF, base ID, SRR=1, IDE=1, extended ID, RTR, r1, r0, DLC
-        head = ((((((base << 1 | 1) << 1 | 1) << 18 | ext) << 1 | rtr) << 2) << 4) | (n & 0xF)
-        head_len = 1 + 11 + 1 + 1 + 18 + 1 + 2 + 4
-    else:
-        # SOF, ID, RTR, IDE=0, r0=0, DLC
-        head = (((cob_id & 0x7FF) << 1 | rtr) << 2) << 4 | (n & 0xF)
-        head_len = 1 + 11 + 1 + 2 + 4
-    crc = _crc15(head, head_len, payload)
-    body_len = head_len + 8 * len(payload) + 15
-    value = ((head << (8 * len(payload))) | int.from_bytes(payload, "big")) << 15 | crc
-    stream = format(value, f"0{body_len}b")
-    return body_len + _stuff_bits(stream) + _TAIL_BITS
+    head, length, crc = _head(cob_id, 1 if remote else 0,
+                              (dlc if dlc is not None else len(data)) & 0xF, extended)
+    for b in payload:
+        crc = ((crc << 8) & 0x7FFF) ^ _CRC_TABLE[((crc >> 7) ^ b) & 0xFF]
+    n = 8 * len(payload)
+    value = ((head << n) | int.from_bytes(payload, "big")) << 15 | crc
+    body = length + n + 15
+    return body + _stuff_bits(value, body) + _TAIL_BITS
 
 
 @dataclass
