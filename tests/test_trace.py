@@ -312,6 +312,19 @@ def test_foreign_node_is_decoded_as_cia301_only(sim: Sim, foreign: Foreign,
     assert em["form"] == "cia301"
 
 
+def test_a_scans_probes_of_free_ids_are_one_event(sim: Sim, tmp_path: Path) -> None:
+    log = tmp_path / "scan.log"
+    assert sim("--record", log, "scan").exit_code == 0
+    (sweep,) = [e for e in sdo(events(log)) if e["result"] == "no answer"]
+    assert sweep["node_id"] is None and sweep["nodes"] == list(range(7, 128))
+    assert sweep["text"] == ("read device_type (0x1000) of nodes 7-127: no answer "
+                             "(121 nodes: free IDs, or silent)")
+    assert [e["nodes"] for e in events(log, "--node", "50") if "nodes" in e] == \
+        [list(range(7, 128))]
+    st = json.loads(trace(log, "--stats", "--json").stdout)
+    assert st["errors"] == {"sdo_unanswered_probes": 121}
+
+
 def test_unidentified_node_is_not_read_as_tk_unless_named(tmp_path: Path) -> None:
     """A kp write of node 3 with no identity answer in the log: bytes, with a hint; with
     --tk 3 it is kp = 35.0 Nm/rad."""

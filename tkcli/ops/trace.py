@@ -50,7 +50,8 @@ class Filters:
         if self.kinds is not None and e.kind not in self.kinds:
             return False
         if self.nodes is not None and e.node not in self.nodes and \
-                not (e.node is None and e.fields.get("broadcast")):
+                not (e.node is None and e.fields.get("broadcast")) and \
+                not (e.node is None and _any_in(e.fields.get("nodes"), self.nodes)):
             return False
         return self.since is None or e.t >= self.since
 
@@ -60,6 +61,10 @@ class Filters:
         if self.nodes is not None and node not in self.nodes:
             return False
         return self.since is None or t >= self.since
+
+
+def _any_in(nodes: object, wanted: frozenset[int]) -> bool:
+    return isinstance(nodes, list) and any(n in wanted for n in nodes)
 
 
 def parse_kinds(text: str | None) -> frozenset[str] | None:
@@ -157,7 +162,12 @@ def _count(stats: Stats, e: Event) -> None:
         if result == ABORT:
             stats.error("sdo_aborts")
         elif result == NO_ANSWER:
-            stats.error("sdo_unanswered")
+            nodes = e.fields.get("nodes")
+            if isinstance(nodes, list):  # probes of free IDs: not an error of a device
+                stats.errors["sdo_unanswered_probes"] = \
+                    stats.errors.get("sdo_unanswered_probes", 0) + len(nodes)
+            else:
+                stats.error("sdo_unanswered")
         elif result == INVALID:
             stats.error("sdo_invalid")
         if e.fields.get("duplicate"):
@@ -269,7 +279,7 @@ def _live(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
                 break
         result.dropped = live.dropped
     dec.finish()
-    yield from _passed(plan, result, (dec.take(),))
+    yield from _passed(plan, result, (dec.take(final=True),))
     result.duration_s = clock.now() - start
     link.check()
     return result

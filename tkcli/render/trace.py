@@ -40,6 +40,9 @@ def _sdo(e: Event) -> str:
     if action == "frame":
         return f"SDO {f.get('data_hex')}: {f.get('detail')}"
     text = f"{action} {_label(f)}"
+    nodes = f.get("nodes")
+    if isinstance(nodes, list):
+        text += f" of nodes {_ranges([n for n in nodes if isinstance(n, int)])}"
     shown = f.get("value_text")
     if shown is not None:
         text += f" = {shown}"
@@ -63,6 +66,17 @@ def _sdo(e: Event) -> str:
     if f.get("note"):
         text += f" ({f['note']})"
     return text
+
+
+def _ranges(nodes: list[int]) -> str:
+    """``4-9,12``"""
+    parts: list[tuple[int, int]] = []
+    for n in sorted(nodes):
+        if parts and parts[-1][1] == n - 1:
+            parts[-1] = (parts[-1][0], n)
+        else:
+            parts.append((n, n))
+    return ",".join(f"{a}-{b}" if b > a else str(a) for a, b in parts)
 
 
 def _nmt(e: Event) -> str:

@@ -20,11 +20,12 @@ from tkcli.trace.events import Event, Fields
 from tkcli.trace.objects import TK, NodeBook
 from tkcli.trace.pdo import PdoBook
 from tkcli.trace.source import ERROR, EXTENDED, REMOTE, RawFrame
-from tkcli.trace.transfers import SdoTracker
+from tkcli.trace.transfers import NO_ANSWER, SdoTracker
 
 LSS_MASTER, LSS_SLAVE = 0x7E5, 0x7E4
 TIME_COB = 0x100
 _EXPIRY_STEP = 0.01  # s of trace time between checks for unanswered SDO requests
+_SWEEP_WAIT = 0.2  # s (live): a sweep whose last miss is this old is complete
 _BATCH = 32  # events handed on together (few: they die young, before the GC looks)
 _TIME_EPOCH = datetime.datetime(1984, 1, 1, tzinfo=datetime.timezone.utc)  # CiA 301 TIME
 
@@ -87,6 +88,19 @@ def _kinds() -> tuple[list[str], list[int | None]]:
 KIND_OF, NODE_OF = _kinds()
 
 
+def _swept(sweep: list[Event]) -> Event:
+    """One event for the unanswered reads of one object on several nodes."""
+    first = sweep[0]
+    if len(sweep) == 1:
+        return first
+    nodes = sorted(e.node for e in sweep if e.node is not None)
+    fields = dict(first.fields)
+    fields["nodes"] = list(nodes)
+    fields["detail"] = f"{len(nodes)} nodes: free IDs, or silent"
+    frames = [f for e in sweep for f in e.frames]
+    return Event(first.t, ev.SDO, None, fields, frames, first.seq)
+
+
 def frame_kind(cob: int, flags: int) -> tuple[str, int | None]:
     """The kind and node a frame counts under in the statistics."""
     if flags & ERROR:
@@ -108,6 +122,8 @@ class Decoder:
         self._fast_pdos = self.pdos.fast
         self.out: list[Event] = []
         self._held: list[Event] = []
+        self._sweep: list[Event] = []  # unanswered reads of one object, node after node
+        self._sweep_due = False
         self._seq = 0
         self.sdo = SdoTracker(self.book, self.pdos, self._emit, self._next_seq, sdo_timeout)
         self.all_heartbeats = all_heartbeats
@@ -177,22 +193,55 @@ class Decoder:
                 yield self.take()
         self.frames, self.last_t = count, t
         self.finish()
-        yield self.take()
+        yield self.take(final=True)
 
     def advance(self, t: float) -> None:
-        """Trace time has moved on with no frame (live): unanswered requests expire."""
+        """Trace time has moved on with no frame (live): unanswered requests expire, and
+        a sweep of unanswered reads that stopped growing comes out at the next take."""
         if self.sdo.open:
             self.sdo.expire(t)
+        if self._sweep and t - self._sweep[-1].t > _SWEEP_WAIT + self.sdo.timeout:
+            self._sweep_due = True
 
     def finish(self) -> None:
-        """The trace ended: open transfers are unanswered; every held event comes out."""
+        """The trace ended: open transfers are unanswered; every held event comes out
+        (through :meth:`take` with ``final``)."""
         self.sdo.finish()
         self._release()
 
-    def take(self) -> list[Event]:
-        """The events ready now (in time order)."""
+    def take(self, final: bool = False) -> list[Event]:
+        """The events ready now (in time order); ``final``: the trace has ended."""
         out = list(self.out)
         self.out.clear()
+        if self.sdo.misses or self._sweep:
+            self.sdo.misses = 0
+            out = self._sweeps(out, final or self._sweep_due)
+            self._sweep_due = False
+        return out
+
+    def _sweeps(self, events: list[Event], final: bool) -> list[Event]:
+        """Consecutive unanswered reads of one object on several nodes (a scan's probes of
+        the free IDs) become one event; a sweep is held until it ends."""
+        out: list[Event] = []
+        sweep = self._sweep
+        for e in events:
+            miss = e.kind == ev.SDO and e.fields.get("result") == NO_ANSWER and \
+                e.fields.get("action") == "read"
+            if miss and sweep and e.fields["object"] == sweep[0].fields["object"] and \
+                    all(e.node != x.node for x in sweep):
+                sweep.append(e)
+                continue
+            if sweep:
+                out.append(_swept(sweep))
+                sweep = []
+            if miss:
+                sweep = [e]
+            else:
+                out.append(e)
+        if final and sweep:
+            out.append(_swept(sweep))
+            sweep = []
+        self._sweep = sweep
         return out
 
     def _next_seq(self) -> int:

@@ -79,6 +79,7 @@ class SdoTracker:
         self.next_seq = next_seq
         self.timeout = timeout
         self.open: dict[int, Transfer] = {}
+        self.misses = 0  # unanswered reads closed since the decoder last looked
         self.starts: list[tuple[float, int, int]] = []  # (t, seq, node): lazy heap
         self._answered: dict[int, tuple[int, int, float]] = {}  # node -> last (index, sub)
 
@@ -248,6 +249,8 @@ class SdoTracker:
     def _close(self, tr: Transfer, result: str, *, detail: str | None = None,
                code: int | None = None, by: str | None = None) -> None:
         self.open.pop(tr.node, None)
+        if result == NO_ANSWER and tr.action == "read":
+            self.misses += 1
         if result == OK:
             self._answered[tr.node] = (tr.index, tr.sub, tr.t)
         fields = self._fields(tr.node, tr.action, tr.index, tr.sub,
