@@ -30,7 +30,7 @@ from tkcli.errors import EXIT_CODES
 MANUAL = "tkcli manual"
 REGENERATE = "python -m tkcli.cli.manpages"
 GLOBAL_NOTE = ("The global options \\fB\\-i\\fR, \\fB\\-c\\fR, \\fB\\-b\\fR, "
-               "\\fB\\-\\-timeout\\fR, "
+               "\\fB\\-\\-timeout\\fR, \\fB\\-\\-record\\fR, "
                "\\fB\\-\\-sim\\-state\\fR and \\fB\\-\\-debug\\fR go before the command name; "
                "see \\fBtkcli\\fR(1). \\fB\\-\\-json\\fR works before or after it.")
 
@@ -42,6 +42,8 @@ ENVIRONMENT: list[tuple[str, str]] = [
     ("TKCLI_BITRATE", "Default for -b/--bitrate: 250000, 250k, 500k or 1M."),
     ("TKCLI_TIMEOUT", "Default for --timeout, the SDO response timeout in seconds (0.3)."),
     ("TKCLI_SIM_STATE", "Default for --sim-state, the state file of the virtual actuators."),
+    ("TKCLI_RECORD", "Default for --record: every frame each command sends and receives is "
+                     "written to this file (.log, .asc, .blf, .trc, .csv); see tkcli-trace(1)."),
     ("NO_COLOR", "When set (to anything), no colour, boxes or live displays, even on a "
                  "terminal."),
     ("XDG_STATE_HOME", "Base of the state directory (default ~/.local/state): the sim state "
@@ -123,11 +125,12 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "sim advance": _SIM,
     "sim serve": (0, 1, 2, 3),  # Ctrl-C or SIGTERM is its normal stop: exit 0
     "completion": (0, 1, 2),
+    "trace": (0, 1, 2, 3, 7, 130),  # 7: a live trace dropped frames; Ctrl-C ends live: 0
 }
 
 # Documents a command prints besides the one its page is named after (schema file names);
 # tkcli.plan/1 (--dry-run) and tkcli.error/1 (failure) are said on every page they apply to.
-EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {}
+EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {"trace": ("trace-stats",)}
 
 
 @dataclass(frozen=True)

@@ -226,7 +226,7 @@ def _file(plan: TracePlan, result: TraceResult) -> Generator[Event, None, TraceR
         add = stats.add
 
         def on_frame(t: float, cob: int, data: bytes, flags: int) -> None:
-            kind, node = frame_kind(cob, flags)
+            kind, node = frame_kind(cob, flags, data)
             if flt.frame(t, kind, node):
                 add(t, cob, data, flags, node, kind)
 
@@ -270,7 +270,7 @@ def _live(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
                 result.frames += 1
                 dec.feed(t, cob, data, flags)
                 if stats is not None:
-                    kind, node = frame_kind(cob, flags)
+                    kind, node = frame_kind(cob, flags, data)
                     if flt.frame(t, kind, node):
                         stats.add(t, cob, data, flags, node, kind)
             dec.advance(clock.now() - start)

@@ -287,9 +287,23 @@ def stats_human(result: TraceResult, out: Out) -> None:
     out.line(f"{result.bus}: {doc['frames']} frame(s), {doc['bytes']} byte(s), "
              f"{doc['bits']} bit(s) on the wire in {result.duration_s:.3f} s")
     rows = []
+    # nodes in a row with the same counts (a scan's probes of free IDs) share one row
+    groups: list[tuple[list[int | None], dict[str, Any]]] = []
     for n in doc["nodes"]:
-        who = "bus" if n["node_id"] is None else str(n["node_id"])
-        for kind, c in n["kinds"].items():
+        last = groups[-1] if groups else None
+        if last is not None and n["node_id"] is not None and last[0][-1] is not None and \
+                last[0][-1] == n["node_id"] - 1 and last[1] == n["kinds"]:
+            last[0].append(n["node_id"])
+        else:
+            groups.append(([n["node_id"]], n["kinds"]))
+    for ids, kinds in groups:
+        if ids[0] is None:
+            who = "bus"
+        elif len(ids) == 1:
+            who = str(ids[0])
+        else:
+            who = f"{ids[0]}-{ids[-1]} (each)"
+        for kind, c in kinds.items():
             rows.append((who, kind, c["frames"], c["bytes"]))
     out.table(("node", "kind", "frames", "bytes"), rows)
     errors = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in doc["errors"].items())

@@ -101,12 +101,15 @@ def _swept(sweep: list[Event]) -> Event:
     return Event(first.t, ev.SDO, None, fields, frames, first.seq)
 
 
-def frame_kind(cob: int, flags: int) -> tuple[str, int | None]:
-    """The kind and node a frame counts under in the statistics."""
+def frame_kind(cob: int, flags: int, data: bytes) -> tuple[str, int | None]:
+    """The kind and node a frame counts under in the statistics (an NMT command under
+    the node it addresses; a broadcast under the bus)."""
     if flags & ERROR:
         return ev.ERROR, None
     if flags & EXTENDED or cob > 0x7FF:
         return ev.RAW, None
+    if cob == 0 and len(data) == 2 and data[1]:
+        return ev.NMT, data[1]
     return KIND_OF[cob], NODE_OF[cob]
 
 
