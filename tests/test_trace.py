@@ -552,6 +552,28 @@ def test_bad_trace_input_is_exit_2(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert message in r.stderr
 
 
+def test_live_trace_of_the_sim_listens_and_sends_nothing(sim: Sim,
+                                                         recorder: Recorder) -> None:
+    """`-i sim trace --until`: listen-only on the sim's bus (its heartbeats), zero frames
+    sent; --stats knows the bus's bitrate."""
+    sim.set("1-6", "latency_ms=0")
+    r = sim("trace", "--until", "0.3", "--stats", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert "listening (nothing is sent) for 0.3 s" in r.stderr
+    st = r.json
+    check_schema(st)
+    assert st["source"] == "live" and st["bitrate"] == 1_000_000 and st["simulated"] is True
+    assert recorder.tool_frames() == []
+    from tkcli import api
+
+    with api.connect("sim", sim.channel, sim_state=sim.state, environ={}) as bus:
+        stream = bus.trace(until=0.2)
+        assert all(e.kind in ("hb", "emcy") for e in stream)
+        assert stream.result.source == "live" and stream.result.failure() is None
+        assert recorder.tool_frames() == []
+        assert bus.get(3, "kp").readings[0].value == 20.0  # the bus sends again afterwards
+
+
 def test_library_trace_of_a_file(sim: Sim, tmp_path: Path) -> None:
     """tkcli.api.trace: the same decoder from Python, no bus needed."""
     from tkcli import api

@@ -122,8 +122,7 @@ def plan_file(model: DeviceModel, path: Path, options: Options = Options(), *,
 
 
 def plan_live(link: Link, options: Options = Options()) -> TracePlan:
-    """Listen to the open bus; nothing is sent (the link is made listen-only)."""
-    link.listen_only = True
+    """Listen to the open bus; while the trace runs nothing is sent (the link refuses)."""
     until = options.filters.until
     step = job.Step(None, job.LISTEN, f"listen to {link.describe()}"
                     + (f" for {until:g} s" if until is not None else "")
@@ -186,6 +185,7 @@ def run(link: Link | None, plan: TracePlan, ctx: job.JobContext) -> Stream[Event
     # listening from here on (not from the first iteration): whatever is sent after run()
     # returned is in the trace
     live = LiveFrames(link).attach()
+    link.listen_only = True
     return Stream(_live(link, live, plan, ctx, result))
 
 
@@ -245,6 +245,16 @@ def _file(plan: TracePlan, result: TraceResult) -> Generator[Event, None, TraceR
 
 def _live(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
           result: TraceResult) -> Generator[Event, None, TraceResult]:
+    try:
+        yield from _listen(link, live, plan, ctx, result)
+    finally:
+        link.listen_only = False
+    link.check()
+    return result
+
+
+def _listen(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
+            result: TraceResult) -> Generator[Event, None, None]:
     dec = _decoder(plan)
     clock = ctx.clock
     stats, flt = result.stats, plan.filters
@@ -281,5 +291,3 @@ def _live(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
     dec.finish()
     yield from _passed(plan, result, (dec.take(final=True),))
     result.duration_s = clock.now() - start
-    link.check()
-    return result
