@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -102,7 +103,8 @@ WRITE_COMMANDS = [
     ("mode", (), ("mode", "2,4", "impedance", "--save")),
     ("save", (), ("save", "1-2")),
     ("restore-defaults", (), ("restore-defaults", "5")),
-    ("faults --clear", ("inject", "3", "over-current"), ("faults", "3", "--clear")),
+    ("faults --clear", ("inject", "3", "over-current", "--latch-only"),
+     ("faults", "3", "--clear")),
     ("apply", (), ("apply", "stiff", "--nodes", "1,6", "--save")),
     ("nmt", (), ("nmt", "reset", "4")),
     ("nmt broadcast", (), ("nmt", "preop", "all", "--broadcast")),
@@ -325,6 +327,17 @@ def test_a_scans_probes_of_free_ids_are_one_event(sim: Sim, tmp_path: Path) -> N
     assert st["errors"] == {"sdo_unanswered_probes": 121}
 
 
+def test_a_lone_unanswered_read_holds_nothing_back(tmp_path: Path) -> None:
+    """An unanswered read, then only PDOs for a long time: they are not kept waiting
+    (memory stays bounded), and the order stays the order of time."""
+    frames = [(0.0, 0x605, bytes.fromhex("4000100000000000"))]
+    frames += [(0.001 * i, 0x183, b"\x01\x02") for i in range(1, 3000)]
+    r = trace(write_log(tmp_path / "lone.log", frames), "--json")
+    docs = [json.loads(line) for line in r.stdout.splitlines()]
+    assert docs[0]["kind"] == "sdo" and docs[0]["result"] == "no answer"
+    assert [d["t"] for d in docs] == sorted(d["t"] for d in docs) and len(docs) == 3000
+
+
 def test_unidentified_node_is_not_read_as_tk_unless_named(tmp_path: Path) -> None:
     """A kp write of node 3 with no identity answer in the log: bytes, with a hint; with
     --tk 3 it is kp = 35.0 Nm/rad."""
@@ -385,8 +398,9 @@ def test_services_of_cia301_and_305(tmp_path: Path) -> None:
 
 
 def test_pdo_through_a_mapping_written_in_the_trace(tmp_path: Path) -> None:
-    """TPDO1 of a TK actuator mapped to statusword + position by SDO writes in the log:
-    its frames are those values, position in rad through the actuator model."""
+    """TPDO1 of a TK actuator: first through the TK EDS's default mapping, then mapped to
+    statusword + position by SDO writes in the log (position in rad through the actuator
+    model); a node not identified as TK: its bytes."""
     from tkcli.device.model import load_model
 
     am = load_model().models[0xA080]
@@ -401,13 +415,18 @@ def test_pdo_through_a_mapping_written_in_the_trace(tmp_path: Path) -> None:
               (0.0001, 0x581, bytes.fromhex("431810014B050000")),
               (0.0002, 0x601, bytes.fromhex("4018100200000000")),
               (0.0003, 0x581, bytes.fromhex("4318100280A00000")),
-              (0.0004, 0x181, struct.pack("<Hi", 0x0237, 1000))]  # before the mapping
+              (0.0004, 0x181, struct.pack("<HB", 0x0237, 8)),  # the TK EDS's default
+              (0.0005, 0x182, struct.pack("<HB", 0x0237, 8))]  # node 2: not identified
     frames += write(0.001, 0x1A00, 0, 0, 1) + write(0.002, 0x1A00, 1, 0x60410010, 4)
     frames += write(0.003, 0x1A00, 2, 0x60640020, 4) + write(0.004, 0x1A00, 0, 2, 1)
     frames += [(0.005, 0x181, struct.pack("<Hi", 0x0237, 1000)),
                (0.006, 0x181, b"\x37")]  # too short for the mapping
     pdos = events(write_log(tmp_path / "pdo.log", frames), "--kind", "pdo")
-    assert pdos[0]["values"] is None and pdos[0]["data_hex"] == "3702E8030000"
+    assert [(x["name"], x["value"]) for x in pdos[0]["values"]] == \
+        [("statusword", "0x0237"), ("op_mode_display", 8)]
+    assert pdos[1]["values"] is None and pdos[1]["data_hex"] == "370208"
+    assert "mapping unknown" in pdos[1]["text"]
+    del pdos[1]
     v = pdos[1]["values"]
     assert [x["name"] for x in v] == ["statusword", "position"]
     assert v[0]["value"] == "0x0237" and v[0]["text"] == "0x0237 (Operation Enabled)"
@@ -504,6 +523,57 @@ def test_stats_bus_load_agrees_with_the_wire_time_of_the_frames(tmp_path: Path) 
     assert "bitrate unknown" in invoke("trace", log, "--stats").stdout
 
 
+def test_stats_bus_load_agrees_with_the_wire_time_sims_accounting() -> None:
+    """A live trace --stats on the timed wire (DESIGN §8) while another controller sends
+    4000 frames at 1 Mbit/s: the trace counts the bits the wire itself counted, and its
+    bus load is the wire's busy time over the trace's span, within 5%."""
+    import threading
+
+    from tkcli.device.model import load_model
+    from tkcli.link import BusConfig, Link
+    from tkcli.ops import trace as job
+    from tkcli.ops.job import JobContext
+    from tkcli.sim.wire import Wire
+
+    rate = 1_000_000
+    wire = Wire(f"stats-{os.getpid()}", mode="timed")
+    wire.start()
+    link = Link(BusConfig("sim", wire.name, rate, simulated=True), load_model())
+    link.opener = wire.open_port
+    link.listen_only = True  # a listen-only port: the trace's adapter in silent mode
+    link.open()
+    try:
+        ctx = JobContext(stop=threading.Event())
+        stream = job.run(link, job.plan_live(link, job.Options(stats=True)), ctx)
+        events: list[Any] = []
+        reader = threading.Thread(target=lambda: events.extend(stream), daemon=True)
+        reader.start()
+        before = (wire.stats.frames, wire.stats.bits, wire.stats.busy_s)
+        tester = wire.controller("tester", rate, queue_len=None)
+        for i in range(4000):
+            wire.send(tester, 0x181 + i % 6, struct.pack("<Hi", 0x0237, i * 977))
+        deadline = time.monotonic() + 120  # only a broken wire takes this long
+        while not (wire.idle() and link.quiet()) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        frames, bits, busy = (a - b for a, b in zip(
+            (wire.stats.frames, wire.stats.bits, wire.stats.busy_s), before))
+        ctx.stop.set()
+        reader.join(60)
+    finally:
+        link.close()
+        wire.stop()
+    from tkcli.render.trace import stats_doc
+
+    result = stream.result
+    doc = stats_doc(result)  # what --stats --json prints
+    check_schema(doc)
+    assert frames == 4000 == doc["frames"] == result.frames and doc["bitrate"] == rate
+    assert doc["bits"] == bits
+    wire_load = 100 * busy / result.duration_s
+    assert abs(doc["load_mean_pct"] - wire_load) <= 0.05 * wire_load
+    assert len(events) == 4000 and {e.kind for e in events} == {"pdo"}
+
+
 def _wire_bits(cob: int, data: bytes) -> int:
     """A standard data frame on the wire, bit by bit (the test's own reckoning)."""
     bits = [0] + [(cob >> i) & 1 for i in range(10, -1, -1)] + [0, 0, 0]
@@ -528,6 +598,12 @@ def _wire_bits(cob: int, data: bytes) -> int:
 
 
 # -- bad input ----------------------------------------------------------------------------------
+
+
+def test_trace_refuses_b_auto_which_would_probe(sim: Sim, recorder: Recorder) -> None:
+    r = sim("-b", "auto", "trace", "--until", "1")
+    assert r.exit_code == 2 and "a trace sends nothing" in r.stderr
+    assert recorder.tool_frames() == []
 
 
 @pytest.mark.parametrize("args, message", [

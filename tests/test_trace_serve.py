@@ -163,7 +163,7 @@ def test_can_logger_logs_of_a_served_session_decode_alike_in_five_formats(
     every log decodes into the same transactions, and they are the commands'."""
     recorder = BusRecorder(served.url)
     _quiet(recorder)
-    assert served.tkcli("sim", "inject", "2", "over-current").returncode == 0
+    assert served.tkcli("sim", "inject", "2", "over-current", "--latch-only").returncode == 0
     assert _eventually(lambda: served.tkcli("faults", "2").returncode == 8)
     loggers = {ext: subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "remote",
                                       "-c", served.url, "-f", str(tmp_path / f"bus{ext}")],

@@ -78,6 +78,9 @@ def trace(file: Path | None, nodes: NodeList | None, kinds: str | None,
         raise click.UsageError("--frames is for the human form; --json has the frames")
     if stats and show_frames:
         raise click.UsageError("--stats shows no events; --frames does not combine with it")
+    if rt.auto_bitrate:
+        raise click.UsageError("-b auto probes the nodes when listening hears none; a "
+                               "trace sends nothing: give the bitrate (-b 250k, 500k, 1M)")
     if file is not None and rt.record_given:
         # (TKCLI_RECORD is left alone here: a file trace opens no bus, records nothing)
         raise click.UsageError("--record records a bus; `trace FILE` reads a file and no "
@@ -101,7 +104,7 @@ def trace(file: Path | None, nodes: NodeList | None, kinds: str | None,
                 rt.emitted = rt.json
         sink.close()
     else:
-        with rt.link() as link:
+        with rt.link(listen=True) as link:
             plan = job.plan_live(link, options)
             ctx = rt.job_context()
             ctx.stop = threading.Event()

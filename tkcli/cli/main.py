@@ -15,8 +15,10 @@ from typing import Any
 import click
 
 from tkcli import __version__
+from tkcli.cli.auto_rate import RATE_OR_AUTO
+from tkcli.cli.complete import complete_interfaces
 from tkcli.cli.runtime import Runtime, set_json
-from tkcli.cli.types import RATE, Finite
+from tkcli.cli.types import Finite, Group
 from tkcli.errors import TkError
 
 # name -> (module:attribute, short help); the short help is here so --help imports nothing
@@ -44,6 +46,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
     "trace": ("tkcli.cli.cmd_trace:trace", "Decode bus traffic, live or from a log file."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
+    "batch": ("tkcli.cli.cmd_batch:batch", "Run many tkcli commands in one process, one bus."),
+    "backups": ("tkcli.cli.cmd_backups:backups", "List, show and prune configuration backups."),
 }
 
 
@@ -56,7 +60,7 @@ def available_commands() -> dict[str, tuple[str, str]]:
     return out
 
 
-class LazyGroup(click.Group):
+class LazyGroup(Group):
     def list_commands(self, ctx: click.Context) -> list[str]:
         return list(available_commands())
 
@@ -92,14 +96,16 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.version_option(__version__, "-V", "--version", prog_name="tkcli",
                       message="%(prog)s %(version)s")
 @click.option("-i", "--interface", envvar="TKCLI_INTERFACE", metavar="NAME",
+              shell_complete=complete_interfaces,
               help="python-can interface (socketcan, pcan, kvaser, slcan, remote, ...) or "
                    "'sim' for the virtual actuators. [env: TKCLI_INTERFACE]")
 @click.option("-c", "--channel", envvar="TKCLI_CHANNEL", metavar="CHANNEL",
               help="Interface channel (can0, PCAN_USBBUS1, ws://127.0.0.1:N/ ...). "
                    "[env: TKCLI_CHANNEL]")
-@click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", type=RATE,
-              help="Bitrate: 250000, 250k, 500k, 1M. Default: as the adapter is "
-                   "configured. [env: TKCLI_BITRATE]")
+@click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", type=RATE_OR_AUTO,
+              help="Bitrate: 250000, 250k, 500k, 1M, or auto (find it: listen-only "
+                   "first, then probes). Default: as the adapter is configured. "
+                   "[env: TKCLI_BITRATE]")
 @click.option("--timeout", envvar="TKCLI_TIMEOUT", metavar="S",
               type=Finite(0.001, 60, unit="s"),
               help="SDO response timeout in seconds (default 0.3). [env: TKCLI_TIMEOUT]")
@@ -115,13 +121,15 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
               help="Output one JSON document (streams: one object per line).")
 @click.option("--debug", is_flag=True, help="Show tracebacks and library logs.")
 @click.pass_context
-def cli(ctx: click.Context, interface: str | None, channel: str | None, bitrate: int | None,
-        timeout: float | None, sim_state: Path | None, record: Path | None,
-        debug: bool) -> None:
+def cli(ctx: click.Context, interface: str | None, channel: str | None,
+        bitrate: int | str | None, timeout: float | None, sim_state: Path | None,
+        record: Path | None, debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
     rt.interface = interface.strip().lower() if interface else None
-    rt.channel, rt.bitrate, rt.timeout = channel, bitrate, timeout
+    rt.auto_bitrate = bitrate == "auto"
+    rt.channel, rt.timeout = channel, timeout
+    rt.bitrate = bitrate if isinstance(bitrate, int) else None
     rt.sim_state, rt.debug = sim_state, debug
     if record is not None:
         from tkcli.link.record import check_target
@@ -154,8 +162,12 @@ def main(argv: list[str] | None = None) -> None:
     sys.exit(code)
 
 
-def run(args: list[str], prog_name: str = "tkcli") -> int:
-    rt = Runtime()
+def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) -> int:
+    """One command line through the click tree and the error boundary: its exit code.
+
+    ``rt`` is the Runtime it runs in (a batch line's: the batch's open bus, --yes...).
+    The --record file is finished here, whatever happened."""
+    rt = rt or Runtime()
     code = 1
     try:
         code = _run(rt, args, prog_name)

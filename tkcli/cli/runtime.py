@@ -20,6 +20,8 @@ from tkcli import paths
 from tkcli.errors import TkError, UsageError
 
 if TYPE_CHECKING:
+    from tkcli.cli.progress import ProgressDisplay
+    from tkcli.cli.shared_link import SharedLink
     from tkcli.device.model import DeviceModel
     from tkcli.link import Link
     from tkcli.ops.job import Event, JobContext
@@ -55,8 +57,26 @@ class Runtime:
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     record: Path | None = None  # --record FILE: every frame of every bus opened
     record_given: bool = False  # --record on the command line (not TKCLI_RECORD)
+    auto_bitrate: bool = False  # -b auto: find the rate (listen-only first) before the job
+    autobaud: Any = None  # what -b auto found (tkcli.ops.autobaud.AutoResult)
+    rate_found: int | None = None  # the one rate -b auto chose (a batch follows it)
+    # `tkcli batch` (DESIGN §16): the bus every line shares, and what the batch decides for
+    # each line: --yes, --dry-run, whether a line may prompt (None: a terminal decides;
+    # never when the script comes on stdin) and why it may not
+    shared: SharedLink | None = None
+    yes_all: bool = False
+    dry_run_all: bool = False
+    can_prompt: bool | None = None
+    no_prompt: str = "this is not a terminal"
+    yes_hint: str = "pass --yes to confirm it"
+    pin: tuple[int, int] | None = None  # (node, serial): checked when the bus is got
+    pin_failed: bool = False
+    interrupted: bool = False  # Ctrl-C ended the command (a stream ends normally on it)
     _model: Any = field(default=None, repr=False)
     _recording: Any = field(default=None, repr=False)
+    _owns_recording: bool = field(default=True, repr=False)
+    _display: ProgressDisplay | None = field(default=None, repr=False)
+    _title: str | None = field(default=None, repr=False)
 
     @property
     def simulated(self) -> bool:
@@ -77,7 +97,17 @@ class Runtime:
     @property
     def interactive(self) -> bool:
         """A person at a terminal who can answer a prompt."""
+        if self.can_prompt is not None:
+            return self.can_prompt
         return sys.stdin.isatty() and sys.stdout.isatty()
+
+    def confirmed(self, yes: bool) -> bool:
+        """--yes on the command, or on the batch it is a line of."""
+        return yes or self.yes_all
+
+    def dry(self, dry_run: bool) -> bool:
+        """--dry-run on the command, or on the batch it is a line of."""
+        return dry_run or self.dry_run_all
 
     @property
     def fancy(self) -> bool:
@@ -92,15 +122,86 @@ class Runtime:
     # -- bus -------------------------------------------------------------------------------
 
     @contextlib.contextmanager
-    def link(self, bitrate: int | None = None) -> Iterator[Link]:
-        """The open bus; with ``-i sim`` the bench of the state file runs meanwhile."""
+    def link(self, bitrate: int | None = None, *, find_rates: bool = False,
+             listen: bool = False) -> Iterator[Link]:
+        """The open bus; with ``-i sim`` the bench of the state file runs meanwhile. In a
+        batch, the bus the batch holds open (opened for these options if it is not).
+
+        With ``-b auto`` (or ``find_rates``: scan --all-bitrates) the rate is found first
+        (DESIGN §4, :mod:`tkcli.ops.autobaud`) and the link opened there; nodes at several
+        rates are a usage error unless ``find_rates`` (the caller then visits each).
+
+        ``listen`` (trace): the adapter opened in its listen-only mode where python-can
+        offers one for it (elsewhere as usual; the job itself sends nothing).
+
+        While the bus is open, a job that takes longer than half a second shows its
+        progress on a terminal (until its result is printed)."""
         from tkcli import bus as connect
 
-        config = connect.resolve(self.interface, self.channel, bitrate or self.bitrate,
+        auto = (self.auto_bitrate and bitrate is None) or find_rates
+        config = connect.resolve(self.interface, self.channel,
+                                 bitrate or (None if auto else self.bitrate),
                                  self.timeout, environ={})
-        with connect.open_link(config, self.model, sim_state=self.sim_state_path) as link, \
-                self._recorded(link):
-            yield link
+        if auto:
+            from tkcli.link.link import listen_only_kwargs
+            from tkcli.ops import autobaud
+
+            listen_only_kwargs(config.interface, config.simulated)  # refuse before opening
+            if not config.simulated and config.bitrate is None:
+                config = config.with_bitrate(autobaud.RATES[0])
+        silent = auto
+        if listen:
+            from tkcli.link.link import supports_listen_only
+
+            silent = silent or supports_listen_only(config.interface, config.simulated)
+        self._arm_progress()
+        try:
+            with contextlib.ExitStack() as stack:
+                if self.shared is not None:
+                    link = self.shared.get(config, self.sim_state_path, listen_only=silent)
+                else:
+                    link = stack.enter_context(connect.open_link(
+                        config, self.model, sim_state=self.sim_state_path,
+                        listen_only=silent))
+                stack.enter_context(self._recorded(link))
+                if auto:
+                    self._find_rate(link, find_rates)
+                if self.pin is not None:
+                    self._check_pin(link, *self.pin)
+                yield link
+        finally:
+            self.quiet()
+
+    def _check_pin(self, link: Link, node: int, serial: int) -> None:
+        from tkcli.ops.batch import check_serial
+
+        try:
+            check_serial(link, node, serial)
+        except TkError:
+            self.pin_failed = True
+            raise
+
+    def _find_rate(self, link: Link, many: bool) -> None:
+        from tkcli.device.model import format_bitrate
+        from tkcli.ops import autobaud
+
+        result = autobaud.run(link, autobaud.plan(), self.job_context())
+        self.autobaud = result
+        if not self.json:
+            self._note(result.text())
+        if many:
+            failure = result.failure()
+            if failure is not None:
+                raise failure
+            rate = result.found[0]
+        else:
+            rate = result.one_rate()
+            self.rate_found = rate
+            if not self.json:
+                self._note(f"-b auto: using {format_bitrate(rate)}bit/s (next time: -b "
+                           f"{format_bitrate(rate)})")
+        link.reopen(rate)
+        link.meter.reset()
 
     @contextlib.contextmanager
     def _recorded(self, link: Link) -> Iterator[None]:
@@ -108,10 +209,11 @@ class Runtime:
         if self.record is None:
             yield
             return
-        if self._recording is None:
+        if self._recording is None or self._recording.path != self.record:
             from tkcli.link.record import Recording
 
             self._recording = Recording(self.record)
+            self._owns_recording = True
         channel = "sim" if link.config.simulated else \
             "remote" if link.config.interface == "remote" else link.config.channel
         try:
@@ -126,10 +228,24 @@ class Runtime:
             link.observers.remove(self._recording.observe)
 
     def close_recording(self) -> None:
-        """Finish the --record file (at the end of the invocation, whatever happened)."""
-        if self._recording is not None:
-            rec, self._recording = self._recording, None
+        """Finish the --record file (at the end of the invocation, whatever happened); a
+        batch line leaves the batch's file to the batch."""
+        rec, self._recording = self._recording, None
+        if rec is not None and self._owns_recording:
             rec.close()
+
+    def share_recording(self, line: Runtime) -> None:
+        """A batch line records into the batch's --record file (one file, every line's
+        frames), unless the line names a file of its own."""
+        if self.record is None:
+            return
+        if self._recording is None:
+            from tkcli.link.record import Recording
+
+            self._recording = Recording(self.record)
+            self._owns_recording = True
+        line.record, line._recording, line._owns_recording = \
+            self.record, self._recording, False
 
     def job_context(self) -> JobContext:
         from tkcli.ops.job import JobContext
@@ -137,35 +253,69 @@ class Runtime:
         return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ))
 
     def on_event(self, event: Event) -> None:
+        display = self._display
         if event.kind == "warning":
-            click.echo(f"warning: {event.text}", err=True)
+            self._note(f"warning: {event.text}")
         elif event.kind == "backup":
             if not self.json:
-                click.echo(event.text, err=True)
-        elif self.progress_visible:
-            click.echo(event.text, err=True)
+                self._note(event.text)
+        elif display is None:
+            return  # progress is for a person at a terminal only
+        elif event.kind == "node_done":
+            display.node_done()  # the result prints the node's line, once
+        else:
+            display.step(event.text)
+
+    def _note(self, text: str) -> None:
+        if self._display is not None:
+            self._display.note(text)
+        else:
+            click.echo(text, err=True)
 
     @property
     def progress_visible(self) -> bool:
+        """Progress displays: stderr is a terminal, no --json, no NO_COLOR."""
         return sys.stderr.isatty() and not self.json and "NO_COLOR" not in os.environ
 
     def progress(self, text: str) -> None:
-        if self.progress_visible:
-            click.echo(text, err=True)
+        """What the command is about to do, as the title of its progress display."""
+        self._title = text
+        if self._display is not None:
+            self._display.title(text)
+
+    def _arm_progress(self) -> None:
+        if self._display is not None or not self.progress_visible:
+            return
+        from tkcli.cli.progress import ProgressDisplay
+
+        title = self._title
+        if title is None:
+            ctx = click.get_current_context(silent=True)
+            title = ctx.command_path if ctx is not None else "tkcli"
+        self._display = ProgressDisplay(title)
+        self._display.start()
+
+    def quiet(self) -> None:
+        """Erase the progress display (before a prompt, a result, a stream's output)."""
+        display, self._display = self._display, None
+        if display is not None:
+            display.stop()
 
     # -- confirmation ----------------------------------------------------------------------
 
     def gate(self, needed: bool, yes: bool, dry_run: bool = False) -> None:
         """Off a terminal a change that asks for confirmation needs --yes: refused before
         the bus is opened, so nothing is sent (exit 2)."""
-        if needed and not yes and not dry_run and not self.interactive:
-            raise UsageError("this change asks for confirmation and this is not a terminal: "
-                             "pass --yes to confirm it")
+        if needed and not self.confirmed(yes) and not self.dry(dry_run) \
+                and not self.interactive:
+            raise UsageError(f"this change asks for confirmation and {self.no_prompt}: "
+                             f"{self.yes_hint}")
 
     def confirm(self, question: str, yes: bool) -> None:
         """On a terminal, ask (after the plan is known); --yes skips the question."""
-        if yes or not self.interactive:
+        if self.confirmed(yes) or not self.interactive:
             return
+        self.quiet()
         if not click.confirm(question, default=False, err=True):
             raise UsageError("cancelled; nothing was changed")
 
@@ -176,11 +326,12 @@ class Runtime:
                 dry_run: bool = False, yes: bool = False,
                 question: str | None = None) -> R | None:
         """The dry run of ``plan``, or (confirmed) its run and the rendered Result."""
-        if dry_run:
+        if self.dry(dry_run):
             self.show_plan(command, plan)
             return None
         if question is not None:
-            self.confirm(question, yes)
+            with link.meter.paused():  # a person's time is no bus time
+                self.confirm(question, yes)
         result = run(link, plan, self.job_context())
         self.finish(result, renderer)
         return result
@@ -188,6 +339,7 @@ class Runtime:
     def show_plan(self, command: str, plan: Any) -> None:
         from tkcli.render import plan as render_plan
 
+        self.quiet()
         skipped = getattr(plan, "skipped", ())
         if self.json:
             self.emit(render_plan.document(command, plan, skipped))
@@ -196,6 +348,7 @@ class Runtime:
 
     def report(self, doc: dict[str, Any], human: Callable[[Out], None]) -> None:
         """A document that is not a job's Result (sim, completion): JSON or human."""
+        self.quiet()
         if self.json:
             self.emit(doc)
         else:
@@ -211,6 +364,7 @@ class Runtime:
         """Render the Result; its failure (if any) becomes the exit code (DESIGN §6).
 
         With --json a failure's one document is the error, with the result inside it."""
+        self.quiet()
         error = result.failure()
         doc = renderer.document(result)
         if self.json:

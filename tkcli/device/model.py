@@ -62,10 +62,17 @@ class Fault:
     recovery: str
     error_register: int
     known: bool = True
+    # the CiA 301/402 emergency code of the cause (EMCY, 0x603F, 0x1003 low half; §3.2)
+    emcy: int = 0xFF00
+    emcy_name: str = "device specific"
 
     @property
     def hex(self) -> str:
         return f"0x{self.code:04X}"
+
+    @property
+    def emcy_hex(self) -> str:
+        return f"0x{self.emcy:04X}"
 
 
 @dataclass(frozen=True)
@@ -163,11 +170,15 @@ class DeviceModel:
         self.mode_names: dict[int, str] = {v: k for k, v in self.modes.items()}
         self.baud_table: dict[int, int] = {int(k): v for k, v in data["baud"].items()}
         self.limits: dict[str, float] = dict(data["limits"])
+        self.emcy_unknown = int(data["emcy_unknown"], 0)
         self.faults: dict[int, Fault] = {}
         for code_text, f in data["faults"].items():
             code = int(code_text, 0)
             self.faults[code] = Fault(code, f["slug"], f["name"], f["cause"], f["recovery"],
-                                      int(f["error_register"]))
+                                      int(f["error_register"]), emcy=int(f["emcy"], 0),
+                                      emcy_name=f["emcy_name"])
+        # the standard code back to its TK fault (the two sets of codes are disjoint)
+        self.fault_of_emcy: dict[int, Fault] = {f.emcy: f for f in self.faults.values()}
         self.params: dict[str, Param] = {}
         for name, p in data["params"].items():
             index, sub = parse_object_text(p["object"])
@@ -196,13 +207,9 @@ class DeviceModel:
         try:
             return self.params[key]
         except KeyError:
-            import difflib
+            from tkcli.device.names import unknown
 
-            close = difflib.get_close_matches(key, list(self.params), n=1)
-            guess = f"did you mean {close[0]!r}? " if close else ""
-            raise UsageError(
-                f"unknown parameter {name!r}; {guess}known: {', '.join(sorted(self.params))}"
-            ) from None
+            raise UsageError(unknown("parameter", name, sorted(self.params))) from None
 
     def param_at(self, index: int, subindex: int = 0) -> Param | None:
         """The named parameter at an object, if tkcli names it."""
@@ -226,19 +233,36 @@ class DeviceModel:
         if code in self.faults:
             return self.faults[code]
         return Fault(code, "unknown", "Unknown fault", "not in the TK fault table",
-                     "see the actuator's documentation for this code", 0, known=False)
+                     "see the actuator's documentation for this code", 0, known=False,
+                     emcy=self.emcy_unknown)
+
+    def fault_of_code(self, code: int) -> Fault:
+        """The TK fault an error code names in either form (DESIGN §3.2): a TK code itself
+        (0x2040; 0x603F of firmware in the TK form), or a standard CiA 301/402 code of the
+        table (0x603F, the low half of 0x1003) mapped back; else the unknown ``code``."""
+        return self.faults.get(code) or self.fault_of_emcy.get(code) or self.fault(code)
 
     def fault_by_name(self, text: str) -> Fault:
+        """A fault by slug, name or code; a code is a TK fault code 0x0001-0xFFFF (a U16:
+        0x2040 cannot hold more, and 0 means no fault)."""
         t = text.strip().lower()
         for f in self.faults.values():
             if t in (f.slug, f.name.lower(), f.hex.lower()):
                 return f
+        names = ", ".join(f.slug for f in self.faults.values())
         try:
-            return self.fault(int(t, 0))
+            code = int(t, 0)
         except ValueError:
-            names = ", ".join(f.slug for f in self.faults.values())
-            raise UsageError(f"unknown fault {text!r}; known: {names}, or a code like 0x1000")\
+            from tkcli.device.names import unknown
+
+            slugs = [f.slug for f in self.faults.values()]
+            raise UsageError(unknown("fault", text, slugs,
+                                     listing=", ".join(slugs) + ", or a code like 0x1000"))\
                 from None
+        if not 0 < code <= 0xFFFF:
+            raise UsageError(f"fault code {text} is out of range; allowed: 0x0001 to 0xFFFF "
+                             f"(0 means no fault), or one of {names}")
+        return self.fault(code)
 
     def model_for(self, product_code: int | None) -> ActuatorModel | None:
         if product_code is None:
@@ -264,50 +288,100 @@ class DeviceModel:
 
     def parse_value(self, param: Param, text: str | float | int,
                     maximum: float | None = None) -> Value:
-        """Validate a user value against §3; raises UsageError naming the allowed range."""
-        if param.enum == "modes" and isinstance(text, str) and text.strip().lower() in self.modes:
-            return self.modes[text.strip().lower()]
+        """Validate a user value against §3; raises UsageError naming the allowed range.
+
+        A number may carry its unit (``90deg``, ``500ms``, ``35Nm/rad``: see
+        :mod:`tkcli.device.units`); modes go by name, bitrates as ``500k``."""
+        from tkcli.device import units
+
+        if param.enum == "modes" and isinstance(text, str):
+            return self.parse_mode(text, param.name)
         if param.name == "baud" and isinstance(text, str):
             return self.baud_index(text)
         hi = param.maximum if maximum is None else maximum
+        allowed = f"allowed: {self.range_text(param, hi)}"
         if codec.is_float(param.dtype):
             try:
-                value = float(text)
+                value = units.quantity(text, param.unit) if isinstance(text, str) \
+                    else float(text)
+            except units.UnitError as exc:
+                raise UsageError(f"{param.name}={text!r}: {exc}; {allowed}") from None
             except (TypeError, ValueError):
-                raise UsageError(f"{param.name}={text!r} is not a number; "
-                                 f"allowed: {param.range_text(hi)}") from None
+                raise UsageError(f"{param.name}={text!r} is not a number; {allowed}") \
+                    from None
             if not math.isfinite(value):
-                raise UsageError(f"{param.name}={text} is not a finite number; "
-                                 f"allowed: {param.range_text(hi)}")
-            self._check_range(param, value, hi)
+                raise UsageError(f"{param.name}={text} is not a finite number; {allowed}")
+            self._check_range(param, value, hi, plain=_plain(text))
             return value
         if codec.is_int(param.dtype):
-            try:
-                ivalue = int(str(text).strip(), 0)
-            except ValueError:
-                extra = ""
-                if param.enum == "modes":
-                    extra = f" or one of {', '.join(self.modes)}"
-                raise UsageError(f"{param.name}={text!r} is not an integer{extra}; "
-                                 f"allowed: {param.range_text(hi)}") from None
-            if param.enum == "modes":
-                if ivalue not in self.mode_names:
-                    allowed = ", ".join(f"{k} ({v})" for k, v in self.modes.items())
-                    raise UsageError(f"{param.name}={text} is not a control mode; "
-                                     f"allowed: {allowed}")
-                return ivalue
+            ivalue = self._integer(param, text, allowed)
             lo, top = codec.INT_BOUNDS[param.dtype]
             if not lo <= ivalue <= top:
                 raise UsageError(f"{param.name}={text} does not fit {param.dtype}")
-            self._check_range(param, float(ivalue), hi)
+            self._check_range(param, float(ivalue), hi, plain=_plain(text))
             return ivalue
         return str(text)
 
-    def _check_range(self, param: Param, value: float, hi: float | None) -> None:
+    def _integer(self, param: Param, text: str | float | int, allowed: str) -> int:
+        """An integer object's value: decimal, 0x hex, or a number with its unit
+        (``heartbeat=0.5s`` is 500 ms)."""
+        from tkcli.device import units
+
+        if isinstance(text, int):
+            return text
+        t = str(text).strip()
+        try:
+            return int(t, 0)
+        except ValueError:
+            pass
+        try:
+            value = units.quantity(t, param.unit)
+        except units.UnitError as exc:
+            raise UsageError(f"{param.name}={text!r}: {exc}; {allowed}") from None
+        except ValueError:
+            raise UsageError(f"{param.name}={text!r} is not an integer; {allowed}") from None
+        if not math.isfinite(value) or abs(value - round(value)) > 1e-9 * max(1.0, abs(value)):
+            unit = f" of {param.unit}" if param.unit else ""
+            raise UsageError(f"{param.name}={text} is not a whole number{unit}; {allowed}")
+        return round(value)
+
+    def parse_mode(self, text: str, name: str | None = None) -> int:
+        """A control mode by name (``impedance``) or value (``32``); ``name`` is the
+        parameter the user gave it to, for the message."""
+        t = text.strip().lower()
+        if t in self.modes:
+            return self.modes[t]
+        given = f"{name}={text!r}" if name else repr(text)
+        allowed = ", ".join(f"{k} ({v})" for k, v in self.modes.items())
+        try:
+            value = int(t, 0)
+        except ValueError:
+            from tkcli.device.names import did_you_mean
+
+            guess = did_you_mean(t, self.modes)
+            raise UsageError(f"{given} is not a control mode; "
+                             f"{guess + ' ' if guess else ''}allowed: {allowed}") from None
+        if value not in self.mode_names:
+            raise UsageError(f"{given} is not a control mode; allowed: {allowed}")
+        return value
+
+    def range_text(self, param: Param, maximum: float | None = None) -> str:
+        """``-3.14159 to 3.14159 rad (-180° to 180°)``: the range, angles in degrees too."""
+        from tkcli.device import units
+
+        hi = param.maximum if maximum is None else maximum
+        return param.range_text(hi) + units.range_text(param.unit, param.minimum, hi)
+
+    def _check_range(self, param: Param, value: float, hi: float | None, *,
+                     plain: bool = False) -> None:
+        from tkcli.device import units
+
         lo = param.minimum
         if (lo is not None and value < lo) or (hi is not None and value > hi):
+            hint = units.range_hint(value, param.unit, lo, hi) if plain else ""
             raise UsageError(f"{param.name}={_num(value)} is out of range; "
-                             f"allowed: {param.range_text(hi)}")
+                             f"allowed: {self.range_text(param, hi)}"
+                             + (f"; {hint}" if hint else ""))
 
     def display(self, param: Param, value: Value) -> str:
         """A value as a user reads it: modes by name, faults and codes in hex."""
@@ -319,10 +393,22 @@ class DeviceModel:
             rate = self.baud_table.get(value)
             return f"{value} ({format_bitrate(rate)})" if rate else f"{value} (invalid)"
         if param.enum == "faults" and isinstance(value, int):
-            return "none" if value == 0 else f"0x{value:04X} {self.fault(value).name}"
+            if value == 0:
+                return "none"
+            f = self.fault_of_code(value)
+            if f.known and f.code != value:
+                return f"0x{value:04X} {f.emcy_name} (TK {f.hex} {f.name})"
+            return f"0x{value:04X} {f.name}"
         if param.hex and isinstance(value, int):
             return f"0x{value:0{2 * (codec.size_of(param.dtype) or 4)}X}"
         return str(value)
+
+
+def _plain(text: object) -> bool:
+    """A number given without a unit (the unit hint of a range error is for those)."""
+    from tkcli.device import units
+
+    return not isinstance(text, str) or not units.split(text)[1]
 
 
 def parse_object_text(text: str) -> tuple[int, int]:

@@ -185,7 +185,7 @@ def run(link: Link | None, plan: TracePlan, ctx: job.JobContext) -> Stream[Event
     # listening from here on (not from the first iteration): whatever is sent after run()
     # returned is in the trace
     live = LiveFrames(link).attach()
-    link.listen_only = True
+    link.sending_refused = True
     return Stream(_live(link, live, plan, ctx, result))
 
 
@@ -248,7 +248,7 @@ def _live(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
     try:
         yield from _listen(link, live, plan, ctx, result)
     finally:
-        link.listen_only = False
+        link.sending_refused = False
     link.check()
     return result
 
@@ -263,15 +263,17 @@ def _listen(link: Link, live: LiveFrames, plan: TracePlan, ctx: job.JobContext,
     start = clock.now()
     t0: float | None = None
     with live:
-        while True:
+        last = False
+        while not last:
             elapsed = clock.now() - start
             if until is not None and elapsed >= until:
-                break
+                last = True
             if stop is not None and stop.is_set():
-                result.interrupted = True
-                break
-            wait = POLL if until is None else max(0.0, min(POLL, until - elapsed))
-            batch: list[RawFrame] = live.get(wait)
+                result.interrupted = last = True
+            # at the end, the frames received by then are still decoded (no wait)
+            wait = 0.0 if last else POLL if until is None else \
+                max(0.0, min(POLL, until - elapsed))
+            batch: list[RawFrame] = live.get(wait, drain=last)
             for ts, cob, data, flags in batch:
                 if t0 is None:
                     # the first frame is "now": the adapter's timestamps may have any origin

@@ -25,7 +25,8 @@ from tkcli.trace.transfers import NO_ANSWER, SdoTracker
 LSS_MASTER, LSS_SLAVE = 0x7E5, 0x7E4
 TIME_COB = 0x100
 _EXPIRY_STEP = 0.01  # s of trace time between checks for unanswered SDO requests
-_SWEEP_WAIT = 0.2  # s (live): a sweep whose last miss is this old is complete
+_SWEEP_WAIT = 0.2  # s (+ the SDO timeout): a sweep whose last miss is this old is over
+_AFTER_MAX = 256  # events of other kinds held behind an open sweep, at most
 _BATCH = 32  # events handed on together (few: they die young, before the GC looks)
 _TIME_EPOCH = datetime.datetime(1984, 1, 1, tzinfo=datetime.timezone.utc)  # CiA 301 TIME
 
@@ -126,6 +127,7 @@ class Decoder:
         self.out: list[Event] = []
         self._held: list[Event] = []
         self._sweep: list[Event] = []  # unanswered reads of one object, node after node
+        self._after: list[Event] = []  # other events while a sweep is open: they follow it
         self._sweep_due = False
         self._seq = 0
         self.sdo = SdoTracker(self.book, self.pdos, self._emit, self._next_seq, sdo_timeout)
@@ -224,27 +226,38 @@ class Decoder:
 
     def _sweeps(self, events: list[Event], final: bool) -> list[Event]:
         """Consecutive unanswered reads of one object on several nodes (a scan's probes of
-        the free IDs) become one event; a sweep is held until it ends."""
+        the free IDs) become one event; a sweep is held until an SDO event that is not
+        part of it (or the end) closes it. Other kinds of event meanwhile (a heartbeat
+        between two probes) follow it."""
         out: list[Event] = []
-        sweep = self._sweep
+        sweep, after = self._sweep, self._after
         for e in events:
-            miss = e.kind == ev.SDO and e.fields.get("result") == NO_ANSWER and \
-                e.fields.get("action") == "read"
+            if e.kind != ev.SDO:
+                if sweep and (len(after) >= _AFTER_MAX or
+                              e.t - sweep[-1].t > _SWEEP_WAIT + self.sdo.timeout):
+                    out.append(_swept(sweep))  # the probes are long over
+                    out += after
+                    sweep, after = [], []
+                (after if sweep else out).append(e)
+                continue
+            miss = e.fields.get("result") == NO_ANSWER and e.fields.get("action") == "read"
             if miss and sweep and e.fields["object"] == sweep[0].fields["object"] and \
                     all(e.node != x.node for x in sweep):
                 sweep.append(e)
                 continue
             if sweep:
                 out.append(_swept(sweep))
-                sweep = []
+                out += after
+                sweep, after = [], []
             if miss:
                 sweep = [e]
             else:
                 out.append(e)
         if final and sweep:
             out.append(_swept(sweep))
-            sweep = []
-        self._sweep = sweep
+            out += after
+            sweep, after = [], []
+        self._sweep, self._after = sweep, after
         return out
 
     def _next_seq(self) -> int:

@@ -255,14 +255,16 @@ class LiveFrames:
             with self._lock:
                 self.dropped += 1
 
-    def get(self, timeout: float) -> list[RawFrame]:
-        """The frames waiting (up to ``timeout`` s for the first one)."""
+    def get(self, timeout: float, drain: bool = False) -> list[RawFrame]:
+        """The frames waiting (up to ``timeout`` s for the first one; ``drain``: all of
+        them, else at most a few thousand)."""
         try:
-            first = self._queue.get(timeout=timeout)
+            first = (self._queue.get(timeout=timeout) if timeout > 0 else
+                     self._queue.get_nowait())
         except queue.Empty:
             return []
         out = [first]
-        while len(out) < 4096:
+        while drain or len(out) < 4096:
             try:
                 out.append(self._queue.get_nowait())
             except queue.Empty:
