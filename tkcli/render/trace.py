@@ -131,9 +131,12 @@ def _pdo(e: Event) -> str:
         why = f.get("problem") or "mapping unknown"
         return f"{f['pdo']} {data} ({why})"
     parts = []
-    for v in values:
+    for v in values:  # a million of these in a long log: shown() inlined
         assert isinstance(v, dict)
-        parts.append(f"{v['name'] or v['object']} = {_value_text(v)}")
+        text = v["text"]
+        if text is None:
+            text = f"{v['value']} {v['unit']}" if v["unit"] else str(v["value"])
+        parts.append(f"{v['name'] or v['object']} = {text}")
     return f"{f['pdo']} " + (", ".join(parts) if parts else "(nothing mapped)")
 
 
@@ -167,16 +170,18 @@ def event_text(e: Event) -> str:
     return _TEXT[e.kind](e)
 
 
+_WHO = [f"{'node ' + str(n):<8}" for n in range(128)]  # the column, made once
+_KIND = {k: f"{k:<5}" for k in _TEXT}
+
+
 def _who(e: Event) -> str:
     if e.node is not None:
-        return f"node {e.node}"
-    if e.kind == "nmt":
-        return "all"
-    return "-"
+        return _WHO[e.node] if 0 <= e.node < 128 else f"node {e.node}"
+    return f"{'all' if e.kind == 'nmt' else '-':<8}"
 
 
 def event_line(e: Event, frames: bool = False) -> str:
-    line = f"{e.t:12.6f}  {e.kind:<5} {_who(e):<8} {event_text(e)}"
+    line = f"{e.t:12.6f}  {_KIND[e.kind]} {_who(e)} {event_text(e)}"
     if frames:
         line += "\n" + "\n".join(f"{'':22}{frame_text(fr)}" for fr in e.frames)
     return line
