@@ -173,6 +173,17 @@ def test_recorded_transactions_read_the_same_in_every_format(sim: Sim,
         assert got == first, ext
 
 
+def test_record_of_a_batch_has_every_lines_frames(sim: Sim, tmp_path: Path) -> None:
+    script = tmp_path / "lines.tk"
+    script.write_text("set 3 kp=33\nmode 4 torque --yes\n")
+    log = tmp_path / "batch.log"
+    r = sim("--record", log, "batch", script)
+    assert r.exit_code == 0, r.stderr
+    texts = [e["text"] for e in events(log) if e["kind"] == "sdo"]
+    assert "write kp (0x2010) = 33.0 Nm/rad: ok" in texts
+    assert "write control_mode (0x2020) = torque: ok" in texts
+
+
 def test_record_survives_a_failing_command(sim: Sim, tmp_path: Path) -> None:
     """A command that fails (node 9 is absent: exit 4) still leaves its frames, the
     request that went unanswered included."""

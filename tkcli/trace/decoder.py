@@ -369,10 +369,13 @@ class Decoder:
             "manufacturer_hex": em.manufacturer.hex().upper(),
             "reset": em.reset, "form": em.form if tk else "cia301"}
         fault = None
+        fields["error_name"] = None
         if tk and em.tk_code:
             fault = self.model.fault(em.tk_code)
             if em.form == TK_FORM:
                 fields["error_class"] = None  # the code is the TK code itself, no CiA class
+            elif fault.known and fault.emcy == em.code:
+                fields["error_name"] = fault.emcy_name
         elif not tk and em.tk_code and self.book.info(node).kind != "foreign":
             fields["note"] = (f"node {node} not identified as a TK actuator: the "
                               f"manufacturer field is not read as a TK fault (--tk {node} "
