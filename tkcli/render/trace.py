@@ -101,7 +101,7 @@ def _emcy(e: Event) -> str:
         return "EMCY 0x0000 error reset (no error)"
     bits = ", ".join(f["error_register_bits"]) or "none"  # type: ignore[arg-type]
     reg = f"[error register {f['error_register_hex']}: {bits}]"
-    cls = f["error_class"] or "the TK code itself"
+    cls = str(f["error_class"] or "the TK code itself")
     if f.get("error_name"):
         cls += f": {f['error_name']}"
     head = f"EMCY {f['error_code_hex']} ({cls})"
