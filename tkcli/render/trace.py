@@ -99,7 +99,8 @@ def _emcy(e: Event) -> str:
     f = e.fields
     if f["reset"]:
         return "EMCY 0x0000 error reset (no error)"
-    bits = ", ".join(f["error_register_bits"]) or "none"  # type: ignore[arg-type]
+    names = f["error_register_bits"]
+    bits = (", ".join(map(str, names)) if isinstance(names, list) else "") or "none"
     reg = f"[error register {f['error_register_hex']}: {bits}]"
     cls = str(f["error_class"] or "the TK code itself")
     if f.get("error_name"):
