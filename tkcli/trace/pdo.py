@@ -239,6 +239,7 @@ class PdoBook:
         scale = self.book.scaler(node, obj)
         if scale is not None and obj.dtype in ("i8", "i16", "i32", "i64", "u8", "u16", "u32"):
             unit = obj.param.unit if obj.param is not None else None
+            # an integer struct code unpacks an int: no check per frame
             return lambda raw: {"object": obj_text, "name": name,
                                 "value": scale(raw),  # type: ignore[arg-type]
                                 "unit": unit, "text": None}
