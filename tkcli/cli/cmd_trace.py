@@ -62,9 +62,10 @@ def trace(file: Path | None, nodes: NodeList | None, kinds: str | None,
     answer in one line, segmented ones reassembled), EMCY, SYNC, TIME, PDOs, LSS.
 
     FILE is a log python-can reads: candump .log, .asc, .blf, .trc, .csv (also .gz).
-    Without FILE the trace listens to the selected bus (-i/-c/-b) and sends nothing,
-    until --until or Ctrl-C. Times are seconds since the first frame (file) or the start.
-    An SDO request waits --timeout seconds of trace time (default 1) for its answer.
+    Without FILE the trace listens to the selected bus (-i/-c/-b; the adapter in its
+    listen-only mode where python-can has one for it) and sends nothing, until --until
+    or Ctrl-C. Times are seconds since the first frame (file) or the start. An SDO
+    request waits --timeout seconds of trace time (default 1) for its answer.
     """
     import sys
     import threading
