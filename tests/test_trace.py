@@ -16,6 +16,8 @@ from typing import Any
 
 import pytest
 from conftest import FOREIGN_ID, Foreign, Recorder, Result, Sim, check_schema, invoke, plan_frames
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 
 def trace(*args: str | Path) -> Result:
@@ -606,6 +608,32 @@ def _wire_bits(cob: int, data: bytes) -> int:
             stuffed += 1
             last, run = 1 - b, 1  # the stuff bit starts the next run
     return len(bits) + stuffed + 10 + 3
+
+
+_COBS = [0x000, 0x080, 0x100, 0x7E4, 0x7E5, 0x181, 0x281, 0x201, 0x581, 0x582, 0x601, 0x602,
+         0x701, 0x702, 0x081, 0x082, 0x7FF]
+_SDO_HEADS = [0x40, 0x41, 0x43, 0x4B, 0x4F, 0x60, 0x70, 0x00, 0x10, 0x01, 0x11, 0x20, 0x30,
+              0x23, 0x2B, 0x21, 0x80, 0xA0, 0xC0]
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.sampled_from(_COBS), st.sampled_from(_SDO_HEADS),
+                          st.sampled_from([0x1018, 0x2010, 0x1A00, 0x1008, 0x6041]),
+                          st.binary(max_size=8), st.booleans()), max_size=60),
+       st.booleans())
+def test_any_frames_decode_into_schema_valid_events(tmp_path: Path, frames: list[Any],
+                                                    tk: bool) -> None:
+    """Garbage in (half-transfers, wrong toggles, short frames, odd NMT targets): every
+    event is still a valid tkcli.trace/1 object and the command exits 0."""
+    log = []
+    for i, (cob, head, index, data, sdo_like) in enumerate(frames):
+        if sdo_like and 0x581 <= cob <= 0x67F:
+            data = bytes([head]) + struct.pack("<H", index) + (data + bytes(5))[:5]
+        log.append((i * 0.001, cob, data))
+    path = write_log(tmp_path / "fuzz.log", log)
+    evs = events(path, *(("--tk", "all") if tk else ()))
+    assert all(e["t"] >= 0 for e in evs)
 
 
 # -- bad input ----------------------------------------------------------------------------------

@@ -81,7 +81,8 @@ def _ranges(nodes: list[int]) -> str:
 
 def _nmt(e: Event) -> str:
     f = e.fields
-    target = "all nodes" if f["broadcast"] else f"node {e.node}"
+    target = "all nodes" if f["broadcast"] else f"node {e.node}" if e.node is not None \
+        else f"node {f['target']} (not a node ID)"
     return f"NMT {f['command']} ({f['command_hex']}) -> {target}"
 
 

@@ -109,7 +109,7 @@ def frame_kind(cob: int, flags: int, data: bytes) -> tuple[str, int | None]:
         return ev.ERROR, None
     if flags & EXTENDED or cob > 0x7FF:
         return ev.RAW, None
-    if cob == 0 and len(data) == 2 and data[1]:
+    if cob == 0 and len(data) == 2 and 1 <= data[1] <= 127:
         return ev.NMT, data[1]
     return KIND_OF[cob], NODE_OF[cob]
 
@@ -311,9 +311,10 @@ class Decoder:
             self._raw(t, cob, data)
             return
         cs, target = data[0], data[1]
-        self._event(t, ev.NMT, target or None,
+        self._event(t, ev.NMT, target if 1 <= target <= 127 else None,
                     {"command": NMT_NAMES.get(cs, "unknown"), "command_value": cs,
-                     "command_hex": f"0x{cs:02X}", "broadcast": target == 0},
+                     "command_hex": f"0x{cs:02X}", "target": target,
+                     "broadcast": target == 0},
                     cob, data)
 
     def _sync(self, t: float, cob: int, data: bytes) -> None:
