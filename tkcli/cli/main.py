@@ -43,6 +43,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "apply": ("tkcli.cli.cmd_apply:apply", "Bring the devices to a bus or gain file."),
     "sdo": ("tkcli.cli.cmd_sdo:sdo", "Raw SDO read and write of any object."),
     "nmt": ("tkcli.cli.cmd_nmt:nmt", "Send NMT commands (start, stop, preop, reset...)."),
+    "commission": ("tkcli.cli.cmd_commission:commission",
+                   "Bring up a robot from factory-fresh actuators, recorded."),
+    "lss": ("tkcli.cli.cmd_lss:lss", "CiA 305 LSS: find unconfigured actuators, assign IDs."),
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
     "trace": ("tkcli.cli.cmd_trace:trace", "Decode bus traffic, live or from a log file."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
@@ -103,8 +106,9 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
               help="Interface channel (can0, PCAN_USBBUS1, ws://127.0.0.1:N/ ...). "
                    "[env: TKCLI_CHANNEL]")
 @click.option("-b", "--bitrate", envvar="TKCLI_BITRATE", metavar="RATE", type=RATE_OR_AUTO,
-              help="Bitrate: 250000, 250k, 500k, 1M, or auto (find it: listen-only "
-                   "first, then probes). Default: as the adapter is configured. "
+              help="Bitrate of the CiA 301 table: 10k 20k 50k 125k 250k 500k 800k 1M (or "
+                   "250000, ...; the TK actuators use 250k, 500k, 1M), or auto (find it: "
+                   "listen-only first, then probes). Default: as the adapter is configured. "
                    "[env: TKCLI_BITRATE]")
 @click.option("--timeout", envvar="TKCLI_TIMEOUT", metavar="S",
               type=Finite(0.001, 60, unit="s"),
@@ -156,9 +160,16 @@ def _quiet_libraries(debug: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: run the group, map every failure onto the exit codes of DESIGN §6."""
+    """Entry point: run the group, map every failure onto the exit codes of DESIGN §6.
+
+    ``tkcli.__main__`` installs the Ctrl-C handler before this module is imported; a
+    script generated for this entry point gets it here, as early as it can."""
+    from tkcli.cli import interrupt
+
+    interrupt.install()
     args = list(sys.argv[1:] if argv is None else argv)
     code = run(args)
+    interrupt.finished()
     sys.exit(code)
 
 
@@ -186,9 +197,9 @@ def _run(rt: Runtime, args: list[str], prog_name: str) -> int:
         return 0
     except click.exceptions.Exit as exc:
         return int(exc.exit_code)
-    except click.exceptions.Abort:
-        click.echo("interrupted", err=True)
-        return 130
+    except click.exceptions.Abort:  # Ctrl-C (or end of input) at a question
+        return _report(rt, "interrupted", "interrupted at the question; nothing was changed",
+                       None, 130)
     except click.UsageError as exc:
         # the help of the command that was actually given, from click's own context
         path = exc.ctx.command_path if exc.ctx is not None else prog_name

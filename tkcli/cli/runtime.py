@@ -137,6 +137,7 @@ class Runtime:
         While the bus is open, a job that takes longer than half a second shows its
         progress on a terminal (until its result is printed)."""
         from tkcli import bus as connect
+        from tkcli.cli import interrupt
 
         auto = (self.auto_bitrate and bitrate is None) or find_rates
         config = connect.resolve(self.interface, self.channel,
@@ -154,6 +155,7 @@ class Runtime:
             from tkcli.link.link import supports_listen_only
 
             silent = silent or supports_listen_only(config.interface, config.simulated)
+        interrupt.begin()  # from here on Ctrl-C stops the job at a safe point
         self._arm_progress()
         try:
             with contextlib.ExitStack() as stack:
@@ -163,6 +165,7 @@ class Runtime:
                     link = stack.enter_context(connect.open_link(
                         config, self.model, sim_state=self.sim_state_path,
                         listen_only=silent))
+                link.stop = interrupt.stop_event()
                 stack.enter_context(self._recorded(link))
                 if auto:
                     self._find_rate(link, find_rates)
@@ -248,14 +251,18 @@ class Runtime:
             self.record, self._recording, False
 
     def job_context(self) -> JobContext:
+        from tkcli.cli import interrupt
         from tkcli.ops.job import JobContext
 
-        return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ))
+        return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ),
+                          stop=interrupt.stop_event())
 
     def on_event(self, event: Event) -> None:
         display = self._display
         if event.kind == "warning":
             self._note(f"warning: {event.text}")
+        elif event.kind == "prompt":
+            self._note(event.text)  # a job asks the person at the terminal to act
         elif event.kind == "backup":
             if not self.json:
                 self._note(event.text)
@@ -315,8 +322,12 @@ class Runtime:
         """On a terminal, ask (after the plan is known); --yes skips the question."""
         if self.confirmed(yes) or not self.interactive:
             return
+        from tkcli.cli import interrupt
+
         self.quiet()
-        if not click.confirm(question, default=False, err=True):
+        with interrupt.prompting():  # Ctrl-C at the question: no (nothing was sent yet)
+            answer = click.confirm(question, default=False, err=True)
+        if not answer:
             raise UsageError("cancelled; nothing was changed")
 
     # -- running and rendering -------------------------------------------------------------

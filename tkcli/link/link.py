@@ -26,6 +26,9 @@ from tkcli.link.frames import CanFrame
 
 # bits of one 8-byte standard frame with worst-case stuffing, for pacing and wait sizing
 FRAME_BITS = 135
+DUPLICATE_WINDOW = 0.02  # s: see Link.duplicate_window
+DUPLICATE_WINDOW_MAX = 0.05
+SIM_SCAN_BASE = 0.02  # the sim's scan window without latency (tkcli.bus.open_link)
 R = TypeVar("R")
 Opener = Callable[[int | None, bool], Any]  # (bitrate, listen_only) -> a python-can bus
 
@@ -110,6 +113,9 @@ class Link:
         self.sending_refused = False  # a live trace runs: any send is a bug, never a frame
         self.error_frames = 0
         self.served_sim = False
+        # the caller's Ctrl-C (the CLI's): an engine run given no stop event of its own
+        # stops at a safe point when this is set, planning reads included
+        self.stop: threading.Event | None = None
         # opens the bus instead of can.Bus (the sim's medium: tkcli.bus hands it over)
         self.opener: Opener | None = None
         self.listen_only = False
@@ -354,9 +360,12 @@ class Link:
     # -- SDO -----------------------------------------------------------------------------
 
     def run(self, programs: Mapping[int, sdo.Program[R]],
-            stop: threading.Event | None = None) -> sdo.Run[R]:
-        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`)."""
-        result = sdo.run(self, programs, self.config.timeout, stop)
+            stop: threading.Event | None = None, *, linger: bool = False) -> sdo.Run[R]:
+        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`); with
+        ``linger``, listening :meth:`duplicate_window` longer for second answers."""
+        result = sdo.run(self, programs, self.config.timeout,
+                         stop if stop is not None else self.stop,
+                         self.duplicate_window() if linger else 0.0)
         if self.failure is not None:
             raise self._gone()
         return result
@@ -507,6 +516,19 @@ class Link:
                 return
             cap.since(got, min(window, 0.02))
 
+    def duplicate_window(self) -> float:
+        """How long after an answer a second device's answer to the same request may come.
+
+        Two devices take the same request frame off the bus at once, so their answers are
+        a device's processing time apart: 20 ms on a real bus. The in-process sim answers
+        in the same pass for every device on an ID (and the engine waits until it has
+        handled every frame), so there only its simulated latency counts: 5 ms plus twice
+        the longest latency, at most 50 ms."""
+        if self.config.scan_window is not None:
+            latency_part = self.config.scan_window - SIM_SCAN_BASE
+            return min(max(latency_part, 0.0) + 0.005, DUPLICATE_WINDOW_MAX)
+        return DUPLICATE_WINDOW
+
     def scan_window(self, count: int) -> float:
         """How long to wait for probe answers after the last probe went out."""
         if self.config.scan_window is not None:
@@ -624,4 +646,22 @@ def decode(node_id: int, ref: Param | ObjectRef, data: bytes) -> Value | TkError
     if isinstance(value, float) and not math.isfinite(value):
         return sdo_errors.invalid(node_id, sdo_errors.what("read", ref.index, ref.subindex),
                                   f"{ref.name} reads {value} (not a finite number)")
+    if isinstance(ref, Param) and isinstance(value, float) and not _possible(ref, value):
+        return sdo_errors.invalid(node_id, sdo_errors.what("read", ref.index, ref.subindex),
+                                  f"{ref.name} reads {value:g}, which the device never holds "
+                                  f"(it refuses a write outside {ref.range_text()})")
     return value
+
+
+# a REAL32 bound (pi) is held rounded to float32: a read-back of the limit itself is fine
+_REAL32_SLACK = 1e-6
+
+
+def _possible(param: Param, value: float) -> bool:
+    """A REAL32 parameter's value within the range the device enforces on writes. The upper
+    bound of tau_sat is the actuator model's rated torque, unknown here: only its floor."""
+    lo, hi = param.minimum, param.maximum
+    if param.name == "tau_sat":
+        hi = None
+    slack = _REAL32_SLACK * max(1.0, abs(lo or 0.0), abs(hi or 0.0))
+    return (lo is None or value >= lo - slack) and (hi is None or value <= hi + slack)
