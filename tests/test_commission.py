@@ -119,7 +119,9 @@ def test_six_next_steps_then_commission_gives_a_verified_recorded_robot(
     assert "| 7 | record | done |" in report
     trace = Path(doc["files"]["trace"]).read_text(encoding="utf-8").splitlines()
     assert len(trace) > 100 and all(" can0 " in ln for ln in trace)  # candump format
-    assert {ln.split()[-1] for ln in trace} == {"T", "R"}  # sent and received
+    # sent and received (an error frame of the rate change carries no direction)
+    assert {ln.split()[-1] for ln in trace if not ln.split()[2].startswith("2000")} == \
+        {"T", "R"}
     assert sim.sim("power-cycle", "all").exit_code == 0
     commissioned(sim)
     r = sim("-b", "500k", "diff", doc["files"]["configuration"])

@@ -157,6 +157,78 @@ def test_record_then_trace_gives_exactly_the_commands_transactions(
         assert seen == mine, f"node {node}"
 
 
+LSS_QUERIES = {0x51, 0x5A, 0x5B, 0x5C, 0x5D, 0x5E}  # fastscan, inquiries: change nothing
+
+
+def test_record_of_lss_assign_gives_its_lss_frames_and_the_node_it_made(
+        sim: Sim, tmp_path: Path) -> None:
+    """`lss assign`: the decoded LSS services that change something (and NMT) are the
+    dry run's frames, in order; the confirmed configure node-ID names the device LSS
+    selected (TK vendor), so the verify read at the new ID is node_id = 9 with no 0x1018:1
+    read there."""
+    assert sim.sim("init", "--factory", "3", "--lss", "--wire", "instant").exit_code == 0
+    args = ("--timeout", "0.05", "lss", "assign", "24110042", "9", "--lss-timeout", "0.001")
+    assert sim(*args[:2], "lss", "scan", "--lss-timeout", "0.001").exit_code == 0
+    dry = sim(*args, "--dry-run", "--json")
+    assert dry.exit_code == 0, dry.stderr
+    check_schema(dry.json)
+    log = tmp_path / "lss.log"
+    r = sim("--record", log, *args, "--yes", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    evs = events(log)
+    changing = [f for e in evs if (e["kind"] == "lss" and e["from"] == "master" and
+                                   e["cs"] not in LSS_QUERIES) or e["kind"] == "nmt"
+                for f in e["frames"]]
+    assert changing == plan_frames(dry.json)
+    (told,) = [e for e in evs if e["kind"] == "lss" and e.get("identity")]
+    assert told["identity"] == "serial 24110042 (a TK-A80) is node 9 from now on"
+    (node_id,) = [e for e in sdo(evs, 9) if e["object"] == "0x2001"]
+    assert (node_id["name"], node_id["value"], node_id["result"]) == ("node_id", 9, "ok")
+    assert not [e for e in sdo(evs, 9) if e["object"] == "0x1018:1"]
+
+
+def test_record_of_commission_decodes_like_its_own_trace(sim: Sim, tmp_path: Path) -> None:
+    """A commissioning by LSS (fastscan) with --record: the file decodes into the same
+    transactions as the candump trace commission writes itself; error frames (the rate
+    change) are error frames in both; every joint is known as a TK actuator from its
+    fastscan, so its TK objects are named."""
+    robot = tmp_path / "arm.yaml"
+    robot.write_text("""\
+tkcli-robot: 1
+name: arm-01
+bus: {interface: sim, bitrate: 500k}
+factory: {node_id: unconfigured, bitrate: 1M}
+defaults: {profile: default, mode: impedance, heartbeat: 100}
+joints:
+  a: {node_id: 1, model: TK-A80}
+  b: {node_id: 2, model: TK-A80, kp: 35}
+  c: {node_id: 3, model: TK-A80}
+""", encoding="utf-8")
+    assert sim.sim("init", "--factory", "3", "--lss", "--wire", "instant").exit_code == 0
+    log = tmp_path / "run.log"
+    r = sim("--timeout", "0.05", "--record", log, "commission", robot, "--lss-timeout",
+            "0.001", "--records", tmp_path / "records", "--yes", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    own = Path(r.json["files"]["trace"])
+
+    def decoded(path: Path) -> list[tuple[str, int | None, str]]:
+        return [(e["kind"], e["node_id"], e["text"]) for e in events(path)
+                if e["kind"] in ("sdo", "nmt", "lss", "error")]
+
+    mine, theirs = decoded(log), decoded(own)
+    assert theirs and mine[-len(theirs):] == theirs  # --record also has what came before
+    assert ("error", None, "error frame") in theirs  # the medium during the rate change
+    assert not [e for e in events(own, "--kind", "raw")]
+    told = [e["identity"] for e in events(log, "--kind", "lss") if e.get("identity")]
+    assert sorted(int(t.split(" is node ")[1].split()[0]) for t in told) == [1, 2, 3]
+    assert all("(a TK-A" in t for t in told)
+    kp = [e for e in sdo(events(log), 2) if e["object"] == "0x2010" and
+          e["action"] == "write"]
+    assert kp and kp[0]["name"] == "kp" and kp[0]["value"] == 35.0
+
+
 def test_recorded_transactions_read_the_same_in_every_format(sim: Sim,
                                                              tmp_path: Path) -> None:
     """--record FILE writes the format of its extension (python-can's writers); trace

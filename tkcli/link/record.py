@@ -54,8 +54,6 @@ class Recording:
     """An open recording; use :meth:`observe` as a Link observer, then :meth:`close`."""
 
     def __init__(self, path: Path) -> None:
-        import can
-
         self.target = check_target(path)
         self.path = path
         self.frames = 0
@@ -63,7 +61,6 @@ class Recording:
         self._channel: str | None = None
         self._writer: Any = None
         self._tmp: str | None = None
-        self._can = can
         self._closed = False
 
     def start(self, channel: str | None) -> None:
@@ -88,13 +85,7 @@ class Recording:
         now = time.time()
         ts = frame.timestamp if direction == "rx" and \
             abs(frame.timestamp - now) < _SAME_CLOCK else now
-        if frame.error:
-            msg = self._can.Message(timestamp=ts, is_error_frame=True, is_rx=True)
-        else:
-            msg = self._can.Message(timestamp=ts, arbitration_id=frame.cob_id,
-                                    is_extended_id=frame.extended,
-                                    is_remote_frame=frame.remote, data=frame.data,
-                                    is_rx=direction != "tx", channel=self._channel)
+        msg = message(direction, frame, ts, self._channel)
         with self._lock:
             if self._writer is None:
                 return
@@ -118,6 +109,20 @@ class Recording:
             with contextlib.suppress(OSError):
                 os.unlink(self._tmp)
             raise
+
+
+def message(direction: str, frame: Frame, timestamp: float, channel: str | None = None) \
+        -> Any:
+    """The python-can Message of a frame a Link observer saw (an error frame as one, a
+    remote frame as one, not as data frames)."""
+    import can
+
+    if frame.error:
+        return can.Message(timestamp=timestamp, is_error_frame=True, is_rx=True,
+                           channel=channel)
+    return can.Message(timestamp=timestamp, arbitration_id=frame.cob_id,
+                       is_extended_id=frame.extended, is_remote_frame=frame.remote,
+                       data=frame.data, is_rx=direction != "tx", channel=channel)
 
 
 def _umask() -> int:

@@ -62,10 +62,9 @@ class Trace:
         self.frames = 0
 
     def __call__(self, direction: str, frame: Frame) -> None:
-        import can
+        from tkcli.link.record import message
 
-        msg = can.Message(timestamp=frame.timestamp, arbitration_id=frame.cob_id,
-                          data=frame.data, is_extended_id=False, is_rx=direction == "rx")
+        msg = message(direction, frame, frame.timestamp)  # error and remote frames as such
         with self._lock:
             self._writer.on_message_received(msg)
             self.frames += 1

@@ -151,7 +151,10 @@ def _value_text(v: dict[str, Any]) -> str:
 def _lss(e: Event) -> str:
     f = e.fields
     value = "" if f["value"] is None else f" {f['value']}"
-    return f"LSS {f['from']}: {f['service']}{value}"
+    if f["from"] == "master" and f["cs"] == 0x04 and f["value"] in (0, 1):
+        value = ": waiting" if f["value"] == 0 else ": configuration"
+    news = f" -- {f['identity']}" if f.get("identity") else ""
+    return f"LSS {f['from']}: {f['service']}{value}{news}"
 
 
 def _error(e: Event) -> str:

@@ -11,6 +11,7 @@ import datetime
 import heapq
 import struct
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
 
 from tkcli.device.emcy import TK_FORM, decode_emcy, error_class, error_register_bits
 from tkcli.device.model import DeviceModel
@@ -23,6 +24,7 @@ from tkcli.trace.source import ERROR, EXTENDED, REMOTE, RawFrame
 from tkcli.trace.transfers import NO_ANSWER, SdoTracker
 
 LSS_MASTER, LSS_SLAVE = 0x7E5, 0x7E4
+FASTSCAN, FASTSCAN_CONFIRM = 0x51, 0x80  # CiA 305: a fastscan request; its bit check "all"
 TIME_COB = 0x100
 _EXPIRY_STEP = 0.01  # s of trace time between checks for unanswered SDO requests
 _SWEEP_WAIT = 0.2  # s (+ the SDO timeout): a sweep whose last miss is this old is over
@@ -89,6 +91,16 @@ def _kinds() -> tuple[list[str], list[int | None]]:
 KIND_OF, NODE_OF = _kinds()
 
 
+@dataclass
+class _LssState:
+    """What the LSS frames so far say about the slave in configuration state."""
+
+    parts: dict[int, int] = field(default_factory=dict)  # 0 vendor .. 3 serial
+    fastscan: tuple[int, int, int, int] | None = None  # the last request (id, check, sub, next)
+    selected: tuple[int, int, int, int] | None = None  # its whole LSS address
+    node_id: int | None = None  # the node-ID last configured
+
+
 def _swept(sweep: list[Event]) -> Event:
     """One event for the unanswered reads of one object on several nodes."""
     first = sweep[0]
@@ -133,6 +145,7 @@ class Decoder:
         self.sdo = SdoTracker(self.book, self.pdos, self._emit, self._next_seq, sdo_timeout)
         self.all_heartbeats = all_heartbeats
         self._states: dict[int, int] = {}
+        self._lss_at = _LssState()
         self._checked = 0.0
         self.frames = 0  # read by run()
         self.last_t = 0.0  # the time of the last frame run() read
@@ -423,7 +436,46 @@ class Decoder:
             fields["value"] = struct.unpack_from("<I", data, 1)[0]
         elif cs in octets and len(data) >= 2:
             fields["value"] = data[1]
+        news = self._lss_identity(master, cs, data)
+        if news is not None:
+            fields["identity"] = news
         self._event(t, ev.LSS, None, fields, cob, data)
+
+    def _lss_identity(self, master: bool, cs: int, data: bytes) -> str | None:
+        """Follow which slave LSS selected (its whole address, by switch state selective
+        or fastscan) so the node-ID it is configured with is known to be that device:
+        the trace then knows a TK actuator there with no 0x1018 read (an `lss assign`,
+        a commissioning). The news, when a node-ID was confirmed."""
+        lss = self._lss_at
+        if master:
+            if 0x40 <= cs <= 0x43 and len(data) >= 5:  # vendor, product, revision, serial
+                if cs == 0x40:
+                    lss.parts.clear()
+                lss.parts[cs - 0x40] = struct.unpack_from("<I", data, 1)[0]
+            elif cs == FASTSCAN and len(data) >= 8:
+                lss.fastscan = (struct.unpack_from("<I", data, 1)[0], data[5], data[6],
+                                data[7])
+                if data[5] == FASTSCAN_CONFIRM:
+                    lss.parts.clear()
+            elif cs == 0x04:  # switch state global: nobody (waiting) or everybody
+                lss.selected = None
+            elif cs == 0x11 and len(data) >= 2:
+                lss.node_id = data[1]
+            return None
+        if cs == 0x44 and len(lss.parts) == 4:  # selective: the addressed slave confirms
+            lss.selected = (lss.parts[0], lss.parts[1], lss.parts[2], lss.parts[3])
+        elif cs == 0x4F and lss.fastscan is not None:
+            value, bit_check, sub, nxt = lss.fastscan
+            lss.fastscan = None
+            if bit_check == 0 and sub <= 3:  # a slave matched this part in full
+                lss.parts[sub] = value
+                if nxt < sub and len(lss.parts) == 4:  # ...and the last: it is selected
+                    lss.selected = (lss.parts[0], lss.parts[1], lss.parts[2], lss.parts[3])
+        elif cs == 0x11 and len(data) >= 2 and data[1] == 0 and lss.selected is not None \
+                and lss.node_id is not None and 1 <= lss.node_id <= 127:
+            vendor, product, _, serial = lss.selected
+            return self.book.learn_lss(lss.node_id, vendor, product, serial)
+        return None
 
     def _sdo_request(self, t: float, cob: int, data: bytes) -> None:
         self.sdo.request(t, cob - 0x600, data)

@@ -141,6 +141,16 @@ class NodeBook:
         what = {TK: " (a TK actuator)", FOREIGN: " (not a TK actuator)"}.get(seen.kind, "")
         return f"node {node} is serial {value}, seen before at node {seen.node}{what}"
 
+    def learn_lss(self, node: int, vendor: int, product: int, serial: int) -> str:
+        """LSS configured ``node`` as the device of this LSS address (CiA 305): what an
+        identity read there would say. The news."""
+        for sub, value in ((VENDOR, vendor), (PRODUCT, product), (SERIAL, serial)):
+            self.learn(node, IDENTITY, sub, struct.pack("<I", value))
+        n = self.info(node)
+        what = (f"a {n.actuator.name}" if n.actuator is not None else "a TK actuator") \
+            if n.kind == TK else f"vendor 0x{vendor:08X}: not a TK actuator"
+        return f"serial {serial} ({what}) is node {node} from now on"
+
     # -- objects -----------------------------------------------------------------------------
 
     def resolve(self, node: int, index: int, sub: int) -> ObjInfo:
