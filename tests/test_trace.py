@@ -289,6 +289,36 @@ def test_record_from_the_environment_keeps_mode_and_follows_a_symlink(
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
+def test_record_is_finished_on_ctrl_c(sim: Sim, tmp_path: Path) -> None:
+    """A live trace with --record, ended by SIGINT (exit 0): the file is in place and
+    holds the frames it showed (the first heartbeat's state change)."""
+    import signal
+    import subprocess
+    import sys
+
+    log = tmp_path / "live.asc"
+    proc = subprocess.Popen([sys.executable, "-m", "tkcli", "-i", "sim", "-c", sim.channel,
+                             "--record", str(log), "trace", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, TKCLI_SIM_STATE=str(sim.state)))
+    try:
+        assert proc.stdout is not None
+        first = json.loads(proc.stdout.readline())  # the heartbeat, within its period
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "trace interrupted" in err
+    check_schema(first)
+    shown = [first] + [json.loads(line) for line in rest.splitlines()]
+    recorded = events(log, "--all")
+    assert recorded and first["frames"][0] in [f for e in recorded for f in e["frames"]]
+    assert len([f for e in recorded for f in e["frames"]]) >= len(shown)
+
+
 @pytest.mark.parametrize("record, message", [
     ("run.txt", "unknown format '.txt'; allowed: .log, .asc, .blf, .trc, .csv"),
     ("dir.log", "is a directory"),

@@ -20,8 +20,9 @@ Examples:
 
 \b
 A node's TK objects (0x2000-0x9FFF: names, SI units, faults) are decoded only when the
-trace shows its identity (0x1018:1 = the TK vendor ID, or 0x1018:4 = the serial of a TK
-actuator seen under another ID) or --tk names it; elsewhere CiA 301 only.
+trace shows its identity (0x1018:1 = the TK vendor ID, 0x1018:4 = the serial of a TK
+actuator seen under another ID, or an LSS configure node-ID of a slave selected by a TK
+address) or --tk names it; elsewhere CiA 301 only.
 Kinds: nmt, hb, sdo, emcy, sync, time, pdo, lss, error, raw.
 --json: one object per event per line (schema tkcli.trace/1); with --stats one
 document (tkcli.trace-stats/1).""")

@@ -2,7 +2,8 @@
 
 A node is a TK actuator for the trace when its identity answer in the trace says so
 (0x1018:1 = the TK vendor ID), when it answers 0x1018:4 with the serial of a TK actuator
-seen earlier under another ID (a node-ID change), or when the user names it (``--tk``).
+seen earlier under another ID (a node-ID change), when LSS gave it its node-ID as a device
+of the TK vendor (:meth:`NodeBook.learn_lss`), or when the user names it (``--tk``).
 An identity answer of another vendor makes it foreign, whatever ``--tk`` said: the device
 said so. Only on a TK actuator are 0x2000-0x9FFF read with the TK EDS (names, types, SI
 units); on every node 0x1000-0x1FFF are CiA 301 objects (DESIGN §3.1); anything else is
