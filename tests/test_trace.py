@@ -401,6 +401,28 @@ def test_emcy_of_each_injected_fault_is_decoded_with_cause_and_recovery(
         assert e["error_register"] == fault.error_register
 
 
+@pytest.mark.parametrize("form", ["tk", "bare"])
+def test_emcy_of_older_firmware_forms_is_decoded(sim: Sim, tmp_path: Path, form: str) -> None:
+    """Firmware that puts the TK code itself in the EMCY code (it is said so), and firmware
+    that sends the CiA code alone (the TK fault found from it): the same TK fault."""
+    from tkcli.device.model import load_model
+
+    fault = load_model().fault_by_name("over-current")
+    sim.set(3, f"emcy_form={form}")
+    assert sim.sim("inject", 3, "over-current", "--after", "0.05").exit_code == 0
+    log = tmp_path / "emcy.log"
+    r = sim("--record", log, "faults", "3", "--watch", "--duration", "1.5", "--poll", "0")
+    assert r.exit_code == 8, r.stderr
+    (em,) = [e for e in events(log, "--kind", "emcy") if not e["reset"]]
+    assert em["fault"]["slug"] == "over-current" and em["fault"]["cause"] == fault.cause
+    if form == "tk":
+        assert em["form"] == "tk" and em["error_code"] == fault.code
+        assert em["error_class"] is None and "(the TK code itself)" in em["text"]
+    else:
+        assert em["form"] == "standard" and em["manufacturer_hex"] == "0000000000"
+        assert em["error_class"] == "current"
+
+
 def test_foreign_node_is_decoded_as_cia301_only(sim: Sim, foreign: Foreign,
                                                 tmp_path: Path) -> None:
     """Another vendor's device whose 0x2010 collides with kp: its identity answers are
