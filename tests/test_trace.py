@@ -371,6 +371,9 @@ def test_sdo_abort_is_decoded_with_its_text(sim: Sim, tmp_path: Path) -> None:
         in trace(log).stdout
 
 
+# a fault latches EMCY_AFTER s of sim time after the bench starts: well after the tool's
+# bus is open (the frame would go to nobody before), and well inside the watch
+EMCY_AFTER, WATCH = "0.5", "2.5"
 FAULTS = ["over-temperature", "over-voltage", "under-voltage", "over-current", "encoder",
           "fieldbus-timeout", "position-limit"]
 
@@ -385,9 +388,9 @@ def test_emcy_of_each_injected_fault_is_decoded_with_cause_and_recovery(
     model = load_model()
     assert sim.sim("init", "--nodes", "1-7").exit_code == 0
     for node, slug in enumerate(FAULTS, start=1):
-        assert sim.sim("inject", node, slug, "--after", "0.05").exit_code == 0
+        assert sim.sim("inject", node, slug, "--after", EMCY_AFTER).exit_code == 0
     log = tmp_path / "emcy.log"
-    r = sim("--record", log, "faults", "all", "--watch", "--duration", "1.5", "--poll", "0")
+    r = sim("--record", log, "faults", "all", "--watch", "--duration", WATCH, "--poll", "0")
     assert r.exit_code == 8, r.stderr
     evs = [e for e in events(log, "--kind", "emcy") if not e["reset"]]
     human = trace(log, "--kind", "emcy").stdout
@@ -401,26 +404,27 @@ def test_emcy_of_each_injected_fault_is_decoded_with_cause_and_recovery(
         assert e["error_register"] == fault.error_register
 
 
-@pytest.mark.parametrize("form", ["tk", "bare"])
-def test_emcy_of_older_firmware_forms_is_decoded(sim: Sim, tmp_path: Path, form: str) -> None:
-    """Firmware that puts the TK code itself in the EMCY code (it is said so), and firmware
-    that sends the CiA code alone (the TK fault found from it): the same TK fault."""
+def test_emcy_of_older_firmware_forms_is_decoded(sim: Sim, tmp_path: Path) -> None:
+    """Firmware that puts the TK code itself in the EMCY code (node 3: it is said so), and
+    firmware that sends the CiA code alone (node 4: the TK fault found from it): the same
+    TK fault."""
     from tkcli.device.model import load_model
 
     fault = load_model().fault_by_name("over-current")
-    sim.set(3, f"emcy_form={form}")
-    assert sim.sim("inject", 3, "over-current", "--after", "0.05").exit_code == 0
+    sim.set(3, "emcy_form=tk")
+    sim.set(4, "emcy_form=bare")
+    for node in (3, 4):
+        assert sim.sim("inject", node, "over-current", "--after", EMCY_AFTER).exit_code == 0
     log = tmp_path / "emcy.log"
-    r = sim("--record", log, "faults", "3", "--watch", "--duration", "1.5", "--poll", "0")
+    r = sim("--record", log, "faults", "3,4", "--watch", "--duration", WATCH, "--poll", "0")
     assert r.exit_code == 8, r.stderr
-    (em,) = [e for e in events(log, "--kind", "emcy") if not e["reset"]]
-    assert em["fault"]["slug"] == "over-current" and em["fault"]["cause"] == fault.cause
-    if form == "tk":
-        assert em["form"] == "tk" and em["error_code"] == fault.code
-        assert em["error_class"] is None and "(the TK code itself)" in em["text"]
-    else:
-        assert em["form"] == "standard" and em["manufacturer_hex"] == "0000000000"
-        assert em["error_class"] == "current"
+    tk, bare = [e for e in events(log, "--kind", "emcy") if not e["reset"]]
+    for em in (tk, bare):
+        assert em["fault"]["slug"] == "over-current" and em["fault"]["cause"] == fault.cause
+    assert tk["node_id"] == 3 and tk["form"] == "tk" and tk["error_code"] == fault.code
+    assert tk["error_class"] is None and "(the TK code itself)" in tk["text"]
+    assert bare["node_id"] == 4 and bare["form"] == "standard"
+    assert bare["manufacturer_hex"] == "0000000000" and bare["error_class"] == "current"
 
 
 def test_foreign_node_is_decoded_as_cia301_only(sim: Sim, foreign: Foreign,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 from tkcli.clock import MONOTONIC, Clock
@@ -16,7 +16,7 @@ from tkcli.device.model import DeviceModel, parse_bitrate
 from tkcli.errors import BusError, UsageError
 from tkcli.link import BusConfig, Link
 from tkcli.link.config import DEFAULT_TIMEOUT
-from tkcli.link.link import SIM_SCAN_BASE
+from tkcli.link.link import SIM_SCAN_BASE, Observer
 
 SIM = "sim"
 
@@ -89,9 +89,12 @@ def python_can_interface() -> str | None:
 
 @contextlib.contextmanager
 def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC,
-              sim_state: Path | None = None, listen_only: bool = False) -> Iterator[Link]:
+              sim_state: Path | None = None, listen_only: bool = False,
+              observers: Sequence[Observer] = ()) -> Iterator[Link]:
     """The open bus; with ``-i sim`` the bench of ``sim_state`` runs meanwhile.
-    ``listen_only``: opened in the adapter's silent mode (``-b auto``: nothing is sent)."""
+    ``listen_only``: opened in the adapter's silent mode (``-b auto``: nothing is sent).
+    ``observers`` see every frame from the moment the adapter is open (--record: the
+    in-process sim runs before that, so a frame it sends early is not missed)."""
     if config.simulated:
         from tkcli.sim.session import max_latency, sim_session
 
@@ -105,6 +108,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
             link.peer_busy = bench.busy
             link.opener = bench.wire.open_port  # the sim's medium, not a virtual channel
             link.listen_only = listen_only
+            link.observers.extend(observers)
             try:
                 link.open()
                 yield link
@@ -113,6 +117,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
         return
     link = Link(config, model, clock)
     link.listen_only = listen_only
+    link.observers.extend(observers)
     try:
         link.open()
         yield link

@@ -23,7 +23,8 @@ if TYPE_CHECKING:
     from tkcli.cli.progress import ProgressDisplay
     from tkcli.cli.shared_link import SharedLink
     from tkcli.device.model import DeviceModel
-    from tkcli.link import Link
+    from tkcli.link import BusConfig, Link
+    from tkcli.link.link import Observer
     from tkcli.ops.job import Event, JobContext
     from tkcli.render.output import Out
 
@@ -155,18 +156,20 @@ class Runtime:
             from tkcli.link.link import supports_listen_only
 
             silent = silent or supports_listen_only(config.interface, config.simulated)
+        observers = self._recorders(config)  # before the bus opens: no frame missed
         interrupt.begin()  # from here on Ctrl-C stops the job at a safe point
         self._arm_progress()
         try:
             with contextlib.ExitStack() as stack:
                 if self.shared is not None:
-                    link = self.shared.get(config, self.sim_state_path, listen_only=silent)
+                    link = self.shared.get(config, self.sim_state_path, listen_only=silent,
+                                           observers=observers)
                 else:
                     link = stack.enter_context(connect.open_link(
                         config, self.model, sim_state=self.sim_state_path,
-                        listen_only=silent))
+                        listen_only=silent, observers=observers))
                 link.stop = interrupt.stop_event()
-                stack.enter_context(self._recorded(link))
+                stack.enter_context(self._recorded(link, observers))
                 if auto:
                     self._find_rate(link, find_rates)
                 if self.pin is not None:
@@ -206,29 +209,37 @@ class Runtime:
         link.reopen(rate)
         link.meter.reset()
 
-    @contextlib.contextmanager
-    def _recorded(self, link: Link) -> Iterator[None]:
-        """With --record, the link's frames go to the recording (one per invocation)."""
+    def _recorders(self, config: BusConfig) -> tuple[Observer, ...]:
+        """With --record, the observer that records (the file opened at the first bus)."""
         if self.record is None:
-            yield
-            return
+            return ()
         if self._recording is None or self._recording.path != self.record:
             from tkcli.link.record import Recording
 
             self._recording = Recording(self.record)
             self._owns_recording = True
-        channel = "sim" if link.config.simulated else \
-            "remote" if link.config.interface == "remote" else link.config.channel
+        channel = "sim" if config.simulated else \
+            "remote" if config.interface == "remote" else config.channel
         try:
             self._recording.start(channel)
         except OSError as exc:
             raise UsageError(f"--record {self.record}: cannot write: "
                              f"{exc.strerror or exc}") from None
-        link.observers.append(self._recording.observe)
+        return (self._recording.observe,)
+
+    @contextlib.contextmanager
+    def _recorded(self, link: Link, observers: tuple[Observer, ...]) -> Iterator[None]:
+        """The recording sees the link's frames while the command has it (a batch's
+        open bus too), and no longer."""
+        for obs in observers:
+            if obs not in link.observers:
+                link.observers.append(obs)
         try:
             yield
         finally:
-            link.observers.remove(self._recording.observe)
+            for obs in observers:
+                with contextlib.suppress(ValueError):
+                    link.observers.remove(obs)
 
     def close_recording(self) -> None:
         """Finish the --record file (at the end of the invocation, whatever happened); a

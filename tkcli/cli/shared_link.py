@@ -15,8 +15,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from tkcli.device.model import DeviceModel
     from tkcli.link import BusConfig, Link
+    from tkcli.link.link import Observer
 
 
 class SharedLink:
@@ -40,14 +43,17 @@ class SharedLink:
         """The rate the open bus runs at now (a `set-baud all` reopens it at the new one)."""
         return None if self._link is None else self._link.bitrate
 
-    def get(self, config: BusConfig, sim_state: Path, *, listen_only: bool = False) -> Link:
+    def get(self, config: BusConfig, sim_state: Path, *, listen_only: bool = False,
+            observers: Sequence[Observer] = ()) -> Link:
         """The open bus if it is the one ``config`` asks for, else one opened for it
-        (``listen_only``: always a fresh one, in the adapter's silent mode: -b auto)."""
-        link = self._get(config, sim_state, listen_only)
+        (``listen_only``: always a fresh one, in the adapter's silent mode: -b auto;
+        ``observers``: attached before a new one opens, see :func:`tkcli.bus.open_link`)."""
+        link = self._get(config, sim_state, listen_only, observers)
         self.granted = link.bitrate
         return link
 
-    def _get(self, config: BusConfig, sim_state: Path, listen_only: bool) -> Link:
+    def _get(self, config: BusConfig, sim_state: Path, listen_only: bool,
+             observers: Sequence[Observer]) -> Link:
         from tkcli import bus as connect
 
         link = self._link
@@ -64,7 +70,8 @@ class SharedLink:
         stack = contextlib.ExitStack()
         try:
             opened = stack.enter_context(connect.open_link(
-                config, self.model, sim_state=sim_state, listen_only=listen_only))
+                config, self.model, sim_state=sim_state, listen_only=listen_only,
+                observers=observers))
         except BaseException:
             stack.close()
             raise
