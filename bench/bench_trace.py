@@ -9,12 +9,14 @@ The log is a robot in operation: six TK actuators identified and their TPDO1 map
 cycle, heartbeats every 100 ms, a round-robin SDO read of a winding temperature every
 10 ms, a segmented read of 0x1008 now and then, an EMCY and its reset every 10 s.
 
-    python bench/bench_trace.py [--frames N] [--repeat R]
+    python bench/bench_trace.py [--frames N] [--repeat R] [--other-formats N]
 
 prints, per figure, the median of R runs: frames/s of the decoder (``tkcli.ops.trace``,
 every event made), of the whole `tkcli trace FILE` (human lines and --json into
 /dev/null, --stats), of python-can's reader alone, the ratios, and the peak RSS of the
-decoder on a log of N/10 frames and of N frames in fresh processes.
+decoder on a log of N/10 frames and of N frames in fresh processes; then the same log
+(200,000 frames by default) written by python-can in .asc, .blf, .trc and .csv: frames/s
+and peak RSS at a tenth and the whole (constant memory through python-can's readers too).
 """
 
 from __future__ import annotations
@@ -161,6 +163,18 @@ def _cli(path: Path, *args: str) -> tuple[float, float]:
     return wall, cpu
 
 
+def convert(src: Path, dst: Path) -> int:
+    """The candump log ``src`` rewritten by python-can's own writer for ``dst``'s suffix."""
+    import can
+
+    count = 0
+    with can.Logger(str(dst)) as out:
+        for msg in can.LogReader(str(src)):
+            out.on_message_received(msg)
+            count += 1
+    return count
+
+
 PEAK = """
 import resource, sys
 sys.path.insert(0, {bench!r})
@@ -183,6 +197,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--other-formats", type=int, default=200_000, metavar="N",
+                    help="also .asc/.blf/.trc/.csv logs of N frames (0: not)")
     args = ap.parse_args()
     med = statistics.median
     with tempfile.TemporaryDirectory() as tmp:
@@ -224,6 +240,29 @@ def main() -> None:
         print(f"peak RSS of the decoder: {small_rss / 1024:.1f} MiB at {small_frames:,} "
               f"frames, {big_rss / 1024:.1f} MiB at {big_frames:,} frames "
               f"(ratio {big_rss / small_rss:.2f}: independent of the length)")
+        if args.other_formats:
+            _other_formats(Path(tmp), args.other_formats)
+
+
+def _other_formats(tmp: Path, frames: int) -> None:
+    """The formats python-can reads for tkcli (.asc, .blf, .trc, .csv): frames/s of the
+    decoder and its peak RSS at frames/10 and frames, each log written by python-can."""
+    small_log, big_log = tmp / "o-small.log", tmp / "o-big.log"
+    generate(small_log, frames // 10)
+    generate(big_log, frames)
+    print(f"other formats (python-can's readers), {frames:,} frames:")
+    for ext in (".asc", ".blf", ".trc", ".csv"):
+        small, big = tmp / f"o-small{ext}", tmp / f"o-big{ext}"
+        convert(small_log, small)
+        convert(big_log, big)
+        wall, cpu = _timed(decode, big)
+        n_small, rss_small = _peak(small)
+        n_big, rss_big = _peak(big)
+        print(f"  {ext}: {n_big / wall:9,.0f} frames/s wall, {n_big / cpu:9,.0f} of CPU; "
+              f"peak RSS {rss_small / 1024:.1f} MiB at {n_small:,} frames, "
+              f"{rss_big / 1024:.1f} MiB at {n_big:,} (ratio {rss_big / rss_small:.2f})")
+        small.unlink()
+        big.unlink()
 
 
 if __name__ == "__main__":
