@@ -160,6 +160,28 @@ def test_record_then_trace_gives_exactly_the_commands_transactions(
 LSS_QUERIES = {0x51, 0x5A, 0x5B, 0x5C, 0x5D, 0x5E}  # fastscan, inquiries: change nothing
 
 
+def lss_changes(evs: list[dict[str, Any]]) -> list[str]:
+    """The frames of the decoded LSS master services that change something, and NMT."""
+    return [f for e in evs if (e["kind"] == "lss" and e["from"] == "master" and
+                               e["cs"] not in LSS_QUERIES) or e["kind"] == "nmt"
+            for f in e["frames"]]
+
+
+def test_record_of_lss_store_gives_its_lss_frames(sim: Sim, tmp_path: Path) -> None:
+    assert sim.sim("init", "--factory", "3", "--lss", "--wire", "instant").exit_code == 0
+    args = ("lss", "store", "24110042", "--lss-timeout", "0.001")
+    assert sim("lss", "scan", "--lss-timeout", "0.001").exit_code == 0
+    dry = sim(*args, "--dry-run", "--json")
+    assert dry.exit_code == 0, dry.stderr
+    log = tmp_path / "store.log"
+    assert sim("--record", log, *args, "--yes").exit_code == 0
+    evs = events(log)
+    assert lss_changes(evs) == plan_frames(dry.json)
+    assert [e["text"] for e in evs if e["kind"] == "lss" and e["from"] == "slave"] == [
+        "LSS slave: switch state selective: confirmed",
+        "LSS slave: store configuration: answer 0"]
+
+
 def test_record_of_lss_assign_gives_its_lss_frames_and_the_node_it_made(
         sim: Sim, tmp_path: Path) -> None:
     """`lss assign`: the decoded LSS services that change something (and NMT) are the
@@ -177,10 +199,7 @@ def test_record_of_lss_assign_gives_its_lss_frames_and_the_node_it_made(
     assert r.exit_code == 0, r.stderr
     check_schema(r.json)
     evs = events(log)
-    changing = [f for e in evs if (e["kind"] == "lss" and e["from"] == "master" and
-                                   e["cs"] not in LSS_QUERIES) or e["kind"] == "nmt"
-                for f in e["frames"]]
-    assert changing == plan_frames(dry.json)
+    assert lss_changes(evs) == plan_frames(dry.json)
     (told,) = [e for e in evs if e["kind"] == "lss" and e.get("identity")]
     assert told["identity"] == "serial 24110042 (a TK-A80) is node 9 from now on"
     (node_id,) = [e for e in sdo(evs, 9) if e["object"] == "0x2001"]
