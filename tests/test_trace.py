@@ -356,6 +356,19 @@ def test_bad_record_target_is_refused_before_the_bus(sim: Sim, recorder: Recorde
     assert recorder.tool_frames() == []
 
 
+def test_record_of_a_bus_that_does_not_open_leaves_the_file_alone(tmp_path: Path) -> None:
+    """The recording starts just before the bus opens; a bus that fails to open (here an
+    unusable sim state file) leaves an earlier recording as it was, and no temp file."""
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    log = tmp_path / "keep.log"
+    log.write_text("(1.0) can0 080# R\n")
+    r = invoke("-i", "sim", "--sim-state", bad, "--record", log, "get", "3", "kp")
+    assert r.exit_code == 2 and "not a usable sim state file" in r.stderr
+    assert log.read_text() == "(1.0) can0 080# R\n"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".keep.log")] == []
+
+
 def test_record_with_a_file_trace_is_a_usage_error(tmp_path: Path) -> None:
     log = write_log(tmp_path / "a.log", [(0.0, 0x080, b"")])
     r = invoke("--record", tmp_path / "b.log", "trace", log)

@@ -169,6 +169,8 @@ class Runtime:
                         config, self.model, sim_state=self.sim_state_path,
                         listen_only=silent, observers=observers))
                 link.stop = interrupt.stop_event()
+                if self._recording is not None and observers:
+                    self._recording.bus_opened = True
                 stack.enter_context(self._recorded(link, observers))
                 if auto:
                     self._find_rate(link, find_rates)

@@ -62,9 +62,11 @@ class Recording:
         self._writer: Any = None
         self._tmp: str | None = None
         self._closed = False
+        self.bus_opened = False  # no bus opened: nothing is put in place at close
 
     def start(self, channel: str | None) -> None:
-        """Open the file (at the first bus the invocation opens)."""
+        """Open the file (just before the first bus the invocation opens; a bus that
+        then fails to open leaves the target as it was, see :attr:`bus_opened`)."""
         if self._writer is not None or self._closed:
             return
         from can.io.logger import MESSAGE_WRITERS
@@ -101,6 +103,9 @@ class Recording:
             return
         try:
             writer.stop()
+            if not self.bus_opened:
+                os.unlink(self._tmp)
+                return
             mode = stat.S_IMODE(self.target.stat().st_mode) if self.target.exists() else \
                 0o666 & ~_umask()
             os.chmod(self._tmp, mode)
