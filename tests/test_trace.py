@@ -136,6 +136,12 @@ def test_record_then_trace_gives_exactly_the_commands_transactions(
     check_schema(done)
     evs = events(log)
     assert evs, "nothing was recorded"
+    # every frame of the log is in exactly one event (--all: every heartbeat too)
+    import can
+
+    logged = [f"{m.arbitration_id:03X}#{bytes(m.data).hex().upper()}" if not m.is_error_frame
+              else "000#" for m in can.LogReader(str(log))]
+    assert sorted(f for e in events(log, "--all") for f in e["frames"]) == sorted(logged)
     for node in [None, *range(1, 10)]:
         assert change_frames(evs, node) == planned(plan, node), f"node {node}"
     assert any(planned(plan, n) for n in [None, *range(1, 10)])
