@@ -173,3 +173,21 @@ def test_sim_extra_brings_python_can_remote(installed: Installed) -> None:
              installed.home))
     r = installed.tkcli("sim", "serve", "--host", "0.0.0.0")
     assert r.returncode == 2
+
+
+def test_every_package_is_in_the_wheel(installed: Installed) -> None:
+    """Each package of the checkout (a directory of tkcli/ with an __init__.py) is in the
+    wheel: pyproject.toml lists them one by one."""
+    with zipfile.ZipFile(installed.wheel) as zf:
+        names = set(zf.namelist())
+    packages = {str(p.relative_to(ROOT)) for p in (ROOT / "tkcli").rglob("__init__.py")
+                if "__pycache__" not in p.parts}
+    assert packages and {p for p in packages if p not in names} == set()
+
+
+def test_record_then_trace_after_a_plain_install(installed: Installed) -> None:
+    """--record and `tkcli trace` (the tkcli.trace package) work from the wheel."""
+    log = installed.home / "run.log"
+    _ok(installed.tkcli("-i", "sim", "--record", str(log), "get", "3", "kp"))
+    out = _ok(installed.tkcli("trace", str(log)))
+    assert "read kp (0x2010) = " in out
