@@ -317,6 +317,7 @@ def test_record_from_the_environment_keeps_mode_and_follows_a_symlink(
 def test_record_is_finished_on_ctrl_c(sim: Sim, tmp_path: Path) -> None:
     """A live trace with --record, ended by SIGINT (exit 0): the file is in place and
     holds the frames it showed (the first heartbeat's state change)."""
+    import select
     import signal
     import subprocess
     import sys
@@ -328,7 +329,10 @@ def test_record_is_finished_on_ctrl_c(sim: Sim, tmp_path: Path) -> None:
                             env=dict(os.environ, TKCLI_SIM_STATE=str(sim.state)))
     try:
         assert proc.stdout is not None
-        first = json.loads(proc.stdout.readline())  # the heartbeat, within its period
+        # the first heartbeat comes within its period; the bound only keeps a broken
+        # trace from hanging the test (the pipe's buffer is empty before the first line)
+        assert select.select([proc.stdout], [], [], 60)[0], "no event within the bound"
+        first = json.loads(proc.stdout.readline())
         proc.send_signal(signal.SIGINT)
         rest, err = proc.communicate(timeout=60)
     finally:
