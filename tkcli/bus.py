@@ -90,8 +90,9 @@ def python_can_interface() -> str | None:
 @contextlib.contextmanager
 def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC,
               sim_state: Path | None = None, listen_only: bool = False,
-              observers: Sequence[Observer] = ()) -> Iterator[Link]:
-    """The open bus; with ``-i sim`` the bench of ``sim_state`` runs meanwhile.
+              bus: str | None = None, observers: Sequence[Observer] = ()) -> Iterator[Link]:
+    """The open bus; with ``-i sim`` the bench of ``sim_state`` runs meanwhile (its bus
+    ``bus``: None is the only one; see :mod:`tkcli.buses` for named buses).
     ``listen_only``: opened in the adapter's silent mode (``-b auto``: nothing is sent).
     ``observers`` see every frame from the moment the adapter is open (--record: the
     in-process sim runs before that, so a frame it sends early is not missed)."""
@@ -100,7 +101,8 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
 
         if sim_state is None:
             raise UsageError("-i sim needs a sim state file")
-        with sim_session(sim_state, model, name=config.channel, clock=clock) as bench:
+        with sim_session(sim_state, model, name=config.channel, clock=clock,
+                         bus=bus) as bench:
             cfg = dataclasses.replace(
                 config, channel=bench.name, bitrate=config.bitrate or bench.state.bitrate,
                 scan_window=SIM_SCAN_BASE + 2 * max_latency(bench))

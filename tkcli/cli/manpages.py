@@ -32,7 +32,8 @@ REGENERATE = "python -m tkcli.cli.manpages"
 GLOBAL_NOTE = ("The global options \\fB\\-i\\fR, \\fB\\-c\\fR, \\fB\\-b\\fR, "
                "\\fB\\-\\-timeout\\fR, \\fB\\-\\-record\\fR, "
                "\\fB\\-\\-sim\\-state\\fR and \\fB\\-\\-debug\\fR go before the command name; "
-               "see \\fBtkcli\\fR(1). \\fB\\-\\-json\\fR works before or after it.")
+               "see \\fBtkcli\\fR(1). \\fB\\-\\-json\\fR and \\fB\\-\\-bus\\fR work before or "
+               "after it.")
 
 ENVIRONMENT: list[tuple[str, str]] = [
     ("TKCLI_INTERFACE", "Default for -i/--interface: a python-can interface name "
@@ -44,6 +45,8 @@ ENVIRONMENT: list[tuple[str, str]] = [
     ("TKCLI_SIM_STATE", "Default for --sim-state, the state file of the virtual actuators."),
     ("TKCLI_RECORD", "Default for --record: every frame each command sends and receives is "
                      "written to this file (.log, .asc, .blf, .trc, .csv); see tkcli-trace(1)."),
+    ("TKCLI_BUS", "Default for --bus: a bus of the buses file (or, with -i sim, of the sim "
+                  "bench), several as a,b, or all (the command runs on each in parallel)."),
     ("NO_COLOR", "When set (to anything), no colour, boxes or live displays, even on a "
                  "terminal."),
     ("XDG_STATE_HOME", "Base of the state directory (default ~/.local/state): the sim state "
@@ -86,6 +89,9 @@ FILES: list[tuple[str, str]] = [
     ("$XDG_STATE_HOME/tkcli/backups/",
      "A node's configuration, written before every persistent change, named by serial "
      "number and UTC time; tkcli apply FILE restores it."),
+    ("$XDG_CONFIG_HOME/tkcli/buses.yaml",
+     "Named buses (format tkcli-buses): per bus its interface, channel and bitrate; "
+     "--bus NAME selects one, --bus a,b or all runs a command on several in parallel."),
     ("$XDG_CONFIG_HOME/tkcli/models/*.json",
      "Additional actuator models (rated torque, SI scaling) for your hardware."),
 ]

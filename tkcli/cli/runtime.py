@@ -55,6 +55,11 @@ class Runtime:
     json: bool = False
     debug: bool = False
     sim_state: Path | None = None
+    bus: str | None = None  # --bus / TKCLI_BUS as given: NAME, a,b or all (tkcli.cli.buses)
+    # one bus of a --bus a,b run (tkcli.cli.fanout): its open Link, and where
+    # the documents go instead of stdout
+    bus_link: Link | None = None
+    sink: Callable[[dict[str, Any]], None] | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
     record: Path | None = None  # --record FILE: every frame of every bus opened
     record_given: bool = False  # --record on the command line (not TKCLI_RECORD)
@@ -140,10 +145,34 @@ class Runtime:
         from tkcli import bus as connect
         from tkcli.cli import interrupt
 
+        if self.bus_link is not None:  # one bus of several (tkcli.cli.fanout)
+            yield self.bus_link
+            return
+        if self.bus is not None:
+            from tkcli.cli.buses import refuse_in_batch, several
+
+            refuse_in_batch(self)
+
+            if several(self):
+                from tkcli.cli import fanout
+
+                if self.record is not None:
+                    raise UsageError(f"--record {self.record}: one file records one bus; "
+                                     "with several buses record each on its own "
+                                     "(--bus NAME --record FILE)")
+
+                ctx = click.get_current_context()
+                fanout.check(self, ctx.info_name or "", ctx.params)
+                raise fanout.FanOut()
         auto = (self.auto_bitrate and bitrate is None) or find_rates
-        config = connect.resolve(self.interface, self.channel,
-                                 bitrate or (None if auto else self.bitrate),
-                                 self.timeout, environ={})
+        if self.bus is not None:  # a named bus (tkcli.cli.buses)
+            from tkcli.cli.buses import single_config
+
+            config = single_config(self, bitrate or (None if auto else self.bitrate))
+        else:
+            config = connect.resolve(self.interface, self.channel,
+                                     bitrate or (None if auto else self.bitrate),
+                                     self.timeout, environ={})
         if auto:
             from tkcli.link.link import listen_only_kwargs
             from tkcli.ops import autobaud
@@ -165,9 +194,7 @@ class Runtime:
                     link = self.shared.get(config, self.sim_state_path, listen_only=silent,
                                            observers=observers)
                 else:
-                    link = stack.enter_context(connect.open_link(
-                        config, self.model, sim_state=self.sim_state_path,
-                        listen_only=silent, observers=observers))
+                    link = stack.enter_context(self._open(config, silent, observers))
                 link.stop = interrupt.stop_event()
                 if self._recording is not None and observers:
                     self._recording.bus_opened = True
@@ -179,6 +206,19 @@ class Runtime:
                 yield link
         finally:
             self.quiet()
+
+    def _open(self, config: Any, listen_only: bool, observers: tuple[Observer, ...] = ()) \
+            -> contextlib.AbstractContextManager[Link]:
+        """The one bus of this command: -i/-c/-b, or the one ``--bus`` names (the
+        recording is attached to that one once it is open)."""
+        from tkcli import bus as connect
+
+        if self.bus is None:
+            return connect.open_link(config, self.model, sim_state=self.sim_state_path,
+                                     listen_only=listen_only, observers=observers)
+        from tkcli.cli.buses import open_single
+
+        return open_single(self, config, listen_only)
 
     def _check_pin(self, link: Link, node: int, serial: int) -> None:
         from tkcli.ops.batch import check_serial
@@ -381,7 +421,10 @@ class Runtime:
     def emit(self, doc: dict[str, Any]) -> None:
         from tkcli.render.output import dump_json
 
-        dump_json(doc)
+        if self.sink is not None:
+            self.sink(doc)
+        else:
+            dump_json(doc)
         self.emitted = True
 
     def finish(self, result: HasFailure, renderer: Renderer) -> None:
