@@ -379,6 +379,23 @@ def test_record_of_a_bus_that_does_not_open_leaves_the_file_alone(tmp_path: Path
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".keep.log")] == []
 
 
+def test_record_of_one_named_bus_and_refused_for_several(
+        two_buses: Sim, bus_recorders: dict[str, Recorder], tmp_path: Path) -> None:
+    """--bus hand --record: that bus's frames (its node 3 at 500k); --bus arm,hand
+    --record is exit 2 before any frame (one file records one bus)."""
+    log = tmp_path / "hand.log"
+    r = two_buses.on("hand")("--record", log, "set", "3", "kp=33", "--yes")
+    assert r.exit_code == 0, r.stderr
+    assert "write kp (0x2010) = 33.0 Nm/rad: ok" in [e["text"] for e in sdo(events(log), 3)]
+    for rec in bus_recorders.values():
+        rec.clear()
+    both = tmp_path / "both.log"
+    r = two_buses.on("arm,hand")("--record", both, "get", "3", "kp")
+    assert r.exit_code == 2 and "one file records one bus" in r.stderr
+    assert not both.exists()
+    assert [rec.tool_frames() for rec in bus_recorders.values()] == [[], []]
+
+
 def test_record_with_a_file_trace_is_a_usage_error(tmp_path: Path) -> None:
     log = write_log(tmp_path / "a.log", [(0.0, 0x080, b"")])
     r = invoke("--record", tmp_path / "b.log", "trace", log)
