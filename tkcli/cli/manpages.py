@@ -30,7 +30,7 @@ from tkcli.errors import EXIT_CODES
 MANUAL = "tkcli manual"
 REGENERATE = "python -m tkcli.cli.manpages"
 GLOBAL_NOTE = ("The global options \\fB\\-i\\fR, \\fB\\-c\\fR, \\fB\\-b\\fR, "
-               "\\fB\\-\\-timeout\\fR, "
+               "\\fB\\-\\-timeout\\fR, \\fB\\-\\-record\\fR, "
                "\\fB\\-\\-sim\\-state\\fR and \\fB\\-\\-debug\\fR go before the command name; "
                "see \\fBtkcli\\fR(1). \\fB\\-\\-json\\fR and \\fB\\-\\-bus\\fR work before or "
                "after it.")
@@ -43,6 +43,8 @@ ENVIRONMENT: list[tuple[str, str]] = [
     ("TKCLI_BITRATE", "Default for -b/--bitrate: 250000, 250k, 500k or 1M."),
     ("TKCLI_TIMEOUT", "Default for --timeout, the SDO response timeout in seconds (0.3)."),
     ("TKCLI_SIM_STATE", "Default for --sim-state, the state file of the virtual actuators."),
+    ("TKCLI_RECORD", "Default for --record: every frame each command sends and receives is "
+                     "written to this file (.log, .asc, .blf, .trc, .csv); see tkcli-trace(1)."),
     ("TKCLI_BUS", "Default for --bus: a bus of the buses file (or, with -i sim, of the sim "
                   "bench), several as a,b, or all (the command runs on each in parallel)."),
     ("NO_COLOR", "When set (to anything), no colour, boxes or live displays, even on a "
@@ -141,11 +143,12 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "backups list": (0, 1, 2, 130),
     "backups show": (0, 1, 2, 130),
     "backups prune": (0, 1, 2, 7, 130),
+    "trace": (0, 1, 2, 3, 7, 130),  # 7: a live trace dropped frames; Ctrl-C ends live: 0
 }
 
 # Documents a command prints besides the one its page is named after (schema file names);
 # tkcli.plan/1 (--dry-run) and tkcli.error/1 (failure) are said on every page they apply to.
-EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {}
+EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {"trace": ("trace-stats",)}
 # commands whose --dry-run prints their own document (dry_run: true), not tkcli.plan/1
 OWN_DRY_RUN = frozenset({"batch", "backups prune"})
 
