@@ -105,7 +105,10 @@ def test_a_two_bus_robot_is_commissioned_from_factory_batches_on_both_buses(
     assert "| finger_1 | hand | 1 |" in report
     for name in ("arm", "hand"):
         trace = Path(doc["files"][f"trace.{name}"]).read_text(encoding="utf-8").splitlines()
-        assert len(trace) > 20 and {ln.split()[-1] for ln in trace} == {"T", "R"}
+        # sent and received (an error frame of the rate change carries no direction)
+        assert len(trace) > 20
+        assert {ln.split()[-1] for ln in trace if not ln.split()[2].startswith("2000")} == \
+            {"T", "R"}
     # the hand-off: bus.yml and the DCFs name the very actuators commissioned
     r = sim("export", "ros2-canopen", robot(tmp_path), "-o", "ros2", "--record",
             doc["files"]["record"], "--json")
