@@ -25,10 +25,11 @@ def write_atomic(path: Path, text: str) -> None:
         raise
 
 
-def replace_file(path: Path, text: str) -> Path:
-    """Write a file the user named (``dump -o``), atomically, as DESIGN §7 says: through a
-    symlink to its target, keeping an existing file's mode (a new one gets the umask's),
-    refusing to replace anything that is not a regular file. Returns the path written."""
+def replace_file(path: Path, text: str | bytes) -> Path:
+    """Write a file the user named (``dump -o``, ``tune --plot``), atomically, as DESIGN
+    §7 says: through a symlink to its target, keeping an existing file's mode (a new one
+    gets the umask's), refusing to replace anything that is not a regular file. ``bytes``
+    are written as they are. Returns the path written."""
     target = path.resolve() if path.is_symlink() else path
     if target.exists() and not target.is_file():
         raise FileExistsError(f"{target} exists and is not a regular file")
@@ -41,8 +42,8 @@ def replace_file(path: Path, text: str) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(text if isinstance(text, bytes) else text.encode("utf-8"))
             fh.flush()
             os.fchmod(fh.fileno(), mode)
             os.fsync(fh.fileno())

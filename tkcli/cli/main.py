@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "faults": ("tkcli.cli.cmd_faults:faults", "Decode active faults and history; clear them."),
     "status": ("tkcli.cli.cmd_status:status", "One line per node: NMT, drive, mode, fault."),
     "monitor": ("tkcli.cli.cmd_monitor:monitor", "Stream position, velocity, torque, temps."),
+    "tune": ("tkcli.cli.cmd_tune:tune", "Measure a joint's step response (moves it)."),
     "dump": ("tkcli.cli.cmd_dump:dump", "Write a bus file from live devices."),
     "diff": ("tkcli.cli.cmd_diff:diff", "Compare a bus file with the devices."),
     "apply": ("tkcli.cli.cmd_apply:apply", "Bring the devices to a bus or gain file."),

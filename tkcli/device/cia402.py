@@ -26,6 +26,13 @@ NAMES = {
 }
 FAULT_BIT = 0x0008
 CW_CLEAR = 0x0000
+# the commands of the transitions towards and away from Operation Enabled (canopen-notes
+# §3.1); only `tune` sends the ones that enable
+CW_SHUTDOWN = 0x0006  # -> Ready To Switch On
+CW_SWITCH_ON = 0x0007  # -> Switched On (also: disable operation)
+CW_ENABLE_OPERATION = 0x000F  # -> Operation Enabled
+CW_QUICK_STOP = 0x0002  # Operation Enabled -> Quick Stop Active (the drive's controlled stop)
+CW_DISABLE_VOLTAGE = 0x0000  # -> Switch On Disabled
 # bits 7+4+3+1+0 per the TK firmware reference: the rising edge of bit 7 resets the fault
 CW_FAULT_RESET = 0x009B
 

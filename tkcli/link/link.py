@@ -298,9 +298,12 @@ class Link:
     # -- SDO -----------------------------------------------------------------------------
 
     def run(self, programs: Mapping[int, sdo.Program[R]],
-            stop: threading.Event | None = None) -> sdo.Run[R]:
-        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`)."""
-        result = sdo.run(self, programs, self.config.timeout, stop)
+            stop: threading.Event | None = None, timeout: float | None = None) \
+            -> sdo.Run[R]:
+        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`);
+        ``timeout`` replaces the SDO timeout for this run (a cyclic job's deadline)."""
+        result = sdo.run(self, programs, self.config.timeout if timeout is None else timeout,
+                         stop)
         if self.failure is not None:
             raise self._gone()
         return result

@@ -153,10 +153,18 @@ class Engine:
                 while any(not n.done for n in self.nodes.values()):
                     now = self.clock.now()
                     deadlines = [n.transfer.deadline for n in self.nodes.values()
-                                 if n.transfer is not None]
+                                 if n.transfer is not None and n.transfer.phase != "pause"]
+                    pauses = [n.transfer.deadline for n in self.nodes.values()
+                              if n.transfer is not None and n.transfer.phase == "pause"]
                     # at least 1 ms: a deadline that passed while the sim is still busy must
-                    # not turn this loop into a spin that keeps the sim from running
-                    wait = min(POLL_CAP, max(0.001, min(deadlines, default=now) - now))
+                    # not turn this loop into a spin that keeps the sim from running; a
+                    # pause ends on time (it passes once: no spin), so paced polls keep
+                    # their schedule
+                    wait = POLL_CAP
+                    if deadlines:
+                        wait = min(wait, max(0.001, min(deadlines) - now))
+                    if pauses:
+                        wait = min(wait, max(0.0, min(pauses) - now))
                     fresh = cap.since(seen, wait)
                     seen += len(fresh)
                     for f in fresh:

@@ -13,7 +13,7 @@ from typing import Any
 
 from tkcli.device import codec
 from tkcli.device.model import DeviceModel, Param, format_firmware
-from tkcli.sim import drive
+from tkcli.sim import drive, physics
 from tkcli.sim.state import EEPROM_KEYS, RESTORE_KEYS, ActuatorState, factory_eeprom, rated_torque
 
 SAVE = 0x65766173  # "save"
@@ -86,6 +86,8 @@ class SimActuator:
                 raise _Abort(0x06020000)
             if index == 0x1000:
                 return 0x00000191  # CiA 401 I/O device
+        if index in physics.TARGETS and subindex == 0:
+            return physics.read_target(a, self.model.model_for(a.product_code), index)
         p = self._by_object.get((index, subindex))
         if index == 0x1003:
             if not a.has_history_object:
@@ -136,6 +138,10 @@ class SimActuator:
             if subindex != 0 or data[0] != 0:
                 raise _Abort(0x06090030)
             a.history.clear()
+            return
+        if index in physics.TARGETS and subindex == 0:
+            physics.write_target(a, self.model.model_for(a.product_code), index, data)
+            drive.on_command(a, now)  # a motion target is a command (feeds the watchdog)
             return
         p = self._by_object.get((index, subindex))
         if p is None:

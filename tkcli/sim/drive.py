@@ -1,6 +1,7 @@
-"""The drive side of the virtual actuator: CiA 402 state machine, faults, physics.
+"""The drive side of the virtual actuator: CiA 402 state machine, faults, heat.
 
-Pure functions on :class:`ActuatorState`; the bench calls them and sends the frames.
+Pure functions on :class:`ActuatorState`; the bench calls them and sends the frames. The
+joint's mechanics and the drive's torque per mode are in :mod:`tkcli.sim.physics`.
 """
 
 from __future__ import annotations
@@ -8,13 +9,14 @@ from __future__ import annotations
 import math
 
 from tkcli.device.cia402 import encode_state
-from tkcli.device.model import DeviceModel
+from tkcli.device.model import ActuatorModel, DeviceModel
+from tkcli.device.physics import JointPhysics, physics_of
+from tkcli.sim import physics
 from tkcli.sim.state import ActuatorState
 
 # objects whose valid write counts as a command (feeds the watchdog, resets a timeout fault)
 COMMAND_OBJECTS = {0x6040, 0x6060, 0x2010, 0x2011, 0x2012, 0x2013, 0x2020}
 FIELDBUS_TIMEOUT = 0x5000
-STEP = 0.002  # physics step, s
 MAX_SIMULATED_GAP = 5.0  # beyond this, a disabled joint is at rest and only cools
 
 
@@ -74,8 +76,11 @@ def on_controlword(a: ActuatorState, model: DeviceModel, cw: int) -> None:
 
 
 def enable_drive(a: ActuatorState) -> None:
+    if a.drive_state != "operation_enabled":
+        a.enable_count += 1  # transitions into Operation Enabled (DESIGN §7: who enabled?)
+        if a.drive_state != "quick_stop_active":
+            physics.on_enable(a)
     a.drive_state = "operation_enabled"
-    a.hold_position = a.position
 
 
 def disable_drive(a: ActuatorState) -> None:
@@ -146,36 +151,25 @@ def advance(a: ActuatorState, model: DeviceModel, t0: float, t1: float) -> list[
     m = model.model_for(a.product_code)
     data = m.data if m else {}
     tau_th = float(data.get("thermal_time_constant_s", 240.0))
-    if not a.enabled:
+    if not physics.driven(a):
         a.velocity = 0.0
         a.torque = 0.0
         _cool(a, gap, tau_th)
     else:
-        inertia = float(data.get("inertia_kg_m2", 0.05))
-        damping = float(data.get("damping_nm_s_per_rad", 0.2))
+        jp = _physics(m)
         r_th = float(data.get("thermal_resistance_c_per_w", 0.6))
         loss = float(data.get("copper_loss_w_per_nm2", 0.02))
         span = min(gap, MAX_SIMULATED_GAP)
-        steps = max(1, math.ceil(span / STEP))
-        dt = span / steps
-        target = a.winding_temp
-        for _ in range(steps):
-            tau = _control_torque(a)
-            acc = (tau + a.load_torque - damping * a.velocity) / inertia
-            a.velocity += acc * dt
-            a.position += a.velocity * dt
-            a.torque = tau
-            target = a.ambient_temp + loss * tau * tau * r_th
-            a.winding_temp += (target - a.winding_temp) * dt / tau_th
-            if abs(a.position) > model.limits["position_limit_rad"]:
-                break
-        else:
-            if gap > span:
-                # beyond the simulated span the joint is settled: the winding heats (or
-                # cools) toward the steady state of the holding torque, so a long
-                # `sim advance` of a loaded joint ends in over-temperature
-                k = math.exp(-(gap - span) / tau_th)
-                a.winding_temp = target + (a.winding_temp - target) * k
+        tau_sq = physics.integrate(a, jp, t0, span, model.limits["position_limit_rad"])
+        target = a.ambient_temp + loss * tau_sq * r_th
+        a.winding_temp = target + (a.winding_temp - target) * math.exp(-span / tau_th)
+        if gap > span:
+            # beyond the simulated span the joint is settled: the winding heats (or
+            # cools) toward the steady state of the holding torque, so a long
+            # `sim advance` of a loaded joint ends in over-temperature
+            target = a.ambient_temp + loss * a.torque * a.torque * r_th
+            k = math.exp(-(gap - span) / tau_th)
+            a.winding_temp = target + (a.winding_temp - target) * k
         a.housing_temp += (a.winding_temp - a.housing_temp) * min(1.0, gap / (4 * tau_th))
         watchdog = model.limits["fieldbus_timeout_s"]
         if a.nmt == "operational" and t1 - a.last_command > watchdog \
@@ -202,17 +196,25 @@ def _cool(a: ActuatorState, gap: float, tau_th: float) -> None:
     a.housing_temp = a.ambient_temp + (a.housing_temp - a.ambient_temp) * kh
 
 
-def _control_torque(a: ActuatorState) -> float:
-    mode = int(a.ram.get("control_mode", 8))
-    kp, kd = a.ram.get("kp", 20.0), a.ram.get("kd", 1.5)
-    if mode == 32:
-        tau = kp * (a.ram.get("theta_ref", 0.0) - a.position) - kd * a.velocity
-    elif mode == 8:
-        tau = kp * (a.hold_position - a.position) - kd * a.velocity
-    elif mode == 9:
-        tau = -kd * a.velocity
-    else:
-        tau = 0.0
-    sat = a.ram.get("tau_sat", 0.0)
-    return max(-sat, min(sat, tau))
+_FALLBACK = {"inertia_kg_m2": 0.05, "viscous_friction_nm_s_per_rad": 0.2}
 
+
+_CACHE: dict[int, tuple[ActuatorModel | None, JointPhysics]] = {}
+
+
+def _physics(m: ActuatorModel | None) -> JointPhysics:
+    """The model's mechanics; an actuator without a usable model file gets a generic
+    joint (the sim must run whatever the files say)."""
+    hit = _CACHE.get(id(m))
+    if hit is not None and hit[0] is m:
+        return hit[1]
+    try:
+        jp = physics_of(m)
+    except ValueError:
+        jp = None
+    if jp is None:
+        rated = m.rated_torque_nm if m is not None else 80.0
+        jp = physics_of(ActuatorModel("generic", 0, rated, _FALLBACK))
+    assert jp is not None
+    _CACHE[id(m)] = (m, jp)
+    return jp

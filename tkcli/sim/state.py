@@ -48,11 +48,19 @@ class ActuatorState:
     fault: int = 0
     history: list[int] = field(default_factory=list)
     error_register: int = 0
+    enable_count: int = 0  # transitions into Operation Enabled since the bench was made
     # physics and causes
     position: float = 0.0
     velocity: float = 0.0
     torque: float = 0.0
-    hold_position: float = 0.0
+    hold_position: float = 0.0  # position mode: the profile's setpoint, rad
+    # the CiA 402 targets (0x607A, 0x60FF, 0x6071) in SI, and the drive's own loop state
+    target_position: float = 0.0
+    target_velocity: float = 0.0
+    target_torque: float = 0.0
+    setpoint_velocity: float = 0.0  # position mode: the profile's velocity, rad/s
+    applied_torque: float = 0.0  # torque mode: the FOC loop's present command, Nm
+    torque_tick: float = 0.0  # torque mode: the FOC loop period it was taken in
     winding_temp: float = 25.0
     housing_temp: float = 25.0
     ambient_temp: float = 25.0
@@ -207,6 +215,7 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "baud": _integer(0, 255), "eeprom": _values, "ram": _values, "nmt": _one_of(*NMT_STATES),
     "drive_state": _one_of(*STATES), "controlword": _integer(0, 0xFFFF),
     "fault": _integer(0, 0xFFFF), "history": _codes, "error_register": _integer(0, 0xFF),
+    "enable_count": _integer(0, 2**31 - 1),
     "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
     "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
     "latency_ms": _number,
