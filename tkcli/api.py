@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -251,6 +252,42 @@ class Bus:
         spec = job.parse_object(self.model, obj)
         plan = job.plan_write(self.link, node, spec, str(value), type)
         return self._do(plan, job.run_write, dry_run, check)
+
+    # -- motion ------------------------------------------------------------------------------
+
+    def tune(self, node: int, step: float, *, enable_motion: bool = False,
+             kp: float | None = None, kd: float | None = None, tau_sat: float | None = None,
+             profile: str | None = None, compare: Sequence[str] = (), keep: bool = False,
+             max_step: float = 0.25, duration: float = 1.0, rate: float = 500.0,
+             stop: threading.Event | None = None, dry_run: bool = False,
+             check: bool = True) -> Any:
+        """The impedance step response of one joint: THE JOINT MOVES (``enable_motion=True``
+        is required, as ``--enable-motion`` is). Trial gains (``kp``/``kd``/``tau_sat``,
+        ``profile``) are put back afterwards unless ``keep``; ``compare`` runs several
+        profiles in turn; ``stop`` (a threading.Event) ends the motion with a quick stop.
+        -> tune.TuneResult (metrics, prediction, samples per gain set)"""
+        from tkcli.errors import UsageError
+        from tkcli.ops import tune as job
+
+        if not enable_motion and not dry_run:
+            raise UsageError("tune moves the joint: pass enable_motion=True")
+        specs = job.gain_specs(self.model, {"kp": kp, "kd": kd, "tau_sat": tau_sat}, profile,
+                               compare)
+        plan = job.plan(self.link, node, step, specs=specs, max_step=max_step,
+                        duration=duration, rate=rate, keep=keep)
+        if dry_run:
+            return plan
+        context = self.context
+        if stop is not None:
+            from dataclasses import replace
+
+            context = replace(context, stop=stop)
+        result = job.run(self.link, plan, context)
+        failure = result.failure()
+        if check and failure is not None:
+            failure.result = result
+            raise failure
+        return result
 
     # -- streams -----------------------------------------------------------------------------
 

@@ -29,3 +29,8 @@ def backup_dir(environ: Mapping[str, str]) -> Path:
 
 def sim_state_file(environ: Mapping[str, str]) -> Path:
     return state_dir(environ) / "sim-state.json"
+
+
+def tune_dir(environ: Mapping[str, str]) -> Path:
+    """Where ``tune`` keeps the journal of a motion in progress (what to put back)."""
+    return state_dir(environ) / "tune"

@@ -13,9 +13,8 @@ from tkcli.cli.types import NODE, Finite
 from tkcli.errors import TkError, UsageError
 
 if TYPE_CHECKING:
-    from tkcli.cli.runtime import Runtime
     from tkcli.ops.job import Event
-    from tkcli.ops.tune import GainSpec, TuneResult
+    from tkcli.ops.tune import TuneResult
 
 
 @click.command("tune", epilog="""\b
@@ -25,6 +24,7 @@ Examples:
   tkcli -i sim tune 3 --step 0.1 --enable-motion --compare soft,default,stiff --yes
   tkcli -i sim tune 3 --step -0.05 --enable-motion --yes --json --csv step.csv
   tkcli -i sim tune 3 --step 0.1 --dry-run                  # every frame, nothing moves
+  tkcli -i sim tune 3 --recover                             # after a killed tune
 
 \b
 The joint MOVES: --enable-motion is required, a terminal asks first (off a terminal
@@ -37,10 +37,14 @@ Every cycle sends theta_ref and the controlword and reads position, velocity and
 torque. A fault, an EMCY, a missed sample deadline (3 periods), a bus error or
 Ctrl-C ends it with a quick stop, then disable. If the bus is lost the drive's
 own fieldbus timeout (no command for 500 ms) is the backstop.
-Exit 8 when a fault ended the step, 4 a missed deadline, 130 Ctrl-C.""")
+A journal of what to put back is kept while tune runs: if tune is killed, the next
+tune of that actuator refuses to start until `tkcli tune NODE --recover` has put
+its configuration back.
+Exit 8 when a fault ended the step, 4 a missed deadline, 9 an unfinished earlier
+tune (run --recover), 130 Ctrl-C.""")
 @click.argument("node", type=NODE)
-@click.option("--step", "step", type=Finite(-math.pi, math.pi, unit="rad"), required=True,
-              metavar="RAD", help="Step of theta_ref, rad (sign = direction).")
+@click.option("--step", "step", type=Finite(-math.pi, math.pi, unit="rad"),
+              metavar="RAD", help="Step of theta_ref, rad (sign = direction); required.")
 @click.option("--enable-motion", is_flag=True,
               help="Allow tune to enable the drive and move the joint (required).")
 @click.option("--max-step", type=Finite(0, math.pi, unit="rad", low_open=True),
@@ -66,13 +70,16 @@ Exit 8 when a fault ended the step, 4 a missed deadline, 130 Ctrl-C.""")
               metavar="FILE", help='Write a PNG or SVG picture (pip install "tkcli[plot]").')
 @click.option("--csv", "csv_file", type=click.Path(dir_okay=False, path_type=Path),
               metavar="FILE", help="Write every sample to a CSV file.")
+@click.option("--recover", is_flag=True,
+              help="Put back what an unfinished tune of NODE (killed, bus lost) recorded "
+                   "before it moved the joint; disable the drive if it is still enabled.")
 @dry_run_option
 @yes_option
 @json_option
-def tune(node: int, step: float, enable_motion: bool, max_step: float, duration: float,
+def tune(node: int, step: float | None, enable_motion: bool, max_step: float, duration: float,
          rate: float, kp: float | None, kd: float | None, tau_sat: float | None,
          profile: str | None, compare: str | None, keep: bool, plot_file: Path | None,
-         csv_file: Path | None, dry_run: bool, yes: bool) -> None:
+         csv_file: Path | None, recover: bool, dry_run: bool, yes: bool) -> None:
     """Step a joint's impedance reference and measure the response.
 
     Rise time, overshoot, settling time, steady-state error, peak torque and whether
@@ -86,9 +93,20 @@ def tune(node: int, step: float, enable_motion: bool, max_step: float, duration:
     from tkcli.render import tune as render
 
     rt = runtime()
+    if recover:
+        _recover(node, dry_run, yes, step, kp, kd, tau_sat, profile, compare, plot_file,
+                 csv_file)
+        return
+    if step is None:
+        raise click.UsageError("--step RAD is required (e.g. --step 0.1)")
     try:
         job.check_request(step, max_step, duration, rate)
-        specs = _specs(rt, kp, kd, tau_sat, profile, compare)
+        names = [n.strip() for n in compare.split(",") if n.strip()] if compare else []
+        if compare is not None and not names:
+            raise UsageError("--compare needs profile names or files, e.g. "
+                             "soft,default,stiff")
+        specs = job.gain_specs(rt.model, {"kp": kp, "kd": kd, "tau_sat": tau_sat}, profile,
+                               names)
         if keep and not specs:
             raise UsageError("--keep keeps trial gains: give --kp, --kd, --tau-sat or "
                              "--profile")
@@ -106,7 +124,7 @@ def tune(node: int, step: float, enable_motion: bool, max_step: float, duration:
     rt.gate(True, yes, dry_run)
     with rt.link() as link:
         plan = job.plan(link, node, step, specs=specs, max_step=max_step, duration=duration,
-                        rate=rate, keep=keep)
+                        rate=rate, keep=keep, journal_dir=_journal_dir())
         if dry_run:
             rt.show_plan("tune", plan)
             return
@@ -130,43 +148,35 @@ def tune(node: int, step: float, enable_motion: bool, max_step: float, duration:
         raise file_error
 
 
+def _journal_dir() -> Path:
+    import os
+
+    from tkcli import paths
+
+    return paths.tune_dir(os.environ)
+
+
+def _recover(node: int, dry_run: bool, yes: bool, *others: object) -> None:
+    """tune NODE --recover: the journal of an unfinished tune, put back."""
+    from tkcli.ops import tune_journal as job
+    from tkcli.render import tune_recover as render
+
+    if any(o is not None for o in others):
+        raise click.UsageError("--recover takes no step, gains, --compare, --plot or --csv")
+    rt = runtime()
+    rt.gate(True, yes, dry_run)
+    with rt.link() as link:
+        plan = job.plan_recover(link, node, _journal_dir())
+        rt.execute(link, "tune-recover", plan, job.run_recover, render, dry_run=dry_run,
+                   yes=yes, question=f"put back node {node}'s configuration from the "
+                                     "unfinished tune's journal?")
+
+
 def _check_output(path: Path, option: str) -> None:
     if not path.parent.is_dir():
         raise UsageError(f"{option} {path}: the directory {path.parent} does not exist")
     if path.exists() and not path.is_file():
         raise UsageError(f"{option} {path}: not a regular file")
-
-
-def _specs(rt: Runtime, kp: float | None, kd: float | None, tau_sat: float | None,
-           profile: str | None, compare: str | None) -> list[GainSpec]:
-    from tkcli.ops.profiles import load_gain_profile
-    from tkcli.ops.tune import GainSpec
-
-    model = rt.model
-    options = {k: v for k, v in (("kp", kp), ("kd", kd), ("tau_sat", tau_sat)) if v is not None}
-    if compare is not None:
-        if options or profile:
-            raise UsageError("--compare runs its own gain sets: it does not combine with "
-                             "--kp, --kd, --tau-sat or --profile")
-        names = [n.strip() for n in compare.split(",") if n.strip()]
-        if not names:
-            raise UsageError("--compare needs profile names or files, e.g. soft,default,stiff")
-        specs = []
-        for name in names:
-            prof = load_gain_profile(name, model)
-            specs.append(GainSpec(prof.name, {k: v for k, v in prof.values.items()
-                                             if k in ("kp", "kd", "tau_sat")}))
-        return specs
-    if profile is None and not options:
-        return []
-    values: dict[str, float] = {}
-    name = "trial"
-    if profile is not None:
-        prof = load_gain_profile(profile, model)
-        values.update({k: v for k, v in prof.values.items() if k in ("kp", "kd", "tau_sat")})
-        name = prof.name if not options else f"{prof.name}+options"
-    values.update(options)
-    return [GainSpec(name, values)]
 
 
 def _files(result: TuneResult, plot_file: Path | None, csv_file: Path | None) \

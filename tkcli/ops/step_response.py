@@ -182,8 +182,11 @@ def _parabola_peak(ts: Sequence[float], ys: Sequence[float], i: int) -> tuple[fl
 
 
 def measure(ts: Sequence[float], thetas: Sequence[float], torques: Sequence[float],
-            start: float, step: float, tau_sat: float, torque_resolution: float) -> Metrics:
-    """The metrics of one step: samples ``ts`` (s since the step), angles, torques."""
+            start: float, step: float, tau_sat: float, torque_resolution: float = 0.0,
+            position_resolution: float = 0.0) -> Metrics:
+    """The metrics of one step: samples ``ts`` (s since the step), angles, torques; the
+    resolutions (one count of the encoder, of 0x6077) keep quantisation from reading as
+    overshoot or as τ_sat reached."""
     n = len(ts)
     disp = [th - start for th in thetas]
     tail = disp[max(0, n - max(1, n // 10)):]
@@ -197,7 +200,9 @@ def measure(ts: Sequence[float], thetas: Sequence[float], torques: Sequence[floa
     rise = t90 - t10 if t10 is not None and t90 is not None else None
     i_max = max(range(n), key=lambda i: ys[i])
     tp, y_peak = _parabola_peak(ts, ys, i_max)
-    overshoot = max(0.0, y_peak - 1.0)
+    overshoot = y_peak - 1.0
+    if overshoot <= 2 * position_resolution / abs(final):
+        overshoot = 0.0
     settle: float | None = None
     outside = [i for i in range(n) if abs(ys[i] - 1.0) > BAND]
     if not outside:

@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 from tkcli.device import cia402
 from tkcli.device.model import DeviceModel, Param, Value
@@ -42,7 +43,7 @@ from tkcli.errors import (
 )
 from tkcli.link import Link
 from tkcli.link.frames import HEARTBEAT, NMT_STATES
-from tkcli.ops import identity, job
+from tkcli.ops import identity, job, tune_journal
 from tkcli.ops.identity import Identity
 from tkcli.ops.step_response import Metrics, Prediction, predict
 from tkcli.ops.write import check_tau_sat, shown
@@ -138,6 +139,7 @@ class TunePlan:
     predictions: tuple[Prediction, ...]
     keep: bool
     reads: tuple[job.Step, ...]
+    journal_dir: Path | None = None  # where the journal of this tune is kept (None: not)
 
     @property
     def node_id(self) -> int:
@@ -196,6 +198,35 @@ def _same(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
 
 
+def gain_specs(model: DeviceModel, options: Mapping[str, float | None],
+               profile: str | None = None, compare: Sequence[str] = ()) -> list[GainSpec]:
+    """The gain sets asked for: ``compare``'s profiles, or one trial set (a profile with
+    the options over it), or none (the present gains). UsageError on a bad combination."""
+    from tkcli.ops.profiles import load_gain_profile
+
+    given = {k: float(v) for k, v in options.items() if v is not None and k in GAINS}
+    if compare:
+        if given or profile:
+            raise UsageError("--compare runs its own gain sets: it does not combine with "
+                             "--kp, --kd, --tau-sat or --profile")
+        out = []
+        for name in compare:
+            prof = load_gain_profile(name, model)
+            out.append(GainSpec(prof.name, {k: v for k, v in prof.values.items()
+                                           if k in GAINS}))
+        return out
+    if profile is None and not given:
+        return []
+    values: dict[str, float] = {}
+    name = "trial"
+    if profile is not None:
+        prof = load_gain_profile(profile, model)
+        values.update({k: v for k, v in prof.values.items() if k in GAINS})
+        name = prof.name if not given else f"{prof.name}+options"
+    values.update(given)
+    return [GainSpec(name, values)]
+
+
 def gain_sets(model: DeviceModel, specs: Sequence[GainSpec], before: Before,
               ident: Identity) -> tuple[GainSet, ...]:
     """Each named set over the present gains; τ_sat checked against the rated torque."""
@@ -216,8 +247,11 @@ def gain_sets(model: DeviceModel, specs: Sequence[GainSpec], before: Before,
 
 def plan(link: Link, node: int, step: float, *, specs: Sequence[GainSpec] = (),
          max_step: float = DEFAULT_STEP_CAP, duration: float = DEFAULT_DURATION,
-         rate: float = DEFAULT_RATE, keep: bool = False) -> TunePlan:
-    """Every check before the first write (nothing written), and what will be put back."""
+         rate: float = DEFAULT_RATE, keep: bool = False,
+         journal_dir: Path | None = None) -> TunePlan:
+    """Every check before the first write (nothing written), and what will be put back;
+    with ``journal_dir`` an unfinished earlier tune of the actuator is refused (exit 9)
+    and this one keeps its journal there while it runs (:mod:`tkcli.ops.tune_journal`)."""
     check_request(step, max_step, duration, rate)
     if keep and len(specs) != 1:
         raise UsageError("--keep keeps one trial gain set: give --kp, --kd or --profile "
@@ -225,6 +259,9 @@ def plan(link: Link, node: int, step: float, *, specs: Sequence[GainSpec] = (),
     model = link.model
     selection = identity.select(link, [node])
     ident = selection.require_targets("nothing was written; tune moves only TK actuators")[0]
+    unfinished = tune_journal.read(journal_dir, ident.serial)
+    if unfinished is not None:
+        raise tune_journal.unfinished_error(unfinished, node)
     try:
         jp = physics_of(ident.model)
     except ValueError as exc:
@@ -267,6 +304,9 @@ def plan(link: Link, node: int, step: float, *, specs: Sequence[GainSpec] = (),
                              f"({p.overshoot:.0%}) would carry the joint to {peak:+.3f} rad, "
                              "beyond ±π (the position limit); nothing was written",
                              node=node, hint="a smaller step, or step away from the limit")
+    if before.heartbeat_ms:
+        # last, once everything else passed: it waits up to one heartbeat period
+        before = replace(before, nmt_state=_nmt_state(link, node, before.heartbeat_ms))
     reads = [*identity.identify_steps([node]),
              job.reads_step(node, ", ".join(PLANNING_PARAMS), "what is put back; no fault, "
                                                               "not enabled")]
@@ -274,7 +314,8 @@ def plan(link: Link, node: int, step: float, *, specs: Sequence[GainSpec] = (),
         reads.append(job.Step(node, job.LISTEN, f"listen for node {node}'s heartbeat (its NMT "
                                                 f"state), at most {_listen(before):g} s"))
     return TunePlan(link.describe(), link.simulated, model, ident, jp, before, step,
-                    max_step, duration, rate, sets, predictions, keep, tuple(reads))
+                    max_step, duration, rate, sets, predictions, keep, tuple(reads),
+                    journal_dir)
 
 
 def _listen(before: Before) -> float:
@@ -294,11 +335,10 @@ def _read_before(link: Link, node: int, ident: Identity) -> Before:
                           **v.details)
         values[p.name] = to_si(p, v, ident.model)
     hb = int(values["heartbeat"])
-    nmt = _nmt_state(link, node, hb) if hb else None
     return Before(float(values["position"]), float(values["theta_ref"]),
                   float(values["kp"]), float(values["kd"]), float(values["tau_sat"]),
                   int(values["control_mode"]), int(values["statusword"]),
-                  int(values["last_fault"]), hb, nmt)
+                  int(values["last_fault"]), hb, None)
 
 
 def _nmt_state(link: Link, node: int, heartbeat_ms: int) -> str | None:
@@ -358,6 +398,10 @@ def _cycle_text(plan: TunePlan, ref: str, seconds: float, what: str) -> str:
 def _run_steps(plan: TunePlan) -> list[job.Step]:
     n, model = plan.node_id, plan.model
     out: list[job.Step] = []
+    if plan.journal_dir is not None:
+        where = tune_journal.path_of(plan.journal_dir, plan.ident.serial or 0)
+        out.append(job.Step(n, job.BACKUP, f"write the journal {where} (what is put back, "
+                                           "for `tune --recover`)"))
     if plan.before.nmt_state != "operational":
         out.append(job.nmt_step(n, "start", "NMT operational"))
     impedance = model.modes[IMPEDANCE]
@@ -396,6 +440,8 @@ def _run_steps(plan: TunePlan) -> list[job.Step]:
         out.append(job.nmt_step(n, plan.nmt_back, "put the NMT state back: "
                                 + (plan.before.nmt_state or "not known (heartbeat off): "
                                    "PRE-OPERATIONAL, the state after boot")))
+    if plan.journal_dir is not None:
+        out.append(job.Step(n, job.NOTE, "remove the journal once everything is put back"))
     return out
 
 

@@ -36,7 +36,7 @@ from tkcli.errors import (
 from tkcli.link import Link, sdo
 from tkcli.link.frames import EMCY as EMCY_COB
 from tkcli.link.link import Capture, decode
-from tkcli.ops import job
+from tkcli.ops import job, tune_journal
 from tkcli.ops.step_response import Prediction, measure, predict
 from tkcli.ops.tune import (
     BUS_ERROR,
@@ -85,6 +85,14 @@ def run(link: Link, plan: TunePlan, ctx: job.JobContext) -> TuneResult:
     def tell(kind: str, text: str) -> None:
         ctx.tell(kind, text, n)
 
+    journal = None
+    if plan.journal_dir is not None and plan.ident.serial is not None:
+        b = plan.before
+        journal = tune_journal.Journal(
+            plan.ident.serial, n, plan.bus, tune_journal.now_text(),
+            {"theta_ref": b.theta_ref, "kp": b.kp, "kd": b.kd, "tau_sat": b.tau_sat,
+             "control_mode": float(b.control_mode)}, b.nmt_state)
+        tune_journal.write(plan.journal_dir, journal)
     try:
         with link.capture(lambda cob, data: cob == EMCY_COB + n) as emcy:
             if plan.before.nmt_state != "operational":
@@ -103,6 +111,10 @@ def run(link: Link, plan: TunePlan, ctx: job.JobContext) -> TuneResult:
         result.error = exc
     finally:
         _put_back(link, plan, result, written, ctx.clock)
+        if journal is not None and plan.journal_dir is not None and result.error is None \
+                and all(x.ok for x in result.restores) \
+                and all(r.disabled is not False for r in result.runs):
+            tune_journal.remove(plan.journal_dir, journal.serial)
     return result
 
 
@@ -296,6 +308,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                      f"node {n}: step {plan.step:+g} rad" if phase == "step" else
                      f"node {n}: step back")
             k = 0
+            first = True
             while k * period < seconds - 1e-9:
                 due = t0 + k * period
                 now = clock.now()
@@ -307,7 +320,9 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                     continue
                 if now < due:
                     yield sdo.Pause(due - now)
-                t = clock.now()
+                if first:
+                    marks[phase] = clock.now()  # the step (or the step back) goes out now
+                    first = False
                 got = yield _download(model, "theta_ref", float(ref))
                 _check(got)
                 if cycle % STATUS_EVERY == 0:
@@ -315,6 +330,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                     got = yield _download(model, "controlword", cia402.CW_ENABLE_OPERATION)
                     _check(got)
                 values = []
+                t = clock.now()  # the device samples when the position request reaches it
                 for name in ("position", "velocity", "torque"):
                     got = yield _upload(model, name)
                     _check(got)
@@ -457,10 +473,11 @@ def _finish(plan: TunePlan, r: TuneRun,
     if r.start is None or len(step) < 3:
         return
     am = plan.ident.model
-    resolution = am.torque_to_si(1) if am is not None else 0.0
     g = r.gains
     r.metrics = measure([s.t for s in step], [s.position for s in step],
-                        [s.torque for s in step], r.start, plan.step, g.tau_sat, resolution)
+                        [s.torque for s in step], r.start, plan.step, g.tau_sat,
+                        am.torque_to_si(1) if am is not None else 0.0,
+                        am.position_to_si(1) if am is not None else 0.0)
     p = predict(plan.physics, g.kp, g.kd, plan.step, g.tau_sat, r.holding_torque)
     if r.metrics.tau_sat_hit and not any("τ_sat" in why for why in p.reasons):
         p = _approximate(p, f"τ_sat {g.tau_sat:g} Nm reached")

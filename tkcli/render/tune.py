@@ -7,6 +7,7 @@ import io
 from typing import Any
 
 from tkcli.device import cia402
+from tkcli.device.model import DeviceModel
 from tkcli.ops.step_response import Metrics, Prediction
 from tkcli.ops.tune import TunePlan, TuneResult, TuneRun
 from tkcli.render.common import bus_line, error_doc, fault_or_none, head, mode_fields
@@ -194,9 +195,7 @@ def _terminal(out: Out) -> bool:
 
 
 def _value_text(plan: TunePlan, name: str, value: float) -> str:
-    if name == "control_mode":
-        return plan.model.mode_names.get(int(value), str(int(value)))
-    return f"{value:g}"
+    return value_text_model(plan.model, name, value)
 
 
 def chart_lines(result: TuneResult, markup: bool = True) -> list[str]:
@@ -239,3 +238,9 @@ def question(plan: TunePlan) -> str:
                      f"{p.peak_torque_nm:.3g} Nm")
     lines.append(f"enable the drive of node {plan.node_id} and move the joint?")
     return "\n".join(lines)
+
+
+def value_text_model(model: DeviceModel, name: str, value: float) -> str:
+    if name == "control_mode":
+        return str(model.mode_names.get(int(value), int(value)))
+    return f"{value:g}"

@@ -1,0 +1,532 @@
+"""tune: the one command that moves a joint (DESIGN §14, §7 the motion rule).
+
+Every test ends by checking the drive is disabled and what tune must put back (θ_ref, mode,
+gains, NMT state) is as it was, and the sim's enable counter says how often a drive was
+enabled. The analytic comparison runs on a linear joint: model files without Coulomb
+friction in the user's model directory (the sim and the prediction read the same files).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import FOREIGN_ID, Foreign, Recorder, Result, Sim, check_schema, plan_frames
+
+MODELS = Path(__file__).parent.parent / "tkcli" / "data" / "models"
+
+
+def _doc(r: Result) -> dict[str, Any]:
+    """The tune document, also when the command failed (it is then inside the error)."""
+    doc = r.json
+    check_schema(doc)
+    if "error" in doc and doc.get("schema") == "tkcli.error/1":
+        doc = doc["error"]["result"]
+        check_schema(doc)
+    assert isinstance(doc, dict)
+    return doc
+
+
+def _fast_heartbeat(sim: Sim) -> None:
+    """Heartbeats every 50 ms: tune learns the NMT state from one, so planning is quick."""
+    sim.set("1-6", "heartbeat=50")
+
+
+def _as_before(sim: Sim, node: int, *, kp: float = 20.0, kd: float = 1.5,
+               theta_ref: float = 0.0, mode: float = 8, nmt: str = "pre-operational",
+               enables: int = 1) -> dict[str, Any]:
+    """The drive is off and everything tune touched is as it was."""
+    a = sim.node(node)
+    assert a["drive_state"] != "operation_enabled" and a["drive_state"] != "quick_stop_active"
+    assert a["enable_count"] == enables
+    assert a["ram"]["theta_ref"] == pytest.approx(theta_ref, abs=1e-6)
+    assert a["ram"]["kp"] == pytest.approx(kp) and a["ram"]["kd"] == pytest.approx(kd)
+    assert a["ram"]["control_mode"] == mode
+    assert a["nmt_state"] == nmt
+    assert a["eeprom"]["kp"] == 20.0  # tune never saves
+    return a
+
+
+def _linear_models(home: Path) -> None:
+    """The shipped models without Coulomb friction, as user model files (same product
+    codes, so they replace the shipped ones for the sim and for the prediction)."""
+    d = home / "config" / "tkcli" / "models"
+    d.mkdir(parents=True, exist_ok=True)
+    for name in ("tk-a80.json", "tk-a40.json"):
+        m = json.loads((MODELS / name).read_text(encoding="utf-8"))
+        m["coulomb_friction_nm"] = 0.0
+        (d / name).write_text(json.dumps(m), encoding="utf-8")
+
+
+def _profile(path: Path, name: str, kp: float, kd: float) -> str:
+    path.write_text(f"format: tkcli-gains\nversion: 1\nname: {name}\n"
+                    f"impedance: {{kp: {kp}, kd: {kd}}}\n", encoding="utf-8")
+    return str(path)
+
+
+# -- the analytic comparison -----------------------------------------------------------------
+
+
+# underdamped gains whose 2 % settling time is not near a jump (the last peak outside the
+# band and the first inside it are at least 25 % away from the band's edge)
+GRID = {3: [(20, 1.0), (40, 1.0), (150, 1.0)],  # TK-A80: J 0.05 kg·m², b 0.2 Nm·s/rad
+        4: [(10, 0.3), (20, 0.3), (40, 0.3)]}  # TK-A40: J 0.02 kg·m², b 0.1 Nm·s/rad
+
+
+@pytest.mark.parametrize("node", sorted(GRID))
+def test_linear_step_response_matches_the_second_order_prediction(
+        sim: Sim, isolated: Path, tmp_path: Path, node: int) -> None:
+    """No Coulomb friction, no load, τ_sat not reached: overshoot and settling time of
+    the measured response within 5 % of the analytic ones (ωn = √(Kp/J), ζ = (Kd + b) /
+    (2√(Kp·J))), each gain set run by `--compare`; the prediction is not approximate."""
+    _linear_models(isolated)
+    _fast_heartbeat(sim)
+    files = [_profile(tmp_path / f"g{i}.yaml", f"g{i}", kp, kd)
+             for i, (kp, kd) in enumerate(GRID[node])]
+    r = sim("tune", node, "--step", "0.1", "--enable-motion", "--yes", "--json",
+            "--duration", "0.8", "--compare", ",".join(files))
+    assert r.exit_code == 0, r.stderr
+    doc = _doc(r)
+    assert [run["gain_set"]["name"] for run in doc["runs"]] == ["g0", "g1", "g2"]
+    for run, (kp, kd) in zip(doc["runs"], GRID[node]):
+        p, m = run["predicted"], run["metrics"]
+        j, b = (0.05, 0.2) if node == 3 else (0.02, 0.1)
+        assert p["omega_n_rad_s"] == pytest.approx(math.sqrt(kp / j), rel=1e-4)
+        assert p["zeta"] == pytest.approx((kd + b) / (2 * math.sqrt(kp * j)), rel=1e-4)
+        assert p["approximate"] is False, p["reasons"]
+        assert m["overshoot"] == pytest.approx(p["overshoot"], rel=0.05), (kp, kd)
+        assert m["settling_time_s"] == pytest.approx(p["settling_time_s"], rel=0.05), (kp, kd)
+        assert m["tau_sat_hit"] is False
+        assert run["ended"] == "completed" and run["disabled"] is True
+    _as_before(sim, node, enables=3, nmt="pre-operational")
+
+
+def test_friction_marks_the_prediction_approximate(sim: Sim) -> None:
+    """The shipped models have Coulomb friction: the output says the prediction is
+    approximate, and why; a steady-state error remains (friction holds the joint short)."""
+    _fast_heartbeat(sim)
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes")
+    assert r.exit_code == 0, r.stderr
+    assert "prediction approximate: Coulomb friction 0.15 Nm" in r.stdout
+    assert "SIMULATED" in r.stdout
+    for label in ("rise time 10-90%", "overshoot", "settling time 2%", "steady-state error",
+                  "peak torque", "natural frequency ωn", "damping ratio ζ", "τ_sat reached"):
+        assert label in r.stdout
+    assert "put back: theta_ref 0, control_mode position, NMT pre-operational" in r.stdout
+
+
+# -- the document, the picture, the comparison -----------------------------------------------
+
+
+def test_json_reports_metrics_and_the_sample_interval_p99(sim: Sim) -> None:
+    """`tune 3 --step 0.1 --enable-motion --yes --json`: the metrics, the prediction, the
+    sampling (rate, interval p99), and an account of what was put back; the drive ends
+    disabled with θ_ref, mode and NMT state as before."""
+    _fast_heartbeat(sim)
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json")
+    assert r.exit_code == 0, r.stderr
+    doc = _doc(r)
+    assert doc["schema"] == "tkcli.tune/1" and doc["simulated"] is True
+    assert doc["node_id"] == 3 and doc["model"] == "TK-A80"
+    (run,) = doc["runs"]
+    s = run["sampling"]
+    assert 0 < s["interval_p50_s"] <= s["interval_p99_s"] <= s["interval_max_s"]
+    assert s["samples"] > 400  # hold + 2 × 1 s at up to 500 Hz, on any machine
+    m = run["metrics"]
+    for key in ("rise_time_s", "settling_time_s", "steady_state_error_rad",
+                "peak_torque_nm", "tau_sat_hit"):
+        assert m[key] is not None
+    assert m["peak_torque_nm"] == pytest.approx(2.0, abs=0.1)  # Kp·step at the step
+    assert run["enabled"] and run["disabled"] and run["quick_stop"] is False
+    assert run["drive_state"] == "switch_on_disabled"
+    assert {x["param"] for x in doc["restored"]} == {"theta_ref", "control_mode"}
+    assert all(x["ok"] for x in doc["restored"])
+    assert doc["nmt_sent"] == "preop"
+    _as_before(sim, 3)
+
+
+def test_plot_png_shows_a_curve(sim: Sim, tmp_path: Path) -> None:
+    """--plot out.png: a valid PNG, and its pixels show the response's curve (the line
+    colour in most columns of the picture), not a blank canvas."""
+    pytest.importorskip("matplotlib")
+    from matplotlib import image
+
+    _fast_heartbeat(sim)
+    out = tmp_path / "out.png"
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--plot", str(out),
+            "--duration", "0.5", "--kp", "100", "--kd", "2")
+    assert r.exit_code == 0, r.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    px = image.imread(str(out))
+    h, w = px.shape[:2]
+    blue = (abs(px[:, :, 0] - 0x1F / 255) < 0.08) & (abs(px[:, :, 1] - 0x77 / 255) < 0.08) \
+        & (abs(px[:, :, 2] - 0xB4 / 255) < 0.08)
+    columns = [x for x in range(w) if blue[:, x].any()]
+    assert len(columns) > w * 0.6, "the curve's colour is missing from the picture"
+    rows = {y for y in range(h) if blue[y, :].any()}
+    assert len(rows) > h * 0.2, "a flat line, not a step response"
+    _as_before(sim, 3)
+
+
+def test_svg_and_csv(sim: Sim, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    _fast_heartbeat(sim)
+    svg, data = tmp_path / "step.svg", tmp_path / "step.csv"
+    r = sim("tune", 4, "--step", "-0.05", "--enable-motion", "--yes", "--duration", "0.3",
+            "--plot", str(svg), "--csv", str(data))
+    assert r.exit_code == 0, r.stderr
+    assert svg.read_text(encoding="utf-8").lstrip().startswith("<?xml")
+    rows = data.read_text(encoding="utf-8").splitlines()
+    assert rows[0] == "gain_set,phase,t_s,theta_ref_rad,position_rad,velocity_rad_s,torque_nm"
+    phases = {row.split(",")[1] for row in rows[1:]}
+    assert phases == {"hold", "step", "back"}
+    step_refs = {row.split(",")[3] for row in rows[1:] if row.split(",")[1] == "step"}
+    assert step_refs == {"-0.050000"}
+    _as_before(sim, 4)
+
+
+def test_compare_gives_one_row_per_gain_set(sim: Sim) -> None:
+    """--compare soft,default,stiff: each gain set run in turn (enabled, stepped, disabled),
+    shown side by side; the gains in force before are put back."""
+    _fast_heartbeat(sim)
+    r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--json", "--duration",
+            "0.3", "--compare", "soft,default,stiff")
+    assert r.exit_code == 0, r.stderr
+    doc = _doc(r)
+    sets = [(run["gain_set"]["name"], run["gain_set"]["kp"], run["gain_set"]["kd"])
+            for run in doc["runs"]]
+    assert sets == [("soft", 5.0, 0.5), ("default", 20.0, 1.5), ("stiff", 150.0, 6.0)]
+    zetas = [run["predicted"]["zeta"] for run in doc["runs"]]
+    assert len(set(zetas)) == 3
+    assert all(run["ended"] == "completed" for run in doc["runs"])
+    _as_before(sim, 3, enables=3)
+    human = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--duration", "0.2",
+                "--compare", "soft,stiff")
+    assert human.exit_code == 0, human.stderr
+    head = next(ln for ln in human.lines() if ln.startswith("metric"))
+    assert "measured (soft)" in head and "predicted (stiff)" in head
+
+
+def test_trial_gains_are_put_back_unless_keep(sim: Sim) -> None:
+    _fast_heartbeat(sim)
+    r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--duration", "0.2",
+            "--kp", "35", "--kd", "2")
+    assert r.exit_code == 0, r.stderr
+    _as_before(sim, 3)
+    r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--duration", "0.2",
+            "--profile", "stiff", "--keep")
+    assert r.exit_code == 0, r.stderr
+    assert "kept the trial gains in RAM" in r.stdout
+    _as_before(sim, 3, kp=150.0, kd=6.0, enables=2)
+
+
+# -- the checks before anything is written ---------------------------------------------------
+
+
+@pytest.mark.parametrize("args", [
+    ("3", "--step", "0.1"),  # no --enable-motion
+    ("3", "--step", "0.1", "--enable-motion"),  # off a TTY without --yes
+    ("3", "--step", "0.3", "--enable-motion", "--yes"),  # beyond the default cap
+    ("3", "--step", "0.5", "--max-step", "4", "--enable-motion", "--yes"),
+    ("3", "--step", "0", "--enable-motion", "--yes"),
+    ("3", "--step", "nan", "--enable-motion", "--yes"),
+    ("3", "--step", "0.1", "--enable-motion", "--yes", "--kp", "600"),
+    ("3", "--step", "0.1", "--enable-motion", "--yes", "--keep"),
+    ("3", "--step", "0.1", "--enable-motion", "--yes", "--compare", "soft", "--kp", "3"),
+    ("3", "--step", "0.1", "--enable-motion", "--yes", "--profile", "nosuch"),
+    ("3", "--step", "0.1", "--enable-motion", "--yes", "--plot", "out.gif"),
+    ("3", "--step", "0.1", "--enable-motion", "--yes", "--duration", "0"),
+])
+def test_refused_with_exit_2_and_zero_frames(sim: Sim, recorder: Recorder,
+                                             args: tuple[str, ...]) -> None:
+    r = sim("tune", *args)
+    assert r.exit_code == 2, (r.stdout, r.stderr)
+    assert r.stderr.startswith("error:") and "\n" == r.stderr[-1:]
+    assert recorder.tool_frames() == []
+
+
+def test_without_enable_motion_the_message_says_so(sim: Sim, recorder: Recorder) -> None:
+    r = sim("tune", "3", "--step", "0.1", "--yes")
+    assert r.exit_code == 2
+    assert "--enable-motion" in r.stderr
+    r = sim("tune", "3", "--step", "0.1", "--enable-motion")
+    assert r.exit_code == 2 and "--yes" in r.stderr
+    assert recorder.tool_frames() == []
+    assert sim.node(3)["enable_count"] == 0
+
+
+def test_checks_that_need_the_node_write_nothing(sim: Sim, recorder: Recorder) -> None:
+    """A fault, a target beyond ±π, τ_sat above the rated torque, an enabled drive: refused
+    after the planning reads, before any write (no download, no NMT)."""
+    sim.sim("inject", "3", "over-temperature")
+    sim.set(2, "position=3.1")
+    sim.set(5, "enabled=true")
+    cases = [(3, (), 8), (2, (), 2), (1, ("--tau-sat", "100"), 2), (5, (), 9)]
+    for node, extra, code in cases:
+        r = sim("tune", node, "--step", "0.1", "--enable-motion", "--yes", *extra)
+        assert r.exit_code == code, (node, r.stderr)
+        assert "nothing was written" in r.stderr
+        assert recorder.downloads(node) == [] and recorder.nmt() == []
+    assert [a["enable_count"] for a in sim.nodes()] == [0, 0, 0, 0, 1, 0]
+
+
+def test_a_foreign_node_is_refused(sim: Sim, foreign: Foreign, recorder: Recorder) -> None:
+    r = sim("tune", FOREIGN_ID, "--step", "0.1", "--enable-motion", "--yes")
+    assert r.exit_code == 9
+    assert "not a TK actuator" in r.stderr
+    assert recorder.downloads(FOREIGN_ID) == [] and recorder.nmt() == []
+
+
+def test_a_shared_id_is_refused(sim: Sim, recorder: Recorder) -> None:
+    sim.sim("init", "--duplicate", "3")
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes")
+    assert r.exit_code == 9
+    assert "answered by 2 devices" in r.stderr
+    assert recorder.downloads(3) == [] and recorder.nmt() == []
+
+
+def test_dry_run_lists_every_step_and_the_frames_sent_are_the_plans(
+        sim: Sim, recorder: Recorder) -> None:
+    """The dry run moves nothing and needs no --enable-motion; the frames a run sends are
+    the plan's, in order, once the cyclic ones (θ_ref every cycle, the controlword every
+    fifth) are folded into their POLL steps."""
+    _fast_heartbeat(sim)
+    dry = sim("tune", 3, "--step", "0.1", "--dry-run", "--json", "--kp", "30")
+    assert dry.exit_code == 0, dry.stderr
+    plan = dry.json
+    check_schema(plan)
+    assert recorder.downloads(3) == []
+    texts = [s["text"] for s in plan["steps"]]
+    assert any("Enable Operation" in t for t in texts)
+    assert any("Quick Stop" in t for t in texts)
+    assert any("every 2 ms for 1 s" in t for t in texts)
+    recorder.clear()
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--kp", "30",
+            "--duration", "0.2")
+    assert r.exit_code == 0, r.stderr
+    sent = _fold_cycles(recorder.sent())
+    assert sent == plan_frames(plan, 3)
+    assert plan_frames(plan)[0] == "000#0103" and plan_frames(plan)[-1] == "000#8003"
+
+
+def _fold_cycles(sent: list[str]) -> list[str]:
+    """The frames in order, without the repeats of the cyclic frames while the drive is
+    enabled: a θ_ref equal to the last one written, a controlword 0x000F after the first."""
+    enable, disables = "603#2B4060000F000000", ("603#2B40600007000000", "603#2B40600002000000",
+                                                "603#2B40600000000000")
+    out: list[str] = []
+    enabled = False
+    theta = None
+    for f in sent:
+        if enabled and (f == enable or (f.startswith("603#23122000") and f == theta)):
+            continue
+        if f == enable:
+            enabled = True
+        elif f in disables:
+            enabled = False
+        if f.startswith("603#23122000"):
+            theta = f
+        out.append(f)
+    return out
+
+
+# -- safety: every path ends disabled, everything put back -----------------------------------
+
+
+def test_fault_mid_step_quick_stop_then_disable(sim: Sim) -> None:
+    """`sim inject 3 over-current --after 0.2`: the EMCY ends the step with a quick stop,
+    then disable; exit 8 naming the fault; θ_ref, mode and NMT state put back."""
+    _fast_heartbeat(sim)
+    assert sim.sim("inject", "3", "over-current", "--after", "0.2").exit_code == 0
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json")
+    assert r.exit_code == 8, r.stderr
+    assert "0x3000 Over-current" in r.stderr
+    doc = _doc(r)
+    (run,) = doc["runs"]
+    assert run["ended"] in ("emcy", "fault")
+    assert run["quick_stop"] is True and run["disabled"] is True
+    assert run["fault"]["code"] == 0x3000
+    assert 0 < len([1 for _ in range(run["sampling"]["samples"])]) < 600
+    a = _as_before(sim, 3)
+    assert a["drive_state"] == "fault"
+
+
+def test_missed_sample_deadline_ends_the_motion(sim: Sim) -> None:
+    """A node that answers in 40 ms, sampled at 100 Hz: its answers take longer than three
+    sample periods (30 ms), a missed deadline once the drive is enabled: quick stop,
+    disable (at the SDO timeout again), exit 4, everything put back."""
+    _fast_heartbeat(sim)
+    sim.set(3, "latency_ms=40")
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json", "--rate", "100")
+    assert r.exit_code == 4, r.stderr
+    assert "missed the sample deadline" in r.stderr
+    (run,) = _doc(r)["runs"]
+    assert run["ended"] == "deadline" and run["quick_stop"] and run["disabled"]
+    _as_before(sim, 3)
+
+
+def _tune_process(sim: Sim, *args: str, interface: tuple[str, ...] = ()) \
+        -> subprocess.Popen[str]:
+    bus = interface or ("-i", "sim", "-c", sim.channel)
+    return subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(sim.state),
+                             *bus, "tune", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_line(proc: subprocess.Popen[str], pattern: str, timeout: float = 60) -> str:
+    """Read the process's stderr until a line matches (the bound only keeps a broken
+    process from hanging the test)."""
+    assert proc.stderr is not None
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stderr], [], [], 1.0)
+        if not ready:
+            if proc.poll() is not None:
+                break
+            continue
+        line = proc.stderr.readline()
+        if not line:
+            break
+        seen.append(line)
+        if re.search(pattern, line):
+            return line
+    raise AssertionError(f"no line matching {pattern!r}; stderr so far: {''.join(seen)}")
+
+
+def test_ctrl_c_mid_step_in_a_real_process(sim: Sim) -> None:
+    """SIGINT while the joint moves: quick stop, disable, everything put back, exit 130
+    with an account of what was done."""
+    _fast_heartbeat(sim)
+    proc = _tune_process(sim, "3", "--step", "0.1", "--enable-motion", "--yes",
+                         "--duration", "10")
+    try:
+        _wait_for_line(proc, r"node 3: step \+0\.1 rad")
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "tune interrupted; node 3: gain set 'present' interrupted" in err
+    assert "quick stop, then disabled" in err and "put back: theta_ref, control_mode" in err
+    _as_before(sim, 3)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def served(sim: Sim) -> Iterator[str]:
+    """`tkcli sim serve` in a process of its own on this test's state file; its URL."""
+    pytest.importorskip("can_remote")
+    proc = subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(sim.state),
+                             "sim", "serve", "--port", "0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], 60)
+        assert ready, "the server printed no URL"
+        m = re.search(r"(ws://127\.0\.0\.1:\d+/)", proc.stdout.readline())
+        assert m
+        yield m.group(1)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+
+
+def test_sigkill_mid_step_leaves_the_watchdog_to_disable(sim: Sim, served: str) -> None:
+    """tune killed (SIGKILL) while the joint moves, `sim serve` up: no more commands, so
+    after 500 ms the drive's fieldbus watchdog latches 0x5000 and the drive is off. The
+    next `tune --recover` puts back θ_ref, mode and NMT state from the journal tune wrote
+    before it enabled."""
+    sim.set("1-6", "heartbeat=50")
+    proc = _tune_process(sim, "3", "--step", "0.1", "--enable-motion", "--yes",
+                         "--duration", "10", "--rate", "50",
+                         interface=("-i", "remote", "-c", served))
+    try:
+        _wait_for_line(proc, r"node 3: step \+0\.1 rad")
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    a = _eventually(lambda: _latched(sim, 3))
+    assert a["fault"]["code"] == 0x5000 and a["drive_state"] == "fault"
+    assert a["enable_count"] == 1
+    r = _recover(sim, served)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    check_schema(doc)
+    a = sim.node(3)
+    assert a["ram"]["theta_ref"] == 0.0 and a["ram"]["control_mode"] == 8
+    assert a["nmt_state"] == "pre-operational"
+
+
+def _recover(sim: Sim, url: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tkcli", "--sim-state", str(sim.state),
+                           "-i", "remote", "-c", url, "tune", "3", "--recover", "--yes",
+                           "--json"], capture_output=True, text=True, timeout=120)
+
+
+def _latched(sim: Sim, node: int) -> dict[str, Any] | None:
+    a = sim.node(node)
+    return a if a["fault"] is not None else None
+
+
+def _eventually(check: Any, timeout: float = 60.0) -> Any:
+    """Poll the state file until ``check`` returns something (the server writes it every
+    50 ms); the bound only keeps a broken server from hanging the test."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        got = check()
+        if got:
+            return got
+        time.sleep(0.1)
+    raise AssertionError("the sim never got there")
+
+
+def test_interrupted_library_call_through_the_stop_event(sim: Sim) -> None:
+    """The library's Ctrl-C (the context's stop event) set as the step goes out: the same
+    quick stop, disable and put-back; the Result says interrupted (exit 130)."""
+    import threading
+
+    from tkcli import api
+    from tkcli.errors import Interrupted
+
+    _fast_heartbeat(sim)
+    stop = threading.Event()
+
+    def events(event: Any) -> None:
+        if event.kind == "motion" and "step" in event.text:
+            stop.set()
+
+    with api.connect("sim", sim.channel, sim_state=sim.state, events=events) as bus, \
+            pytest.raises(Interrupted) as caught:
+        bus.tune(3, 0.1, enable_motion=True, stop=stop)
+    result = caught.value.result
+    (run,) = result.runs
+    assert run.ended == "interrupted" and run.stopped and run.disabled
+    _as_before(sim, 3)
