@@ -213,7 +213,7 @@ def test_enable_counter_counts_transitions_into_operation_enabled(sim: Sim) -> N
     assert sim.node(2)["enable_count"] == 2
     assert [a["enable_count"] for a in sim.nodes()] == [0, 2, 0, 0, 0, 0]
     r = sim.sim("status")
-    assert "operation_enabled (enabled 2×)" in r.stdout
+    assert "enabled 2x" in r.stdout
 
 
 def test_enabling_holds_the_present_angle_in_position_mode(sim: Sim) -> None:

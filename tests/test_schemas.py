@@ -21,7 +21,7 @@ FILES = sorted(p.name for p in resources.files("tkcli.schemas").iterdir()
                if p.name.endswith(".json"))
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
 SHARED = {"common", "error", "plan"}  # not one command's: every command's
-GROUPS = ("sim", "sdo", "faults")  # faults: the --clear and --watch documents
+GROUPS = ("sim", "sdo", "faults", "tune")  # faults: --clear and --watch; tune: --recover
 
 
 def _refs(node: Any) -> Iterator[str]:

@@ -253,7 +253,7 @@ def test_refused_with_exit_2_and_zero_frames(sim: Sim, recorder: Recorder,
                                              args: tuple[str, ...]) -> None:
     r = sim("tune", *args)
     assert r.exit_code == 2, (r.stdout, r.stderr)
-    assert r.stderr.startswith("error:") and "\n" == r.stderr[-1:]
+    assert r.stderr.startswith("error:") and r.stderr.count("\n") == 1  # one line
     assert recorder.tool_frames() == []
 
 
@@ -415,7 +415,7 @@ def test_ctrl_c_mid_step_in_a_real_process(sim: Sim) -> None:
     try:
         _wait_for_line(proc, r"node 3: step \+0\.1 rad")
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -530,3 +530,95 @@ def test_interrupted_library_call_through_the_stop_event(sim: Sim) -> None:
     (run,) = result.runs
     assert run.ended == "interrupted" and run.stopped and run.disabled
     _as_before(sim, 3)
+
+
+# -- on a terminal ---------------------------------------------------------------------------
+
+
+def _on_a_terminal(sim: Sim, *args: str, answer: str = "", timeout: float = 120) \
+        -> tuple[int, str]:
+    """tkcli in a pseudo-terminal (stdin, stdout and stderr a TTY), typing ``answer`` once
+    it asks; returns the exit code and everything it wrote."""
+    import pty
+
+    master, slave = pty.openpty()
+    env = dict(os.environ, COLUMNS="120", LINES="60", TERM="xterm-256color")
+    proc = subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(sim.state),
+                             "-i", "sim", "-c", sim.channel, *args], stdin=slave,
+                            stdout=slave, stderr=slave, env=env, close_fds=True)
+    os.close(slave)
+    out = b""
+    answered = not answer
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.5)
+            if ready:
+                try:
+                    chunk = os.read(master, 65536)
+                except OSError:  # the process closed its side
+                    break
+                if not chunk:
+                    break
+                out += chunk
+                if not answered and b"[y/N]" in out:
+                    os.write(master, answer.encode() + b"\n")
+                    answered = True
+            elif proc.poll() is not None:
+                break
+        code = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
+    return code, out.decode("utf-8", "replace")
+
+
+def test_on_a_terminal_it_asks_first_and_charts_the_response(sim: Sim) -> None:
+    """A TTY: the question names joint, amplitude, gains and τ_sat; after "y" the metrics
+    and a braille chart of θ_ref and θ."""
+    _fast_heartbeat(sim)
+    code, text = _on_a_terminal(sim, "tune", "3", "--step", "0.1", "--enable-motion",
+                                "--duration", "0.3", "--kp", "60", "--kd", "1",
+                                answer="y")
+    assert code == 0, text
+    assert "tune MOVES node 3 (TK-A80, serial" in text
+    assert "step +0.1 rad from +0.0000 to +0.1000 rad" in text
+    assert "kp 60 Nm/rad, kd 1 Nm·s/rad, tau_sat 80 Nm" in text
+    assert "enable the drive of node 3 and move the joint?" in text
+    assert any(0x2801 <= ord(ch) <= 0x28FF for ch in text), "no braille chart"
+    assert "θ_ref" in text
+    _as_before(sim, 3)
+
+
+def test_on_a_terminal_no_is_nothing_written(sim: Sim) -> None:
+    _fast_heartbeat(sim)
+    code, text = _on_a_terminal(sim, "tune", "3", "--step", "0.1", "--enable-motion",
+                                answer="n")
+    assert code == 2, text
+    assert "cancelled; nothing was changed" in text
+    a = sim.node(3)
+    assert a["enable_count"] == 0 and a["nmt_state"] == "pre-operational"
+    assert a["ram"]["control_mode"] == 8
+
+
+def test_monitor_plot_charts_live_on_a_terminal_and_writes_a_picture(
+        sim: Sim, tmp_path: Path) -> None:
+    """monitor --plot: the chosen signals as braille charts on a terminal; off a terminal
+    it needs --plot-file (exit 2), which writes the picture at the end."""
+    code, text = _on_a_terminal(sim, "monitor", "3,4", "--plot", "position,torque",
+                                "--duration", "0.3", "--rate", "20")
+    assert code == 0, text
+    assert "position rad:" in text and "torque Nm:" in text
+    assert any(0x2801 <= ord(ch) <= 0x28FF for ch in text) or "⠀" in text or "┤" in text
+    r = sim("monitor", "3", "--plot", "position", "--duration", "0.1")
+    assert r.exit_code == 2 and "--plot-file" in r.stderr
+    r = sim("monitor", "3", "--plot", "speed", "--duration", "0.1")
+    assert r.exit_code == 2 and "allowed: position, velocity, torque" in r.stderr
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "m.png"
+    r = sim("monitor", "3,4", "--duration", "0.3", "--rate", "20", "--csv", "--plot-file",
+            str(png), "--plot", "velocity")
+    assert r.exit_code == 0, r.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from tkcli.cli.runtime import json_option, runtime
@@ -13,6 +15,8 @@ Examples:
   tkcli -i sim monitor 1-3                       # live table on a terminal; Ctrl-C stops
   tkcli -i sim monitor 1-3 --rate 50 --duration 2 --json
   tkcli -i sim monitor all --csv --duration 60 > joints.csv
+  tkcli -i sim monitor 3 --plot position,torque  # live chart on a terminal
+  tkcli -i sim monitor 1-6 --duration 10 --json --plot-file joints.png > joints.jsonl
 
 \b
 Units: position rad, velocity rad/s, torque Nm, temperatures °C (converted from the
@@ -29,8 +33,15 @@ never answered.""")
               help="Stop after S seconds (default: until Ctrl-C).")
 @click.option("--csv", "as_csv", is_flag=True,
               help="CSV with a header line, one row per node per sample.")
+@click.option("--plot", "plot", metavar="SIGNALS",
+              help="Chart these signals live on a terminal instead of the table: "
+                   "position, velocity, torque, winding_temp, housing_temp (comma-separated).")
+@click.option("--plot-file", type=click.Path(dir_okay=False, path_type=Path),
+              metavar="FILE", help='At the end, a PNG or SVG picture of the --plot signals '
+                                   '(default position); pip install "tkcli[plot]".')
 @json_option
-def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool) -> None:
+def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool,
+            plot: str | None, plot_file: Path | None) -> None:
     """Stream position, velocity, torque, temperatures, mode and fault (JointState).
 
     NODES is 3, 1-6, 1,3,5-7 or all (default): every TK actuator found. Every sample
@@ -46,15 +57,41 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool) 
     rt = runtime()
     if as_csv and rt.json:
         raise click.UsageError("--csv and --json do not combine; choose one")
+    from tkcli.errors import TkError
+    from tkcli.render import monitor_chart
+
+    try:
+        signals = monitor_chart.parse_signals(plot) if plot is not None else None
+    except TkError as exc:
+        raise click.UsageError(exc.message) from None
+    terminal = not as_csv and not rt.json and sys.stdout.isatty()
+    if signals is not None and not terminal and plot_file is None:
+        raise click.UsageError("--plot charts live on a terminal (without --json or --csv);"
+                               " add --plot-file FILE.png for a picture instead")
+    if plot_file is not None:
+        from tkcli.render.plot import check_plot_file
+
+        check_plot_file(plot_file)
+    history = monitor_chart.History(signals or ["position"]) if plot_file else None
     with rt.link() as link:
         plan = job.plan(link, nodes.as_list(), rate, duration)
         ctx = rt.job_context()
         ctx.stop = threading.Event()
         stream = job.run(link, plan, ctx)
-        live = not as_csv and not rt.json and sys.stdout.isatty()
-        with ctrl_c_stops(ctx.stop), render.sink(plan, as_csv=as_csv, live=live,
-                                                  out=rt.out()) as out:
+        chart = signals is not None and terminal
+        live = terminal and not chart
+        if chart:
+            from tkcli.render.common import bus_line
+
+            rt.out().line(bus_line(plan.bus, plan.simulated))
+        sink = monitor_chart.LiveChart(plan, signals or [], rt.fancy) if chart else \
+            render.sink(plan, as_csv=as_csv, live=live, out=rt.out())
+        with ctrl_c_stops(ctx.stop), sink as out:
             for sample in stream:
                 out.update(sample)
-                rt.emitted = not as_csv and not live
+                if history is not None:
+                    history.add(sample)
+                rt.emitted = not as_csv and not live and not chart
+    if history is not None and plot_file is not None:
+        monitor_chart.picture(history, plan, plot_file)
     finish(rt, stream.result, render.summary(stream.result))

@@ -108,6 +108,7 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "faults": (0, 1, 2, 3, 4, 5, 7, 8, 9, 130),
     "status": (0, 1, 2, 3, 4, 5, 7, 130),
     "monitor": (0, 1, 2, 3, 4, 5, 7, 130),
+    "tune": (0, 1, 2, 3, 4, 5, 6, 8, 9, 130),
     "dump": _READ,
     "diff": _READ,
     "apply": _WRITE,
@@ -127,7 +128,7 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
 
 # Documents a command prints besides the one its page is named after (schema file names);
 # tkcli.plan/1 (--dry-run) and tkcli.error/1 (failure) are said on every page they apply to.
-EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {}
+EXTRA_SCHEMAS: dict[str, tuple[str, ...]] = {"tune": ("tune-recover",)}
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,9 @@ critical, then the NMT state.
 Sampling is pipelined SDO (one transaction in flight, CiA 301): per cycle θ_ref and the
 controlword are written, position, velocity and torque read, and every few cycles the
 statusword; EMCY frames are watched all along. Cycles keep an absolute schedule: a cycle
-that starts late is made up by the next ones (which start at once); one more than two
-periods late skips to the slot of now (counted) rather than crowd in.
+that starts late (this machine was busy) is made up by the next ones, which start at once;
+after a stall of more than ten periods the cycle skips to the slot of now (counted) rather
+than crowd in.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ from tkcli.ops.tune import (
 from tkcli.ops.write import same, shown
 
 POLL = 0.002  # s between statusword reads while a transition completes
-CATCH_UP = 2  # periods a cycle may start late and still keep its slot
+CATCH_UP = 10  # periods a cycle may start late and still keep its slot (made up at once)
 Tell = Callable[[str, str], None]  # (kind, text)
 
 
@@ -313,8 +314,8 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                 due = t0 + k * period
                 now = clock.now()
                 if now - due >= CATCH_UP * period:
-                    # too far behind: on to the slot of now (a shorter delay is made up by
-                    # the next cycles, which start at once)
+                    # far behind: on to the slot of now (a shorter delay is made up by the
+                    # next cycles, which start at once)
                     k += int((now - due) / period)
                     r.late_cycles += 1
                     continue
@@ -335,24 +336,25 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                     got = yield _upload(model, name)
                     _check(got)
                     values.append(_si(plan, name, _value(n, model, name, got)))
+                state = None
                 if cycle % STATUS_EVERY == 0:
                     got = yield _upload(model, "statusword")
                     _check(got)
                     state = _state(n, model, got)
-                    if state in ("fault", "fault_reaction_active"):
-                        code = yield from _fault_code(n, model)
-                        raise _End(FAULT, code=code)
-                    if state != "operation_enabled":
-                        raise _End(FAILED, Mismatch(
-                            f"node {n} left Operation Enabled during the motion (it is "
-                            f"{cia402.NAMES[state]}): another master?", node=n))
                 raw.append((t, phase, float(ref), values[0], values[1], values[2]))
                 frames = emcy.snapshot()
-                for f in frames[seen:]:
+                for f in frames[seen:]:  # an EMCY names the fault: before the statusword
                     e = decode_emcy(model, f.data)
                     if e is not None and not e.reset:
                         raise _End(EMCY, code=e.tk_code or e.code)
                 seen = len(frames)
+                if state in ("fault", "fault_reaction_active"):
+                    code = yield from _fault_code(n, model)
+                    raise _End(FAULT, code=code)
+                if state is not None and state != "operation_enabled":
+                    raise _End(FAILED, Mismatch(
+                        f"node {n} left Operation Enabled during the motion (it is "
+                        f"{cia402.NAMES[state]}): another master?", node=n))
                 k += 1
                 cycle += 1
     except Interrupted:

@@ -66,7 +66,6 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
         "drive_state": a.drive_state, "drive_state_name": DRIVE_STATE_NAMES[a.drive_state],
         "faulted": a.drive_state == "fault",
         "fault": fault_or_none(model, a.fault),
-        "enable_count": a.enable_count,
         "error_register": a.error_register, "error_register_hex": _hex(a.error_register, 2),
         "history": [fault_doc(model.fault(code & 0xFFFF)) for code in a.history],
         "pending_faults": [{"due_in_s": round(max(0.0, due - now), 6),
@@ -85,8 +84,8 @@ def actuator_doc(model: DeviceModel, a: ActuatorState, now: float) -> dict[str, 
     for key, knob in KNOBS.items():
         if knob.group != PHYSICS and key != "enabled" and key not in doc:
             doc[key] = getattr(a, key)
-    doc.update(restore_pending=a.restore_pending, ram=_typed(model, a.ram),
-               eeprom=_typed(model, a.eeprom))
+    doc.update(restore_pending=a.restore_pending, enable_count=a.enable_count,
+               ram=_typed(model, a.ram), eeprom=_typed(model, a.eeprom))
     return doc
 
 
@@ -127,12 +126,9 @@ def knobs_text(a: ActuatorState, now: float) -> str:
             words.append(f"{key}={text}")
     for due, code in a.pending_faults:
         words.append(f"0x{int(code):04X} due in {max(0.0, due - now):g} s")
+    if a.enable_count:
+        words.append(f"enabled {a.enable_count}x")
     return " ".join(words)
-
-
-def _drive_text(a: ActuatorState) -> str:
-    """The drive state, and how often it was enabled (DESIGN §7: who enabled a drive?)."""
-    return a.drive_state + (f" (enabled {a.enable_count}×)" if a.enable_count else "")
 
 
 def status_human(model: DeviceModel, path: Path, bench: BenchState, now: float,
@@ -145,7 +141,7 @@ def status_human(model: DeviceModel, path: Path, bench: BenchState, now: float,
         nid = f"{a.node_id}" + (f" (->{pending})" if pending != a.node_id else "")
         fault = "none" if not a.fault else fault_text(model, a.fault)
         rows.append([nid, a.serial, a.model, format_bitrate(model.baud_table.get(a.baud)),
-                     a.nmt if a.powered else "off", _drive_text(a), fault,
+                     a.nmt if a.powered else "off", a.drive_state, fault,
                      f"{a.winding_temp:.1f}", f"{a.supply_voltage:g}", f"{a.position:.3f}",
                      knobs_text(a, now)])
     out.table(["node", "serial", "model", "baud", "nmt", "drive", "fault", "winding °C",
