@@ -215,8 +215,11 @@ def test_compare_gives_one_row_per_gain_set(sim: Sim) -> None:
     human = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--duration", "0.2",
                 "--compare", "soft,stiff")
     assert human.exit_code == 0, human.stderr
-    head = next(ln for ln in human.lines() if ln.startswith("metric"))
-    assert "measured (soft)" in head and "predicted (stiff)" in head
+    lines = human.lines()
+    head = lines.index("measured (predicted), one row per gain set") + 1
+    assert lines[head].split()[:4] == ["gain", "set", "kp", "kd"]
+    assert [ln.split()[:3] for ln in lines[head + 1:head + 3]] == [["soft", "5", "0.5"],
+                                                                   ["stiff", "150", "6"]]
 
 
 def test_trial_gains_are_put_back_unless_keep(sim: Sim) -> None:

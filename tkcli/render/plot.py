@@ -63,21 +63,24 @@ def tune_picture(result: TuneResult, path: Path) -> None:
     ax, axt = fig.subplots(2, 1, sharex=True)
     peaks: list[float] = []
     sats: list[tuple[float, str]] = []
+    # several gain sets start where the previous one left the joint: compare displacements
+    relative = len(result.runs) > 1
     for k, run in enumerate(result.runs):
         if not run.samples:
             continue
         c = COLOURS[k % len(COLOURS)]
         t = [s.t for s in run.samples]
+        base = run.start if relative and run.start is not None else 0.0
         label = f"{run.gains.name}: kp {run.gains.kp:g}, kd {run.gains.kd:g}"
-        ax.plot(t, [s.position for s in run.samples], color=c, lw=1.6, label=label)
-        ax.plot(t, [s.theta_ref for s in run.samples], color=c, lw=0.8, ls=":",
+        ax.plot(t, [s.position - base for s in run.samples], color=c, lw=1.6, label=label)
+        ax.plot(t, [s.theta_ref - base for s in run.samples], color=c, lw=0.8, ls=":",
                 drawstyle="steps-post")
         p = run.prediction
         if run.start is not None and p.omega_n > 0:
             y = unit_step(p.omega_n, p.zeta)
             step_t = [s.t for s in run.samples if s.phase == "step"]
-            ax.plot(step_t, [run.start + plan.step * y(x) for x in step_t], color=c, lw=1.0,
-                    ls="--", alpha=0.7,
+            ax.plot(step_t, [run.start - base + plan.step * y(x) for x in step_t], color=c,
+                    lw=1.0, ls="--", alpha=0.7,
                     label="predicted" + (" (approximate)" if p.approximate else ""))
         torques = [s.torque for s in run.samples]
         axt.plot(t, torques, color=c, lw=1.2, label=label)
@@ -94,7 +97,7 @@ def tune_picture(result: TuneResult, path: Path) -> None:
     sim = " (SIMULATED)" if plan.simulated else ""
     ax.set_title(f"node {plan.node_id} {ident.model_name or ''} serial {ident.serial}{sim}: "
                  f"step {plan.step:+g} rad, {plan.rate:g} Hz")
-    ax.set_ylabel("position (rad)")
+    ax.set_ylabel("displacement from the start (rad)" if relative else "position (rad)")
     axt.set_ylabel("torque (Nm; dashed: ±τ_sat)" if any(
         sat <= top for sat, _ in sats) else "torque (Nm)")
     axt.set_xlabel("time since the step (s)")

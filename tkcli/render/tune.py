@@ -131,6 +131,31 @@ def metric_rows(runs: list[TuneRun]) -> list[list[str]]:
     return [*rows, sse, hit]
 
 
+COMPARE_HEADERS = ("gain set", "kp", "kd", "rise 10-90%", "overshoot", "settling 2%",
+                   "steady-state error", "peak torque", "τ_sat", "ωn rad/s", "ζ")
+
+
+def compare_row(r: TuneRun) -> list[str]:
+    """One gain set: each metric measured, the prediction in parentheses."""
+    m, p = r.metrics, r.prediction
+
+    def both(mv: str, pv: str) -> str:
+        return f"{mv} ({pv})"
+
+    def f3(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3g}"
+
+    return [r.gains.name, f"{r.gains.kp:g}", f"{r.gains.kd:g}",
+            both(_ms(m.rise_time_s if m else None), _ms(p.rise_time_s)),
+            both(_pct(m.overshoot if m else None), _pct(p.overshoot)),
+            both(_ms(m.settling_time_s if m else None), _ms(p.settling_time_s)),
+            _num(None if m is None else m.steady_state_error_rad, "rad", "+.4f"),
+            both(_num(m.peak_torque_nm if m else None, "Nm"), _num(p.peak_torque_nm, "Nm")),
+            ("reached" if m and m.tau_sat_hit else "no") + f" ({r.gains.tau_sat:g} Nm)",
+            both(f3(m.omega_n if m else None), f3(p.omega_n)),
+            both(f3(m.zeta if m else None), f3(p.zeta))]
+
+
 def headers(runs: list[TuneRun]) -> list[str]:
     out = ["metric"]
     for r in runs:
@@ -154,8 +179,11 @@ def human(result: TuneResult, out: Out) -> None:
              f"{plan.step:+g} rad, {plan.duration:g} s each way, sampled at {plan.rate:g} Hz")
     out.line(bus_line(plan.bus, plan.simulated))
     ran = [r for r in result.runs if r.ended != "not_run"]
-    if ran:
+    if len(ran) == 1:
         out.table(headers(ran), metric_rows(ran))
+    elif ran:
+        out.table(COMPARE_HEADERS, [compare_row(r) for r in ran],
+                  title="measured (predicted), one row per gain set")
     for r in result.runs:
         g = r.gains
         line = f"gain set {g.name!r} (kp {g.kp:g} Nm/rad, kd {g.kd:g} Nm·s/rad, tau_sat " \
