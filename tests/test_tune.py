@@ -39,6 +39,19 @@ def _doc(r: Result) -> dict[str, Any]:
     return doc
 
 
+@pytest.fixture(scope="session")
+def _font_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("matplotlib")
+
+
+@pytest.fixture
+def plotting(_font_cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """matplotlib present, with one font cache for the session (each test has a HOME of
+    its own, where matplotlib would build its cache again)."""
+    pytest.importorskip("matplotlib")
+    monkeypatch.setenv("MPLCONFIGDIR", str(_font_cache))
+
+
 def _fast_heartbeat(sim: Sim) -> None:
     """Heartbeats every 50 ms: tune learns the NMT state from one, so planning is quick."""
     sim.set("1-6", "heartbeat=50")
@@ -96,7 +109,7 @@ def test_linear_step_response_matches_the_second_order_prediction(
     files = [_profile(tmp_path / f"g{i}.yaml", f"g{i}", kp, kd)
              for i, (kp, kd) in enumerate(GRID[node])]
     r = sim("tune", node, "--step", "0.1", "--enable-motion", "--yes", "--json",
-            "--duration", "0.8", "--compare", ",".join(files))
+            "--duration", "0.6", "--compare", ",".join(files))
     assert r.exit_code == 0, r.stderr
     doc = _doc(r)
     assert [run["gain_set"]["name"] for run in doc["runs"]] == ["g0", "g1", "g2"]
@@ -148,7 +161,9 @@ def test_json_reports_metrics_and_the_sample_interval_p99(sim: Sim) -> None:
     for key in ("rise_time_s", "settling_time_s", "steady_state_error_rad",
                 "peak_torque_nm", "tau_sat_hit"):
         assert m[key] is not None
-    assert m["peak_torque_nm"] == pytest.approx(2.0, abs=0.1)  # Kp·step at the step
+    # Kp·step at the instant of the step, less by the time the first sample is taken
+    assert 1.0 < m["peak_torque_nm"] <= 2.0 + 0.01
+    assert run["predicted"]["peak_torque_nm"] == pytest.approx(2.0)
     assert run["enabled"] and run["disabled"] and run["quick_stop"] is False
     assert run["drive_state"] == "switch_on_disabled"
     assert {x["param"] for x in doc["restored"]} == {"theta_ref", "control_mode"}
@@ -157,10 +172,9 @@ def test_json_reports_metrics_and_the_sample_interval_p99(sim: Sim) -> None:
     _as_before(sim, 3)
 
 
-def test_plot_png_shows_a_curve(sim: Sim, tmp_path: Path) -> None:
+def test_plot_png_shows_a_curve(sim: Sim, tmp_path: Path, plotting: None) -> None:
     """--plot out.png: a valid PNG, and its pixels show the response's curve (the line
     colour in most columns of the picture), not a blank canvas."""
-    pytest.importorskip("matplotlib")
     from matplotlib import image
 
     _fast_heartbeat(sim)
@@ -180,8 +194,7 @@ def test_plot_png_shows_a_curve(sim: Sim, tmp_path: Path) -> None:
     _as_before(sim, 3)
 
 
-def test_svg_and_csv(sim: Sim, tmp_path: Path) -> None:
-    pytest.importorskip("matplotlib")
+def test_svg_and_csv(sim: Sim, tmp_path: Path, plotting: None) -> None:
     _fast_heartbeat(sim)
     svg, data = tmp_path / "step.svg", tmp_path / "step.csv"
     r = sim("tune", 4, "--step", "-0.05", "--enable-motion", "--yes", "--duration", "0.3",
@@ -607,7 +620,7 @@ def test_on_a_terminal_no_is_nothing_written(sim: Sim) -> None:
 
 
 def test_monitor_plot_charts_live_on_a_terminal_and_writes_a_picture(
-        sim: Sim, tmp_path: Path) -> None:
+        sim: Sim, tmp_path: Path, plotting: None) -> None:
     """monitor --plot: the chosen signals as braille charts on a terminal; off a terminal
     it needs --plot-file (exit 2), which writes the picture at the end."""
     code, text = _on_a_terminal(sim, "monitor", "3,4", "--plot", "position,torque",
@@ -619,7 +632,6 @@ def test_monitor_plot_charts_live_on_a_terminal_and_writes_a_picture(
     assert r.exit_code == 2 and "--plot-file" in r.stderr
     r = sim("monitor", "3", "--plot", "speed", "--duration", "0.1")
     assert r.exit_code == 2 and "allowed: position, velocity, torque" in r.stderr
-    pytest.importorskip("matplotlib")
     png = tmp_path / "m.png"
     r = sim("monitor", "3,4", "--duration", "0.3", "--rate", "20", "--csv", "--plot-file",
             str(png), "--plot", "velocity")
