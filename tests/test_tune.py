@@ -362,10 +362,12 @@ def _fold_cycles(sent: list[str]) -> list[str]:
 
 
 def test_fault_mid_step_quick_stop_then_disable(sim: Sim) -> None:
-    """`sim inject 3 over-current --after 0.2`: the EMCY ends the step with a quick stop,
-    then disable; exit 8 naming the fault; θ_ref, mode and NMT state put back."""
+    """`sim inject 3 over-current --after 1`: the fault latches 1 s into the session, while
+    the joint moves (the step and the way back take 2 s; planning takes a fraction of one
+    even on a busy machine); its EMCY ends the motion with a quick stop, then disable;
+    exit 8 naming the fault; θ_ref, mode and NMT state put back."""
     _fast_heartbeat(sim)
-    assert sim.sim("inject", "3", "over-current", "--after", "0.2").exit_code == 0
+    assert sim.sim("inject", "3", "over-current", "--after", "1").exit_code == 0
     r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json")
     assert r.exit_code == 8, r.stderr
     assert "0x3000 Over-current" in r.stderr
@@ -374,7 +376,7 @@ def test_fault_mid_step_quick_stop_then_disable(sim: Sim) -> None:
     assert run["ended"] in ("emcy", "fault")
     assert run["quick_stop"] is True and run["disabled"] is True
     assert run["fault"]["code"] == 0x3000
-    assert 0 < len([1 for _ in range(run["sampling"]["samples"])]) < 600
+    assert 0 < run["sampling"]["samples"] < 1000  # cut short
     a = _as_before(sim, 3)
     assert a["drive_state"] == "fault"
 
