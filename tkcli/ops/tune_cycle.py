@@ -19,7 +19,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Generator
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 from tkcli.clock import Clock
 from tkcli.device import cia402, codec
@@ -36,6 +36,7 @@ from tkcli.errors import (
 )
 from tkcli.link import Link, sdo
 from tkcli.link.frames import EMCY as EMCY_COB
+from tkcli.link.frames import SDO_TX
 from tkcli.link.link import Capture, decode
 from tkcli.ops import job, tune_journal
 from tkcli.ops.step_response import Prediction, measure, predict
@@ -75,6 +76,28 @@ class _End(Exception):
         self.how = how
         self.error = error
         self.code = code
+
+
+Raw = tuple[float, str, float, float, float, float]  # t, phase, θ_ref, θ, θ̇, τ
+
+
+@dataclass
+class _Trace:
+    """What one gain set's motion recorded. Sample times come from the bus: the
+    timestamp of each answer to the position request (when the device sampled) against
+    that of the confirmation of the step's θ_ref write (when the device took the step),
+    so a stall on this machine before a request went out does not shift a sample; the
+    tool's own clock stands in where the frames are missing."""
+
+    raw: list[Raw] = field(default_factory=list)  # one per cycle, the tool's clock
+    marks: dict[str, float] = field(default_factory=dict)  # when each phase began
+    first: dict[str, int] = field(default_factory=dict)  # the cycle each phase began with
+    theta_acks: list[float] = field(default_factory=list)  # bus time of each θ_ref write
+    positions: list[float] = field(default_factory=list)  # bus time of each position read
+
+
+THETA_KEY = bytes([0x12, 0x20, 0x00])  # 0x2012:0 as an SDO answer names it
+POSITION_KEY = bytes([0x64, 0x60, 0x00])  # 0x6064:0
 
 
 def run(link: Link, plan: TunePlan, ctx: job.JobContext) -> TuneResult:
@@ -126,17 +149,25 @@ def _stopping(ctx: job.JobContext) -> bool:
 def _one_set(link: Link, plan: TunePlan, i: int, r: TuneRun, ctx: job.JobContext,
              emcy: Capture, written: set[str], tell: Tell) -> None:
     n = plan.node_id
-    raw: list[tuple[float, str, float, float, float, float]] = []
-    marks: dict[str, float] = {}
+    trace = _Trace()
     enable_sent = [False]
+
+    def timing(cob: int, data: bytes) -> bool:
+        return cob == SDO_TX + n and len(data) == 8 and data[0] & 0xE0 in (0x40, 0x60) \
+            and data[1:4] in (THETA_KEY, POSITION_KEY)
+
     try:
         done = link.run({n: _prepare(link.model, plan, i, r, written, enable_sent, ctx.clock,
                                      tell)}, ctx.stop)
         _settle(r, done.results[n])
         if r.enabled and not done.interrupted:
             seen = len(emcy.snapshot())
-            done = link.run({n: _motion(link.model, plan, r, ctx.clock, emcy, seen, raw,
-                                        marks, tell)}, ctx.stop, timeout=plan.deadline)
+            with link.capture(timing) as answers:
+                done = link.run({n: _motion(link.model, plan, r, ctx.clock, emcy, seen,
+                                            trace, tell)}, ctx.stop, timeout=plan.deadline)
+                for f in answers.snapshot():
+                    (trace.theta_acks if f.data[1:4] == THETA_KEY else
+                     trace.positions).append(f.timestamp)
             _settle(r, done.results[n])
         elif done.interrupted and r.ended not in (FAILED, FAULT):
             r.ended = INTERRUPTED
@@ -155,7 +186,7 @@ def _one_set(link: Link, plan: TunePlan, i: int, r: TuneRun, ctx: job.JobContext
                 f"disabled ({cia402.NAMES.get(r.drive_state or 'unknown', '?')})"
                 if r.disabled else "NOT confirmed disabled (its fieldbus timeout is the "
                                    "backstop)"))
-        _finish(plan, r, raw, marks)
+        _finish(plan, r, trace)
 
 
 def _settle(r: TuneRun, outcome: object) -> None:
@@ -291,8 +322,7 @@ def _prepare(model: DeviceModel, plan: TunePlan, i: int, r: TuneRun, written: se
 
 
 def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: Capture,
-            seen: int, raw: list[tuple[float, str, float, float, float, float]],
-            marks: dict[str, float], tell: Tell) -> Program:
+            seen: int, trace: _Trace, tell: Tell) -> Program:
     """Hold, step, step back: θ_ref every cycle, θ, θ̇, τ sampled every cycle."""
     n = plan.node_id
     assert r.start is not None
@@ -303,7 +333,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                                     ("step", r.start + plan.step, plan.duration),
                                     ("back", r.start, plan.duration)):
             t0 = clock.now()
-            marks[phase] = t0
+            trace.marks[phase] = t0
             if phase != "hold":
                 tell("progress" if phase == "back" else "motion",
                      f"node {n}: step {plan.step:+g} rad" if phase == "step" else
@@ -322,7 +352,8 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                 if now < due:
                     yield sdo.Pause(due - now)
                 if first:
-                    marks[phase] = clock.now()  # the step (or the step back) goes out now
+                    trace.marks[phase] = clock.now()  # the step (or back) goes out now
+                    trace.first[phase] = cycle
                     first = False
                 got = yield _download(model, "theta_ref", float(ref))
                 _check(got)
@@ -341,7 +372,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                     got = yield _upload(model, "statusword")
                     _check(got)
                     state = _state(n, model, got)
-                raw.append((t, phase, float(ref), values[0], values[1], values[2]))
+                trace.raw.append((t, phase, float(ref), values[0], values[1], values[2]))
                 frames = emcy.snapshot()
                 for f in frames[seen:]:  # an EMCY names the fault: before the statusword
                     e = decode_emcy(model, f.data)
@@ -456,28 +487,35 @@ def _put_back(link: Link, plan: TunePlan, result: TuneResult, written: set[str],
 # -- measuring -------------------------------------------------------------------------------
 
 
-def _finish(plan: TunePlan, r: TuneRun,
-            raw: list[tuple[float, str, float, float, float, float]],
-            marks: dict[str, float]) -> None:
+def _finish(plan: TunePlan, r: TuneRun, trace: _Trace) -> None:
     """Samples relative to the step; the metrics and the sampling statistics."""
-    t_step = marks.get("step", marks.get("hold", 0.0) + HOLD)
-    r.samples = [Sample(t - t_step, ph, ref, th, om, tq) for t, ph, ref, th, om, tq in raw]
+    raw = trace.raw
+    step_cycle = trace.first.get("step")
+    if step_cycle is not None and len(trace.positions) >= len(raw) \
+            and len(trace.theta_acks) > step_cycle:
+        t_step = trace.theta_acks[step_cycle]
+        times = [trace.positions[k] - t_step for k in range(len(raw))]
+    else:
+        t_step = trace.marks.get("step", trace.marks.get("hold", 0.0) + HOLD)
+        times = [x[0] - t_step for x in raw]
+    r.samples = [Sample(t, ph, ref, th, om, tq)
+                 for t, (_, ph, ref, th, om, tq) in zip(times, raw)]
     if len(raw) >= 2:
-        times = [s[0] for s in raw]
         gaps = sorted(b - a for a, b in itertools.pairwise(times))
         p99 = gaps[max(0, math.ceil(0.99 * len(gaps)) - 1)]
-        r.sampling = Sampling(len(raw), (len(raw) - 1) / (times[-1] - times[0]),
+        span = times[-1] - times[0]
+        r.sampling = Sampling(len(raw), (len(raw) - 1) / span if span > 0 else 0.0,
                               gaps[len(gaps) // 2], p99, gaps[-1], r.late_cycles)
-    hold = [s for s in r.samples if s.phase == "hold"]
+    hold = [x for x in r.samples if x.phase == "hold"]
     if hold:
-        r.holding_torque = sum(s.torque for s in hold) / len(hold)
-    step = [s for s in r.samples if s.phase == "step"]
+        r.holding_torque = sum(x.torque for x in hold) / len(hold)
+    step = [x for x in r.samples if x.phase == "step"]
     if r.start is None or len(step) < 3:
         return
     am = plan.ident.model
     g = r.gains
-    r.metrics = measure([s.t for s in step], [s.position for s in step],
-                        [s.torque for s in step], r.start, plan.step, g.tau_sat,
+    r.metrics = measure([x.t for x in step], [x.position for x in step],
+                        [x.torque for x in step], r.start, plan.step, g.tau_sat,
                         am.torque_to_si(1) if am is not None else 0.0,
                         am.position_to_si(1) if am is not None else 0.0)
     p = predict(plan.physics, g.kp, g.kd, plan.step, g.tau_sat, r.holding_torque)
