@@ -20,7 +20,8 @@ Examples:
 
 \b
 Units: position rad, velocity rad/s, torque Nm, temperatures °C (converted from the
-CiA 402 values with the scaling of the node's actuator model). Off a terminal, or
+CiA 402 values with the scaling of the node's actuator model). On a terminal a live
+table (with NO_COLOR: plain rows, one per node per sample, no escape codes). Off a terminal, or
 with --json, one JSON object per sample per line (schema tkcli.monitor/1):
   {"schema": "tkcli.monitor/1", "t": 0.02, "seq": 1, "nodes": [{"node_id": 1,
    "position_rad": 0.0, ...}]}
@@ -75,23 +76,28 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool,
     history = monitor_chart.History(signals or ["position"]) if plot_file else None
     with rt.link() as link:
         plan = job.plan(link, nodes.as_list(), rate, duration)
+        rt.quiet()  # the samples from here on
         ctx = rt.job_context()
         ctx.stop = threading.Event()
         stream = job.run(link, plan, ctx)
+        # a person at a terminal gets a table: live (rich) unless NO_COLOR, then plain rows;
+        # with --plot a chart instead (live, or with NO_COLOR drawn once at the end)
         chart = signals is not None and terminal
-        live = terminal and not chart
+        table = terminal and not chart
+        live = table and rt.fancy
         if chart:
             from tkcli.render.common import bus_line
 
             rt.out().line(bus_line(plan.bus, plan.simulated))
         sink = monitor_chart.LiveChart(plan, signals or [], rt.fancy) if chart else \
-            render.sink(plan, as_csv=as_csv, live=live, out=rt.out())
+            render.sink(plan, as_csv=as_csv, live=live, plain=table and not live,
+                        out=rt.out())
         with ctrl_c_stops(ctx.stop), sink as out:
             for sample in stream:
                 out.update(sample)
                 if history is not None:
                     history.add(sample)
-                rt.emitted = not as_csv and not live and not chart
+                rt.emitted = not as_csv and not table and not chart
     if history is not None and plot_file is not None:
         monitor_chart.picture(history, plan, plot_file)
     finish(rt, stream.result, render.summary(stream.result))

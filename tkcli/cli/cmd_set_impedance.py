@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from tkcli.cli.complete import complete_gain_profiles
 from tkcli.cli.runtime import runtime, save_option, write_options
 from tkcli.cli.types import NODES, NodeList
 from tkcli.errors import UsageError
@@ -16,13 +17,14 @@ Examples:
   tkcli -i sim set-impedance 3 --tau-sat 30 --dry-run
 
 Ranges: kp 0-500 Nm/rad, kd 0-50 Nm·s/rad, theta_ref -pi..+pi rad, tau_sat 0 to the
-rated torque of the node's model (an unknown model's own range check decides).""")
+rated torque of the node's model (an unknown model's own range check decides). A value
+may carry its unit: --theta-ref 45deg, --kp 35Nm/rad, --tau-sat 30Nm.""")
 @click.argument("nodes", type=NODES)
 @click.option("--kp", metavar="NM_PER_RAD", help="Stiffness Kp, 0-500 Nm/rad.")
 @click.option("--kd", metavar="NMS_PER_RAD", help="Damping Kd, 0-50 Nm·s/rad.")
 @click.option("--theta-ref", metavar="RAD", help="Reference angle, -pi to +pi rad.")
 @click.option("--tau-sat", metavar="NM", help="Torque saturation, 0 to the rated torque.")
-@click.option("--profile", metavar="NAME|FILE",
+@click.option("--profile", metavar="NAME|FILE", shell_complete=complete_gain_profiles,
               help="A gain profile: soft, default, stiff, or a tkcli-gains YAML file; "
                    "options given beside it win.")
 @save_option

@@ -58,33 +58,48 @@ class History:
 
 
 class LiveChart:
-    """On a terminal: one braille chart per chosen signal, every node in its colour."""
+    """On a terminal: one braille chart per chosen signal, every node in its colour,
+    redrawn live (rich); with NO_COLOR (``live`` False: no live display, DESIGN §6) the
+    chart of the last ``WINDOW`` seconds is drawn once, in plain text, at the end."""
 
-    def __init__(self, plan: MonitorPlan, signals: Sequence[str], markup: bool) -> None:
-        from rich.console import Console
-        from rich.live import Live
-
+    def __init__(self, plan: MonitorPlan, signals: Sequence[str], live: bool) -> None:
         self.plan = plan
         self.history = History(signals, WINDOW)
-        self.markup = markup
-        self._live = Live(console=Console(), refresh_per_second=min(plan.rate, 10.0),
-                          auto_refresh=True, transient=False)
+        self.live = live
+        self._last: Sample | None = None
+        self._live = None
+        if live:
+            from rich.console import Console
+            from rich.live import Live
+
+            self._live = Live(console=Console(), refresh_per_second=min(plan.rate, 10.0),
+                              auto_refresh=True, transient=False)
 
     def __enter__(self) -> LiveChart:
-        self._live.start()
+        if self._live is not None:
+            self._live.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self._live.stop()
+        if self._live is not None:
+            self._live.stop()
+        elif self._last is not None:
+            import sys
+
+            sys.stdout.write("\n".join(self._lines(self._last)) + "\n")
+            sys.stdout.flush()
+
+    def _lines(self, sample: Sample) -> list[str]:
+        return [f"t = {sample.t:.2f} s, sample {sample.seq}",
+                *chart_lines(self.history, self.plan, markup=self.live)]
 
     def update(self, sample: Sample) -> None:
-        from rich.text import Text
-
         self.history.add(sample)
-        lines = [f"t = {sample.t:.2f} s, sample {sample.seq}"]
-        lines += chart_lines(self.history, self.plan, markup=self.markup)
-        text = "\n".join(lines)
-        self._live.update(Text.from_markup(text) if self.markup else Text(text))
+        self._last = sample
+        if self._live is not None:
+            from rich.text import Text
+
+            self._live.update(Text.from_markup("\n".join(self._lines(sample))))
 
 
 def chart_lines(history: History, plan: MonitorPlan, *, markup: bool,
