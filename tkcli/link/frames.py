@@ -14,6 +14,7 @@ SDO_RX = 0x600  # client -> server (request), + node ID
 SDO_TX = 0x580  # server -> client (response), + node ID
 HEARTBEAT = 0x700
 EMCY = 0x080
+SYNC = 0x080  # the CiA 301 default COB-ID of SYNC (0x1005); EMCY is 0x080 + node ID
 
 NMT_COMMANDS = {"start": 0x01, "stop": 0x02, "preop": 0x80, "reset": 0x81, "reset-comm": 0x82}
 NMT_NAMES = {v: k for k, v in NMT_COMMANDS.items()}
@@ -84,3 +85,8 @@ def sdo_abort(node_id: int, index: int, subindex: int, code: int) -> CanFrame:
 def nmt(command: str, node_id: int) -> CanFrame:
     """NMT module control to ``node_id`` (0 reaches every node on the bus)."""
     return CanFrame(NMT_COB, bytes([NMT_COMMANDS[command], node_id]))
+
+
+def sync(cob_id: int = SYNC) -> CanFrame:
+    """A SYNC (no counter): every node's synchronous TPDOs answer it."""
+    return CanFrame(cob_id, b"")

@@ -19,6 +19,7 @@ a segmented upload longer than announced are "invalid answer" (exit 5), never a 
 from __future__ import annotations
 
 import contextlib
+import math
 import signal
 import struct
 import threading
@@ -33,6 +34,7 @@ from tkcli.link.frames import CanFrame
 
 MAX_UPLOAD = 65536  # bytes; a device that announces or sends more is not believed
 POLL_CAP = 0.05  # s: the longest the engine sleeps without looking at the clock
+BUSY_GRACE = 0.002  # s a timeout waits after the machine was last busy (a frame's flight)
 
 
 @dataclass(frozen=True)
@@ -135,6 +137,7 @@ class Engine:
         self.nodes: dict[int, _Node] = {}
         self.results: dict[int, Any] = {}
         self.stale: dict[int, int] = {}
+        self._busy_at = -math.inf  # when the wire last said this machine was busy
 
     # -- the loop --------------------------------------------------------------------------
 
@@ -179,7 +182,11 @@ class Engine:
                         elif t is not None and now > t.deadline:
                             if quiet is None:
                                 quiet = self.wire.quiet()
-                            if quiet:
+                                if not quiet:
+                                    self._busy_at = now
+                            # just after this machine was busy, the answer it held up may
+                            # be on its way (a frame on the wire): a moment's grace
+                            if quiet and now - self._busy_at >= BUSY_GRACE:
                                 self._timed_out(node, t)
         finally:
             for lock in locks:

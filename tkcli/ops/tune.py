@@ -42,9 +42,11 @@ from tkcli.errors import (
     UsageError,
 )
 from tkcli.link import Link
+from tkcli.link import frames as can_frames
 from tkcli.link.frames import HEARTBEAT, NMT_STATES
-from tkcli.ops import identity, job, tune_journal
+from tkcli.ops import identity, job, pdo_sampling, tune_journal
 from tkcli.ops.identity import Identity
+from tkcli.ops.pdo_sampling import SyncSampling
 from tkcli.ops.step_response import Metrics, Prediction, predict
 from tkcli.ops.write import check_tau_sat, shown
 
@@ -140,6 +142,8 @@ class TunePlan:
     keep: bool
     reads: tuple[job.Step, ...]
     journal_dir: Path | None = None  # where the journal of this tune is kept (None: not)
+    sync: SyncSampling | None = None  # sampled by SYNC + TPDO; None: over SDO
+    sdo_why: str = ""  # why not by SYNC
 
     @property
     def node_id(self) -> int:
@@ -307,15 +311,20 @@ def plan(link: Link, node: int, step: float, *, specs: Sequence[GainSpec] = (),
     if before.heartbeat_ms:
         # last, once everything else passed: it waits up to one heartbeat period
         before = replace(before, nmt_state=_nmt_state(link, node, before.heartbeat_ms))
+    found = pdo_sampling.detect(link, [node])[node]
+    sync = found if isinstance(found, SyncSampling) else None
     reads = [*identity.identify_steps([node]),
              job.reads_step(node, ", ".join(PLANNING_PARAMS), "what is put back; no fault, "
                                                               "not enabled")]
     if before.heartbeat_ms:
         reads.append(job.Step(node, job.LISTEN, f"listen for node {node}'s heartbeat (its NMT "
                                                 f"state), at most {_listen(before):g} s"))
+    reads.append(job.reads_step(node, "0x1005, 0x1800-0x1803:1-2, 0x1A00-0x1A03",
+                                "which TPDOs a SYNC brings: " + (
+                                    sync.text() if sync else f"none, SDO ({found})")))
     return TunePlan(link.describe(), link.simulated, model, ident, jp, before, step,
                     max_step, duration, rate, sets, predictions, keep, tuple(reads),
-                    journal_dir)
+                    journal_dir, sync, found if isinstance(found, str) else "")
 
 
 def _listen(before: Before) -> float:
@@ -388,6 +397,14 @@ def disable_steps(n: int, model: DeviceModel) -> list[job.Step]:
 
 def _cycle_text(plan: TunePlan, ref: str, seconds: float, what: str) -> str:
     n = plan.node_id
+    if plan.sync is not None:
+        return (f"every {plan.period * 1000:g} ms for {seconds:g} s ({what}): SDO write node "
+                f"{n} theta_ref (0x2012) = {ref} (every {STATUS_EVERY}th cycle also "
+                "controlword (0x6040) = 0x000F, the command the watchdog counts); SYNC "
+                f"{can_frames.sync(plan.sync.sync_cob).text}; the TPDOs "
+                + ", ".join(f"0x{c:03X}" for c in sorted(plan.sync.cob_ids))
+                + " bring statusword, position, velocity, torque; a TPDO missing after "
+                f"{plan.deadline * 1000:g} ms ends the motion")
     return (f"every {plan.period * 1000:g} ms for {seconds:g} s ({what}): SDO write node {n} "
             f"theta_ref (0x2012) = {ref}; read position (0x6064), velocity (0x606C), torque "
             f"(0x6077); every {STATUS_EVERY}th cycle also controlword (0x6040) = 0x000F (the "

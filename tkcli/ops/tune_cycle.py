@@ -163,12 +163,20 @@ def _one_set(link: Link, plan: TunePlan, i: int, r: TuneRun, ctx: job.JobContext
         if r.enabled and not done.interrupted:
             seen = len(emcy.snapshot())
             with link.capture(timing) as answers:
-                done = link.run({n: _motion(link.model, plan, r, ctx.clock, emcy, seen,
-                                            trace, tell)}, ctx.stop, timeout=plan.deadline)
+                if plan.sync is not None:
+                    from tkcli.ops import tune_sync
+
+                    tune_sync.motion(link, plan, r, plan.sync, ctx, emcy, seen, trace, tell)
+                else:
+                    done = link.run({n: _motion(link.model, plan, r, ctx.clock, emcy, seen,
+                                                trace, tell)}, ctx.stop,
+                                    timeout=plan.deadline)
+                    _settle(r, done.results[n])
                 for f in answers.snapshot():
-                    (trace.theta_acks if f.data[1:4] == THETA_KEY else
-                     trace.positions).append(f.timestamp)
-            _settle(r, done.results[n])
+                    if f.data[1:4] == THETA_KEY:
+                        trace.theta_acks.append(f.timestamp)
+                    elif plan.sync is None:
+                        trace.positions.append(f.timestamp)
         elif done.interrupted and r.ended not in (FAILED, FAULT):
             r.ended = INTERRUPTED
     except BusError as exc:

@@ -48,6 +48,7 @@ def run_doc(result: TuneResult, run: TuneRun) -> dict[str, Any]:
         "ended": run.ended, "start_rad": _r(run.start), "target_rad": _r(run.target),
         "metrics": metrics_doc(run.metrics), "predicted": prediction_doc(run.prediction),
         "sampling": None if s is None else {
+            "via": "sync" if result.plan.sync is not None else "sdo",
             "samples": s.samples, "rate_hz": round(s.rate_hz, 2),
             "interval_p50_s": _r(s.interval_p50_s), "interval_p99_s": _r(s.interval_p99_s),
             "interval_max_s": _r(s.interval_max_s), "late_cycles": s.late_cycles},
@@ -190,7 +191,8 @@ def human(result: TuneResult, out: Out) -> None:
                f"{g.tau_sat:g} Nm): {_ended_text(r)}"
         s = r.sampling
         if s is not None:
-            line += (f"; {s.samples} samples at {s.rate_hz:.0f} Hz, interval p99 "
+            via = "SYNC + TPDO" if plan.sync is not None else "SDO"
+            line += (f"; {s.samples} samples at {s.rate_hz:.0f} Hz ({via}), interval p99 "
                      f"{s.interval_p99_s * 1000:.2f} ms (max {s.interval_max_s * 1000:.2f} ms)")
         out.line(line)
         p = r.prediction

@@ -57,6 +57,7 @@ class Bench:
         self.wire = Wire(name, mode=wire or state.wire)
         self._threads: list[threading.Thread] = []
         self._running = False
+        self._handling = 0  # frames the medium delivered that the bench is handling now
         self._delayed: list[tuple[float, int, Callable[[], None]]] = []
         self._seq = itertools.count()
         self._wake = threading.Condition(self.lock)
@@ -172,18 +173,21 @@ class Bench:
     # -- receiving -------------------------------------------------------------------------
 
     def _on_frame(self, rate: int, cob_id: int, data: bytes) -> None:
+        self._handling += 1  # delivered, not handled yet: busy (a timeout must not count)
         try:
             self._dispatch(rate, cob_id, data)
         except Exception:  # a simulator bug must not kill the medium
             import logging
 
             logging.getLogger(__name__).exception("sim dispatch failed")
+        finally:
+            self._handling -= 1
 
     def busy(self) -> bool:
         """Frames the medium owes, or answers overdue: a master waiting for an answer has
         not been kept waiting by the device but by this machine (a busy CPU), so its
         timeout must not count yet."""
-        if self.wire.busy():
+        if self._handling or self.wire.busy():
             return True
         with self.lock:
             return bool(self._delayed) and self._delayed[0][0] <= self.rt.now()

@@ -1,0 +1,161 @@
+"""tune's motion sampled by SYNC + TPDO (see :mod:`tkcli.ops.tune_cycle` for the SDO one).
+
+Per cycle: θ_ref (and every fifth cycle the controlword) written over SDO, each confirmed;
+then one SYNC frame, answered by the node's TPDOs with statusword, position, velocity and
+torque (:mod:`tkcli.ops.pdo_sampling`). The sample's time is the TPDOs' bus timestamp.
+A cycle whose TPDOs do not all arrive within three sample periods (counted only while this
+machine has handled every frame it received) is a missed deadline.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Generator
+
+from tkcli.device import cia402
+from tkcli.device.emcy import decode_emcy
+from tkcli.errors import BusError, Interrupted, Mismatch, NoResponse, TkError
+from tkcli.link import Link, sdo
+from tkcli.link import frames as can_frames
+from tkcli.link.link import Capture, Frame
+from tkcli.ops import job
+from tkcli.ops.pdo_sampling import SyncSampling, values
+from tkcli.ops.tune import (
+    COMPLETED,
+    DEADLINE,
+    EMCY,
+    FAILED,
+    FAULT,
+    HOLD,
+    INTERRUPTED,
+    STATUS_EVERY,
+    TunePlan,
+    TuneRun,
+)
+from tkcli.ops.tune_cycle import CATCH_UP, Tell, _check, _download, _End, _fault_code, _Trace
+
+WAIT_SLICE = 0.05  # s: the longest sleep before the stop event is looked at again
+
+
+def motion(link: Link, plan: TunePlan, r: TuneRun, sampling: SyncSampling,
+           ctx: job.JobContext, emcy: Capture, seen: int, trace: _Trace, tell: Tell) -> None:
+    """Hold, step, step back; records ``r.ended`` (and the error or fault behind it)."""
+    n, model, clock = plan.node_id, link.model, ctx.clock
+    assert r.start is not None
+    period = plan.period
+    cobs = sampling.cob_ids
+    cycle = 0
+
+    def commands(ref: float, keepalive: bool) -> Generator[sdo.SdoRequest, sdo.SdoOutcome,
+                                                            None]:
+        _check((yield _download(model, "theta_ref", float(ref))))
+        if keepalive:  # the command the watchdog counts (an SDO parameter write is not one)
+            _check((yield _download(model, "controlword", cia402.CW_ENABLE_OPERATION)))
+
+    try:
+        with link.capture(lambda cob, data: cob in cobs) as tpdo:
+            for phase, ref, seconds in (("hold", r.start, HOLD),
+                                        ("step", r.start + plan.step, plan.duration),
+                                        ("back", r.start, plan.duration)):
+                t0 = clock.now()
+                trace.marks[phase] = t0
+                if phase != "hold":
+                    tell("progress" if phase == "back" else "motion",
+                         f"node {n}: step {plan.step:+g} rad" if phase == "step" else
+                         f"node {n}: step back")
+                k = 0
+                first = True
+                while k * period < seconds - 1e-9:
+                    if ctx.stop is not None and ctx.stop.is_set():
+                        raise Interrupted("interrupted", node=n)
+                    due = t0 + k * period
+                    now = clock.now()
+                    if now - due >= CATCH_UP * period:
+                        k += int((now - due) / period)
+                        r.late_cycles += 1
+                        continue
+                    if now < due:
+                        clock.sleep(min(due - now, WAIT_SLICE))
+                        continue
+                    if first:
+                        trace.marks[phase] = clock.now()
+                        trace.first[phase] = cycle
+                        first = False
+                    done = link.run({n: commands(ref, cycle % STATUS_EVERY == 0)}, ctx.stop,
+                                    timeout=plan.deadline)
+                    got = done.results[n]
+                    if done.interrupted or isinstance(got, Interrupted):
+                        raise Interrupted("interrupted", node=n)
+                    if isinstance(got, TkError):
+                        raise _End(FAILED, got)
+                    mark = len(tpdo.snapshot())
+                    t = clock.now()
+                    link.send(can_frames.sync(sampling.sync_cob))
+                    answers = _await(link, tpdo, mark, cobs, plan.deadline)
+                    if answers is None:
+                        raise _End(DEADLINE, NoResponse(
+                            f"node {n} sent no TPDO within {plan.deadline * 1000:g} ms of a "
+                            "SYNC", node=n))
+                    got_values = values(model, sampling, {c: f.data for c, f in
+                                                          answers.items()})
+                    am = plan.ident.model
+                    assert am is not None
+                    th = am.position_to_si(got_values.get("position", 0))
+                    om = am.velocity_to_si(got_values.get("velocity", 0))
+                    tq = am.torque_to_si(got_values.get("torque", 0))
+                    trace.raw.append((t, phase, float(ref), th, om, tq))
+                    trace.positions.append(min(f.timestamp for f in answers.values()))
+                    frames = emcy.snapshot()
+                    for f in frames[seen:]:
+                        e = decode_emcy(model, f.data)
+                        if e is not None and not e.reset:
+                            raise _End(EMCY, code=e.tk_code or e.code)
+                    seen = len(frames)
+                    sw = got_values.get("statusword")
+                    state = cia402.decode_state(sw) if sw is not None else None
+                    if state in ("fault", "fault_reaction_active"):
+                        code = _last_fault(link, n)
+                        raise _End(FAULT, code=code)
+                    if state is not None and state != "operation_enabled":
+                        raise _End(FAILED, Mismatch(
+                            f"node {n} left Operation Enabled during the motion (it is "
+                            f"{cia402.NAMES[state]}): another master?", node=n))
+                    k += 1
+                    cycle += 1
+    except Interrupted:
+        r.ended = INTERRUPTED
+        return
+    except _End as end:
+        r.ended, r.error, r.fault_code = end.how, end.error, end.code or r.fault_code
+        return
+    except BusError as exc:
+        r.ended, r.error = "bus_error", exc
+        return
+    r.ended = COMPLETED
+
+
+def _await(link: Link, cap: Capture, mark: int, cobs: frozenset[int], deadline: float) \
+        -> dict[int, Frame] | None:
+    """The first frame of each TPDO after ``mark``; None once ``deadline`` passed with
+    this machine's side quiet (a frame still queued here does not make a device late)."""
+    clock = link.clock
+    start = clock.now()
+    got: dict[int, Frame] = {}
+    seen = mark
+    while True:
+        for f in cap.since(seen, 0.0):
+            seen += 1
+            got.setdefault(f.cob_id, f)
+        if cobs <= got.keys():
+            return got
+        left = start + deadline - clock.now()
+        if left <= 0 and link.quiet():
+            return None
+        cap.since(seen, max(0.0005, min(left, 0.005)))
+
+
+def _last_fault(link: Link, n: int) -> int:
+    def program() -> Generator[sdo.SdoRequest, sdo.SdoOutcome, int]:
+        return (yield from _fault_code(n, link.model))
+
+    got = link.run({n: program()}, None).results[n]
+    return got if isinstance(got, int) else 0
