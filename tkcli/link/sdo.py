@@ -19,7 +19,6 @@ a segmented upload longer than announced are "invalid answer" (exit 5), never a 
 from __future__ import annotations
 
 import contextlib
-import math
 import signal
 import struct
 import threading
@@ -34,7 +33,7 @@ from tkcli.link.frames import CanFrame
 
 MAX_UPLOAD = 65536  # bytes; a device that announces or sends more is not believed
 POLL_CAP = 0.05  # s: the longest the engine sleeps without looking at the clock
-BUSY_GRACE = 0.002  # s a timeout waits after the machine was last busy (a frame's flight)
+BUSY_GRACE = 0.002  # s a timed-out transfer must see the machine quiet (a frame's flight)
 
 
 @dataclass(frozen=True)
@@ -107,6 +106,7 @@ class _Transfer:
     buffer: bytearray = field(default_factory=bytearray)
     size: int | None = None
     chunks: list[bytes] = field(default_factory=list)
+    quiet_since: float | None = None  # past its deadline, this machine quiet since then
 
     @property
     def action(self) -> str:
@@ -137,7 +137,6 @@ class Engine:
         self.nodes: dict[int, _Node] = {}
         self.results: dict[int, Any] = {}
         self.stale: dict[int, int] = {}
-        self._busy_at = -math.inf  # when the wire last said this machine was busy
 
     # -- the loop --------------------------------------------------------------------------
 
@@ -182,11 +181,13 @@ class Engine:
                         elif t is not None and now > t.deadline:
                             if quiet is None:
                                 quiet = self.wire.quiet()
-                                if not quiet:
-                                    self._busy_at = now
-                            # just after this machine was busy, the answer it held up may
-                            # be on its way (a frame on the wire): a moment's grace
-                            if quiet and now - self._busy_at >= BUSY_GRACE:
+                            # quiet for a moment first: an answer this machine held up
+                            # (until just now) may be on its way, a frame on the wire
+                            if not quiet:
+                                t.quiet_since = None
+                            elif t.quiet_since is None:
+                                t.quiet_since = now
+                            elif now - t.quiet_since >= BUSY_GRACE:
                                 self._timed_out(node, t)
         finally:
             for lock in locks:

@@ -178,7 +178,10 @@ def _parabola_peak(ts: Sequence[float], ys: Sequence[float], i: int) -> tuple[fl
     if not t0 <= tv <= t2:
         return t1, y1
     c = y0 - a * t0 * t0 - b * t0
-    return tv, a * tv * tv + b * tv + c
+    # a parabola through a peak rises above its highest sample by less than half the
+    # fall to the lower neighbour; more means an ill-placed time stamp: not believed
+    excess = min(a * tv * tv + b * tv + c - y1, (y1 - min(y0, y2)) / 2)
+    return tv, y1 + max(0.0, excess)
 
 
 def measure(ts: Sequence[float], thetas: Sequence[float], torques: Sequence[float],

@@ -141,15 +141,22 @@ def _await(link: Link, cap: Capture, mark: int, cobs: frozenset[int], deadline: 
     start = clock.now()
     got: dict[int, Frame] = {}
     seen = mark
+    quiet_since: float | None = None
     while True:
         for f in cap.since(seen, 0.0):
             seen += 1
             got.setdefault(f.cob_id, f)
         if cobs <= got.keys():
             return got
-        left = start + deadline - clock.now()
-        if left <= 0 and link.quiet():
-            return None
+        now = clock.now()
+        left = start + deadline - now
+        if left <= 0:  # as the SDO engine: quiet for a moment (frames may be on the wire)
+            if not link.quiet():
+                quiet_since = None
+            elif quiet_since is None:
+                quiet_since = now
+            elif now - quiet_since >= sdo.BUSY_GRACE:
+                return None
         cap.since(seen, max(0.0005, min(left, 0.005)))
 
 

@@ -350,7 +350,7 @@ class Wire:
         if collided:
             self._error_everywhere(senders[0][0].bitrate)
             return
-        self._deliver(senders[0][0], senders[0][1], {c for c, _ in senders})
+        self._deliver(senders[0][0], senders[0][1], {c for c, _ in senders}, at=end)
 
     def _flush(self) -> None:
         """At stop: what is still queued goes out at once (a recorder must see it)."""
@@ -378,10 +378,15 @@ class Wire:
             self.stats.log.append((rate, frame.cob_id, frame.data, bits, t, t + bits / rate))
 
     def _deliver(self, sender: Controller, frame: _Frame,
-                 group: set[Controller] | None = None, receivers: bool = True) -> None:
+                 group: set[Controller] | None = None, receivers: bool = True,
+                 at: float | None = None) -> None:
         rate = sender.bitrate
         senders = group or {sender}
         now = time.time()
+        if at is not None:
+            # stamped with the end of the frame in bus time, as an adapter stamps it: a late
+            # wake-up of this thread delays the delivery, not the frame's time
+            now -= max(0.0, self.now() - at)
         with self._cond:
             ports = list(self._ports)
         other_rates = {r for r in self._rates() if r != rate}
