@@ -36,6 +36,8 @@ RUNS: list[tuple[str, tuple[str, ...], int]] = [
     ("restore-defaults", ("restore-defaults", "4", "--yes"), 0),
     ("set-node-id", ("set-node-id", "6", "9", "--yes"), 0),
     ("tune", ("tune", "3", "--step", "0.1", "--dry-run"), 0),
+    ("batch", ("batch", "{tmp}/steps.tk", "--yes"), 0),
+    ("backups", ("backups", "list"), 0),
     ("set-baud", ("set-baud", "all", "500k", "--yes"), 0),
 ]
 # commands without a bus (`tkcli ...`): before the runs above, and after them
@@ -57,6 +59,8 @@ def test_no_command_but_tune_enables_a_drive(sim: Sim, tmp_path: Path) -> None:
     for args in BEFORE:  # over-voltage injected and its cause removed: --clear clears it
         r = invoke(*args)
         assert r.exit_code == 0, (args, r.stderr)
+    (tmp_path / "steps.tk").write_text("status all\nmode 3 torque\nnmt preop all --yes\n"
+                                       "faults all\n", encoding="utf-8")
     for name, argv, code in RUNS:
         args = [a.replace("{tmp}", str(tmp_path)) for a in argv]
         r = sim(*args)
