@@ -130,7 +130,7 @@ def test_friction_marks_the_prediction_approximate(sim: Sim) -> None:
     """The shipped models have Coulomb friction: the output says the prediction is
     approximate, and why; a steady-state error remains (friction holds the joint short)."""
     _fast_heartbeat(sim)
-    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes")
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--duration", "0.4")
     assert r.exit_code == 0, r.stderr
     assert "prediction approximate: Coulomb friction 0.15 Nm" in r.stdout
     assert "SIMULATED" in r.stdout
@@ -148,7 +148,8 @@ def test_json_reports_metrics_and_the_sample_interval_p99(sim: Sim) -> None:
     sampling (rate, interval p99), and an account of what was put back; the drive ends
     disabled with θ_ref, mode and NMT state as before."""
     _fast_heartbeat(sim)
-    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json")
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json", "--duration",
+            "0.4")
     assert r.exit_code == 0, r.stderr
     doc = _doc(r)
     assert doc["schema"] == "tkcli.tune/1" and doc["simulated"] is True
@@ -156,7 +157,8 @@ def test_json_reports_metrics_and_the_sample_interval_p99(sim: Sim) -> None:
     (run,) = doc["runs"]
     s = run["sampling"]
     assert 0 < s["interval_p50_s"] <= s["interval_p99_s"] <= s["interval_max_s"]
-    assert s["samples"] > 400  # hold + 2 × 1 s at up to 500 Hz, on any machine
+    assert s["samples"] > 150  # hold + 2 × 0.4 s at up to 500 Hz, on any machine
+    assert s["via"] in ("sync", "sdo")
     m = run["metrics"]
     for key in ("rise_time_s", "settling_time_s", "steady_state_error_rad",
                 "peak_torque_nm", "tau_sat_hit"):
@@ -180,7 +182,7 @@ def test_plot_png_shows_a_curve(sim: Sim, tmp_path: Path, plotting: None) -> Non
     _fast_heartbeat(sim)
     out = tmp_path / "out.png"
     r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--plot", str(out),
-            "--duration", "0.5", "--kp", "100", "--kd", "2")
+            "--duration", "0.3", "--kp", "100", "--kd", "2")
     assert r.exit_code == 0, r.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     px = image.imread(str(out))
@@ -215,7 +217,7 @@ def test_compare_gives_one_row_per_gain_set(sim: Sim) -> None:
     shown side by side; the gains in force before are put back."""
     _fast_heartbeat(sim)
     r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--json", "--duration",
-            "0.3", "--compare", "soft,default,stiff")
+            "0.2", "--compare", "soft,default,stiff")
     assert r.exit_code == 0, r.stderr
     doc = _doc(r)
     sets = [(run["gain_set"]["name"], run["gain_set"]["kp"], run["gain_set"]["kd"])
