@@ -40,13 +40,18 @@ never answered.""")
 @click.option("--plot-file", type=click.Path(dir_okay=False, path_type=Path),
               metavar="FILE", help='At the end, a PNG or SVG picture of the --plot signals '
                                    '(default position); pip install "tkcli[plot]".')
+@click.option("--sdo", "sdo_only", is_flag=True,
+              help="Sample over SDO only, never by SYNC (on a bus where another master "
+                   "produces SYNC).")
 @json_option
 def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool,
-            plot: str | None, plot_file: Path | None) -> None:
+            plot: str | None, plot_file: Path | None, sdo_only: bool) -> None:
     """Stream position, velocity, torque, temperatures, mode and fault (JointState).
 
     NODES is 3, 1-6, 1,3,5-7 or all (default): every TK actuator found. Every sample
-    reads all nodes at once.
+    reads all nodes at once: where every node is OPERATIONAL and has TPDOs with position,
+    velocity, torque and statusword at every SYNC, one SYNC per sample brings them
+    (temperatures, mode and fault code over SDO every 10th sample); else over SDO.
     """
     import sys
     import threading
@@ -75,7 +80,7 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool,
         check_plot_file(plot_file)
     history = monitor_chart.History(signals or ["position"]) if plot_file else None
     with rt.link() as link:
-        plan = job.plan(link, nodes.as_list(), rate, duration)
+        plan = job.plan(link, nodes.as_list(), rate, duration, sync=not sdo_only)
         rt.quiet()  # the samples from here on
         ctx = rt.job_context()
         ctx.stop = threading.Event()

@@ -9,17 +9,18 @@ counted, not crowded in. The statusword is read with the JointState fields, sinc
 
 from __future__ import annotations
 
-from collections.abc import Generator, Sequence
+from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from tkcli.device import cia402
 from tkcli.device.model import ActuatorModel, DeviceModel, Param, Value
 from tkcli.errors import NoResponse, PartialFailure, TkError
-from tkcli.link import Link, sdo
+from tkcli.link import Link, frames, sdo
 from tkcli.link.link import decode
 from tkcli.ops import identity, job
 from tkcli.ops.faults import READ_ONLY_TK, upload
 from tkcli.ops.identity import Identity
+from tkcli.ops.pdo_sampling import SyncSampling
 from tkcli.ops.read_guard import readable
 from tkcli.ops.stream import Stream
 from tkcli.ops.values import to_si
@@ -82,6 +83,8 @@ class MonitorPlan:
     rate: float
     duration: float | None
     steps: tuple[job.Step, ...]
+    # per node, how a SYNC samples it (tkcli.ops.monitor_sync); empty: over SDO
+    sync: Mapping[int, SyncSampling] = field(default_factory=dict)
 
 
 @dataclass
@@ -116,23 +119,50 @@ class MonitorResult:
 
 
 def plan(link: Link, nodes: Sequence[int] | None, rate: float = DEFAULT_RATE,
-         duration: float | None = None) -> MonitorPlan:
-    """Identity first (the actuator model gives the SI scaling); the reads of each sample."""
+         duration: float | None = None, sync: bool = True) -> MonitorPlan:
+    """Identity first (the actuator model gives the SI scaling); the reads of each sample:
+    with ``sync``, one SYNC and the TPDOs where every node has them and is OPERATIONAL
+    (:mod:`tkcli.ops.monitor_sync`), else SDO."""
     selection = identity.select(link, nodes)
     ok = readable(selection, READ_ONLY_TK)
     model = link.model
-    objects = ", ".join(model.param(p).object for p in SAMPLE_PARAMS)
     until = f"for {duration:g} s" if duration is not None else "until stopped (Ctrl-C)"
     steps = [*identity.identify_steps(nodes)]
-    steps += [job.Step(t.node_id, job.POLL, f"SDO read  node {t.node_id} {objects} every "
-                                            f"{1 / rate:g} s {until}")
-              for t in ok.targets]
+    by_sync: dict[int, SyncSampling] = {}
+    why = "--sdo"
+    if sync:
+        from tkcli.ops import monitor_sync
+
+        by_sync, why = monitor_sync.probe(link, ok.targets)
+        steps.append(job.Step(None, job.READ, "SDO read 0x1005, 0x1800-0x1803:1-2, "
+                                              "0x1A00-0x1A03 of each node, then one SYNC: "
+                                              "do its TPDOs come back?"))
+    if by_sync:
+        from tkcli.ops.monitor_sync import SLOW, SLOW_EVERY
+
+        slow = ", ".join(model.param(p).object for p in SLOW)
+        steps.append(job.Step(None, job.POLL, f"SYNC {frames.sync().text} every "
+                                              f"{1 / rate:g} s {until}; the TPDOs "
+                                              "bring statusword, position, velocity, torque"))
+        steps += [job.Step(n, job.POLL, f"SDO read  node {n} {slow} every {SLOW_EVERY} "
+                                        f"samples ({by_sync[n].text()})")
+                  for n in (t.node_id for t in ok.targets)]
+    else:
+        objects = ", ".join(model.param(p).object for p in SAMPLE_PARAMS)
+        steps += [job.Step(t.node_id, job.POLL, f"SDO read  node {t.node_id} {objects} every "
+                                                f"{1 / rate:g} s {until}"
+                                                + (f" (not by SYNC: {why})" if sync else ""))
+                  for t in ok.targets]
     return MonitorPlan(link.describe(), link.simulated, model, ok.targets, ok.unidentified,
-                       ok.skipped, rate, duration, tuple(steps))
+                       ok.skipped, rate, duration, tuple(steps), by_sync)
 
 
 def run(link: Link, plan: MonitorPlan, ctx: job.JobContext) -> Stream[Sample, MonitorResult]:
     """The samples as they are taken; the Result once the duration ends or ``ctx.stop``."""
+    if plan.sync:
+        from tkcli.ops import monitor_sync
+
+        return Stream(monitor_sync.samples(link, plan, ctx))
     return Stream(_samples(link, plan, ctx))
 
 
