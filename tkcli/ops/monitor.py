@@ -144,8 +144,9 @@ def plan(link: Link, nodes: Sequence[int] | None, rate: float = DEFAULT_RATE,
         steps.append(job.Step(None, job.POLL, f"SYNC {frames.sync().text} every "
                                               f"{1 / rate:g} s {until}; the TPDOs "
                                               "bring statusword, position, velocity, torque"))
-        steps += [job.Step(n, job.POLL, f"SDO read  node {n} {slow} every {SLOW_EVERY} "
-                                        f"samples ({by_sync[n].text()})")
+        steps += [job.Step(n, job.POLL, f"SDO read  node {n} {slow}, one object of one "
+                                        f"node every {SLOW_EVERY} samples in turn "
+                                        f"({by_sync[n].text()})")
                   for n in (t.node_id for t in ok.targets)]
     else:
         objects = ", ".join(model.param(p).object for p in SAMPLE_PARAMS)

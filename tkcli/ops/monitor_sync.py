@@ -1,7 +1,8 @@
 """monitor by SYNC + TPDO (DESIGN §11): one SYNC frame per sample, every node's TPDOs
 bring position, velocity, torque and the statusword; the slow JointState fields
-(temperatures, mode, the fault code) are read over SDO every ``SLOW_EVERY`` samples and
-carried between (at once when a statusword shows a fault).
+(temperatures, mode, the fault code) are read over SDO, one object of one node every
+``SLOW_EVERY`` samples in turn (so they take little of the bus and of the period), and
+carried between; the fault code at once when a statusword shows a fault.
 
 Used where every node to monitor has TPDOs that carry those objects at every SYNC (read
 over SDO while planning: :mod:`tkcli.ops.pdo_sampling`) and answers a probe SYNC, i.e. is
@@ -28,8 +29,8 @@ if TYPE_CHECKING:
     from tkcli.ops.monitor import JointState, MonitorPlan, MonitorResult, Sample
 
 SLOW = ("winding_temp", "housing_temp", "control_mode", "last_fault")
-SLOW_EVERY = 10  # samples between reads of the slow fields
 PROBE_WAIT = 0.05  # s the probe SYNC's TPDOs may take
+SLOW_EVERY = 4  # samples between two reads of a slow field (one object of one node)
 
 
 def probe(link: Link, targets: Sequence[Identity]) -> tuple[dict[int, SyncSampling], str]:
@@ -56,13 +57,6 @@ def probe(link: Link, targets: Sequence[Identity]) -> tuple[dict[int, SyncSampli
                 "OPERATIONAL?)")
 
 
-def _slow_program(link: Link) -> Generator[sdo.SdoRequest, sdo.SdoOutcome,
-                                           list[bytes | TkError]]:
-    model = link.model
-    return sdo.read_program([sdo.Upload(model.param(p).index, model.param(p).subindex)
-                             for p in SLOW])
-
-
 def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
         -> Generator[Sample, None, MonitorResult]:
     """The SYNC form of ``monitor._samples`` (same schedule, same Result)."""
@@ -86,19 +80,31 @@ def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
             result.interrupted = True
         return result.interrupted
 
-    def read_slow(nodes: Sequence[int]) -> None:
-        done = link.run({n: _slow_program(link) for n in nodes}, ctx.stop)
+    def read_slow(wanted: Sequence[tuple[int, str]]) -> None:
+        """Read these (node, field) pairs, each node's in turn, all nodes at once."""
+        per_node: dict[int, list[str]] = {}
+        for n, name in wanted:
+            per_node.setdefault(n, []).append(name)
+        done = link.run({n: sdo.read_program([sdo.Upload(model.param(x).index,
+                                                          model.param(x).subindex)
+                                              for x in names])
+                         for n, names in per_node.items()}, ctx.stop)
         if done.interrupted:
             result.interrupted = True
-        for n in nodes:
+        for n, names in per_node.items():
             raw = done.results.get(n)
-            got: dict[str, float | int | None] = {}
-            if isinstance(raw, list):
-                for name, r in zip(SLOW, raw):
-                    v = None if isinstance(r, TkError) else decode(n, model.param(name), r)
-                    if isinstance(v, (int, float)) and not isinstance(v, bool):
-                        got[name] = round(float(v), 2) if name.endswith("temp") else v
-            slow[n] = got
+            if not isinstance(raw, list):
+                continue
+            for name, r in zip(names, raw):
+                v = None if isinstance(r, TkError) else decode(n, model.param(name), r)
+                if isinstance(v, (int, float)) and not isinstance(v, bool):
+                    slow[n][name] = round(float(v), 2) if name.endswith("temp") else v
+                else:
+                    slow[n][name] = None
+
+    # one slow field of one node per sample, in turn; all of them before the first sample
+    turns = [(n, name) for name in SLOW for n in models]
+    read_slow(turns)
 
     with link.capture(lambda cob, data: cob in cobs) as cap:
         while not stopping():
@@ -132,7 +138,7 @@ def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
                     break
                 cap.since(seen, max(0.0002, min(left, 0.005)))
             if result.samples % SLOW_EVERY == 0:
-                read_slow(list(models))
+                read_slow([turns[result.samples // SLOW_EVERY % len(turns)]])
             joints = []
             faulted_now = []
             for n, am in models.items():
@@ -147,8 +153,8 @@ def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
                         "last_fault"):
                     faulted_now.append(n)
                 joints.append(_joint(n, am, got, slow[n]))
-            if faulted_now:  # the fault code at once, not at the next slow read
-                read_slow(faulted_now)
+            if faulted_now:  # the fault code at once, not at its turn
+                read_slow([(n, "last_fault") for n in faulted_now])
                 joints = [_joint(j.node_id, models[j.node_id], values(
                     model, sync[j.node_id], frames[j.node_id]), slow[j.node_id])
                     if j.node_id in faulted_now else j for j in joints]
