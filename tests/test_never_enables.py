@@ -37,6 +37,9 @@ RUNS: list[tuple[str, tuple[str, ...], int]] = [
     ("set-node-id", ("set-node-id", "6", "9", "--yes"), 0),
     ("tune", ("tune", "3", "--step", "0.1", "--dry-run"), 0),
     ("batch", ("batch", "{tmp}/steps.tk", "--yes"), 0),
+    ("lss", ("lss", "scan"), 4),  # a bench without LSS
+    ("commission", ("commission", "{tmp}/robot.yaml", "--yes", "--records",
+                    "{tmp}/records"), 0),
     ("backups", ("backups", "list"), 0),
     ("set-baud", ("set-baud", "all", "500k", "--yes"), 0),
 ]
@@ -48,6 +51,19 @@ AFTER: list[tuple[str, ...]] = [
     ("sim", "advance", "1"), ("sim", "power-cycle", "5"), ("completion", "bash"),
     ("sim", "init"), ("sim", "reset")]
 LEFT_OUT = {"tune"}  # the one command that enables, with --enable-motion
+ROBOT = """tkcli-robot: 1
+name: bench
+bus: {interface: sim, bitrate: 1M}
+factory: {node_id: 1, bitrate: 1M}
+defaults: {profile: default, mode: impedance, heartbeat: 100}
+joints:
+  j1: {node_id: 1, model: TK-A80}
+  j2: {node_id: 2, model: TK-A80}
+  j3: {node_id: 3, model: TK-A80}
+  j4: {node_id: 4, model: TK-A40}
+  j5: {node_id: 5, model: TK-A40}
+  j6: {node_id: 9, model: TK-A40}
+"""
 
 
 def test_no_command_but_tune_enables_a_drive(sim: Sim, tmp_path: Path) -> None:
@@ -59,6 +75,7 @@ def test_no_command_but_tune_enables_a_drive(sim: Sim, tmp_path: Path) -> None:
     for args in BEFORE:  # over-voltage injected and its cause removed: --clear clears it
         r = invoke(*args)
         assert r.exit_code == 0, (args, r.stderr)
+    (tmp_path / "robot.yaml").write_text(ROBOT, encoding="utf-8")
     (tmp_path / "steps.tk").write_text("status all\nmode 3 torque\nnmt preop all --yes\n"
                                        "faults all\n", encoding="utf-8")
     for name, argv, code in RUNS:

@@ -23,11 +23,13 @@ A40 = MODEL.models[0x0000A040]  # nodes 4-6
 def _enable(sim: Sim, node: int, mode: int) -> None:
     """The mode, then Shutdown, Switch On, Enable Operation (as a CiA 402 master does);
     enabling holds the joint where it is (targets: the present angle, no speed, no
-    torque), so targets are written afterwards."""
+    torque), so targets are written afterwards. `controller=true`: a master commands the
+    drive every cycle meanwhile, so its fieldbus watchdog stays fed while time passes."""
     with sim.link() as link:
         link.write(node, MODEL.param("control_mode"), mode)
         for cw in (0x06, 0x07, 0x0F):
             link.write(node, MODEL.param("controlword"), cw)
+    sim.set(node, "controller=true")  # (a controlword write makes it this master's again)
 
 
 def _target(sim: Sim, node: int, index: int, data: bytes) -> None:
@@ -38,6 +40,7 @@ def _target(sim: Sim, node: int, index: int, data: bytes) -> None:
 def _cw(sim: Sim, node: int, value: int) -> None:
     with sim.link() as link:
         link.write(node, MODEL.param("controlword"), value)
+    sim.set(node, "controller=true")
 
 
 def _advance(sim: Sim, seconds: float) -> None:

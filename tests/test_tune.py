@@ -290,7 +290,7 @@ def test_checks_that_need_the_node_write_nothing(sim: Sim, recorder: Recorder) -
     after the planning reads, before any write (no download, no NMT)."""
     sim.sim("inject", "3", "over-temperature")
     sim.set(2, "position=3.1")
-    sim.set(5, "enabled=true")
+    sim.set(5, "enabled=true", "controller=true")  # another master drives it
     cases = [(3, (), 8), (2, (), 2), (1, ("--tau-sat", "100"), 2), (5, (), 9)]
     for node, extra, code in cases:
         r = sim("tune", node, "--step", "0.1", "--enable-motion", "--yes", *extra)

@@ -115,6 +115,11 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "sdo read": (0, 1, 2, 3, 4, 5, 9, 130),
     "sdo write": (0, 1, 2, 3, 4, 5, 6, 9, 130),
     "nmt": (0, 1, 2, 3, 4, 7, 9, 130),
+    "commission": (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 130),
+    "lss scan": (0, 1, 2, 3, 4, 130),
+    "lss assign": (0, 1, 2, 3, 4, 5, 6, 130),
+    "lss identify": (0, 1, 2, 3, 4, 5, 130),
+    "lss store": (0, 1, 2, 3, 4, 5, 130),
     "sim init": _SIM,
     "sim status": _SIM,
     "sim set": _SIM,
@@ -122,6 +127,8 @@ EXIT_STATUS: dict[str, tuple[int, ...]] = {
     "sim power-cycle": _SIM,
     "sim reset": _SIM,
     "sim advance": _SIM,
+    "sim plug": _SIM,
+    "sim unplug": _SIM,
     "sim serve": (0, 1, 2, 3),  # Ctrl-C or SIGTERM is its normal stop: exit 0
     "completion": (0, 1, 2),
     "batch": (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 130),  # a line's code, or the lines' summed up

@@ -7,16 +7,19 @@ and faults. All actuator state is guarded by one lock.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 from tkcli.clock import MONOTONIC, Clock
 from tkcli.device.model import DeviceModel
-from tkcli.sim import drive
-from tkcli.sim.actuator import SimActuator
+from tkcli.sim import drive, lss
+from tkcli.sim.actuator import SimActuator, power_cycle_state
+from tkcli.sim.pdo import PdoEngine
 from tkcli.sim.state import ActuatorState, BenchState
 from tkcli.sim.wire import Wire
 
@@ -45,14 +48,12 @@ class Bench:
     def __init__(self, state: BenchState, model: DeviceModel, *, name: str = "tkcli",
                  clock: Clock = MONOTONIC, sim_time: Callable[[], float] | None = None,
                  wire: str | None = None) -> None:
-        import canopen
-
         self.state = state
         self.model = model
         self.name = name
         self.rt = clock  # schedules answers and heartbeats
         self.lock = threading.RLock()
-        self._od = canopen.import_od(model.eds_path)
+        self._od = object_dictionary(model.eds_path)
         # ``wire`` overrides the state file's mode (a manual clock needs the instant wire)
         self.wire = Wire(name, mode=wire or state.wire)
         self._threads: list[threading.Thread] = []
@@ -64,6 +65,7 @@ class Bench:
         self._next_hb: dict[int, float] = {}
         self._t: dict[int, float] = {}
         self._hb_period: dict[int, float] = {}
+        self.pdo = PdoEngine()
         self.actuators: list[SimActuator] = [
             SimActuator(a, model, self._od, self._sender(a), self._now)
             for a in state.actuators]
@@ -120,11 +122,14 @@ class Bench:
         ``state``'s time."""
         with self.lock:
             old_faults = {a.state.uid: a.state.fault for a in self.actuators}
+            was_plugged = {a.state.uid: a.state.plugged for a in self.actuators}
             self.state = state
             self._t.clear()
             self.actuators = [SimActuator(a, self.model, self._od, self._sender(a),
                                           self._now) for a in state.actuators]
             for act in self.actuators:
+                if act.state.plugged and was_plugged.get(act.state.uid) is False:
+                    self.boot(act)  # `sim plug` powered it up from the file
                 code = act.state.fault
                 if code and old_faults.get(act.state.uid) != code:
                     act.emcy(code)
@@ -145,8 +150,10 @@ class Bench:
 
     def _sender(self, a: ActuatorState) -> Callable[[int, bytes], None]:
         def send(cob_id: int, data: bytes) -> None:
-            if a.mute is True or not a.powered:
+            if a.mute is True or not a.on_bus:
                 return
+            if not a.configured and cob_id != lss.SLAVE:
+                return  # no node ID: no boot-up, heartbeat, EMCY or SDO (CiA 305)
             payload = bytearray(data)
             if a.garble and 0x580 < cob_id < 0x600 and payload:
                 payload[0] = 0xE0  # not a valid SDO server command specifier
@@ -163,12 +170,12 @@ class Bench:
 
     def _node_rates(self) -> set[int]:
         """Bitrates at which a powered actuator listens (it signals errors at others)."""
-        return {r for a in self.state.actuators if a.powered
+        return {r for a in self.state.actuators if a.on_bus
                 and (r := self.model.baud_table.get(a.baud)) is not None}
 
     def _hears(self, act: SimActuator, rate: int) -> bool:
         a = act.state
-        return a.powered and self.model.baud_table.get(a.baud) == rate
+        return a.on_bus and self.model.baud_table.get(a.baud) == rate
 
     # -- receiving -------------------------------------------------------------------------
 
@@ -204,6 +211,14 @@ class Bench:
                             continue
                         self._nmt(act, data[0])
                 return
+            if cob_id == lss.MASTER:
+                for act in self.actuators:
+                    if act.lss is not None and self._hears(act, rate) \
+                            and act.lss.on_request(data) == "reset-comm":
+                        act.reset_communication()
+                        self.boot(act)
+                return
+            self.pdo.on_frame(self, rate, cob_id, data)
             if 0x601 <= cob_id <= 0x67F and len(data) == 8:
                 node_id = cob_id - 0x600
                 for act in self.actuators:
@@ -232,7 +247,6 @@ class Bench:
             self.boot(act)
             return
         before = (a.drive_state, a.fault)
-        a.last_command = now  # any SDO traffic from a master feeds the fieldbus watchdog
         if a.refuse_next_save == "silent" and data[:4] == b"\x23\x10\x10\x01":
             a.refuse_next_save = False
             mute, a.mute = a.mute, True  # stored, but the answer is lost
@@ -244,13 +258,17 @@ class Bench:
         act.on_sdo_request(data)
         if before != (a.drive_state, a.fault) and before[0] == "fault" and a.fault == 0:
             act.emcy(0x0000)  # error reset
+        self.pdo.check(self, act)
 
     def _nmt(self, act: SimActuator, cs: int) -> None:
         a = act.state
         if cs == 0x01:
-            a.nmt = "operational"
-            a.last_command = self.clock()
-        elif cs == 0x02:
+            if a.nmt != "operational":
+                a.nmt = "operational"
+                self.pdo.started(self, act)  # PDOs from now on
+            return
+        self.pdo.forget(act)
+        if cs == 0x02:
             a.nmt = "stopped"
         elif cs == 0x80:
             a.nmt = "pre-operational"
@@ -263,9 +281,41 @@ class Bench:
 
     def boot(self, act: SimActuator) -> None:
         """The boot-up frame, then PRE-OPERATIONAL (done by the reset) and heartbeats."""
+        if act.lss is not None:
+            act.lss.reset()
         act._send(0x700 + act.state.node_id, b"\x00")
         period = act.state.ram.get("heartbeat", 0) / 1000.0
         self._next_hb[act.state.uid] = self.rt.now() + period if period else 0.0
+
+    # -- the bench's cable -----------------------------------------------------------------
+
+    def plug(self, serial: int) -> bool:
+        """Connect (and so power up) the actuator ``serial``: RAM from EEPROM, boot-up.
+        False when it was already plugged in or no actuator has that serial."""
+        with self.lock:
+            act = self._by_serial(serial)
+            if act is None or act.state.plugged:
+                return False
+            act.state.plugged = True
+            old = act.state.node_id
+            power_cycle_state(act.state, self.model)
+            drive.latch_causes(act.state, self.model)
+            if act.state.node_id != old:
+                act.build_node()
+            self.boot(act)
+            return True
+
+    def unplug(self, serial: int) -> bool:
+        """Disconnect the actuator ``serial`` at once (mid-transfer, as a cable is pulled)."""
+        with self.lock:
+            act = self._by_serial(serial)
+            if act is None or not act.state.plugged:
+                return False
+            act.state.plugged = False
+            return True
+
+    def _by_serial(self, serial: int) -> SimActuator | None:
+        return next((a for a in self.actuators if a.state.serial == serial), None)
 
     # -- ticker ----------------------------------------------------------------------------
 
@@ -287,6 +337,7 @@ class Bench:
                         if act.state.enabled or act.state.pending_faults \
                                 or t - self._t.get(act.state.uid, 0.0) > 0.1:
                             self._advance(act, t)
+                    self.pdo.tick(self)
                 wait = TICK
                 if self._delayed:
                     wait = min(wait, max(0.0, self._delayed[0][0] - self.rt.now()))
@@ -296,7 +347,7 @@ class Bench:
         for act in self.actuators:
             a = act.state
             period = a.ram.get("heartbeat", 0) / 1000.0
-            if not period or not a.powered:
+            if not period or not a.on_bus:
                 continue
             due = self._next_hb.get(a.uid)
             if self._hb_period.get(a.uid, period) != period:
@@ -310,6 +361,15 @@ class Bench:
             if now >= due:
                 act._send(0x700 + a.node_id, bytes([NMT_STATE_BYTE.get(a.nmt, 0x7F)]))
                 self._next_hb[a.uid] = max(due + period, now)
+
+
+@functools.lru_cache(maxsize=4)
+def object_dictionary(eds_path: str) -> Any:
+    """canopen's dictionary of the EDS, parsed once per process (tens of ms each time): the
+    LocalNodes only read it (their values live in their own data store and the state)."""
+    import canopen
+
+    return canopen.import_od(eds_path)
 
 
 def _bind(fn: Callable[[SimActuator, bytes], None], act: SimActuator, data: bytes) \

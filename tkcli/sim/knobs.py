@@ -23,8 +23,9 @@ GROUPS = (PHYSICS, CAUSES, BUS, ONE_SHOT)
 class Knob:
     """One ``key=value`` of ``sim set``.
 
-    ``kind`` is ``float`` (within ``lo``..``hi``) or ``bool``; a bool knob may take extra
-    ``words`` besides true/false (``mute=on-reset``). ``column`` knobs are columns of the
+    ``kind`` is ``float`` (within ``lo``..``hi``), ``bool`` or ``choice`` (one of
+    ``words``, the first the default); a bool knob may take extra ``words`` besides
+    true/false (``mute=on-reset``). ``column`` knobs are columns of the
     ``sim status`` table; the others show in its knobs column when not at their default.
     """
 
@@ -40,6 +41,8 @@ class Knob:
     def syntax(self) -> str:
         if self.kind == "float":
             return f"{self.lo:g}..{self.hi:g}"
+        if self.kind == "choice":
+            return "|".join(self.words)
         return "|".join(("true", "false", *self.words))
 
 
@@ -57,9 +60,16 @@ KNOBS: dict[str, Knob] = {
                         "joint holds it and its winding heats)", -200, 200),
     "overcurrent": Knob("bool", CAUSES, "true: phase current above the rated peak "
                         "(over-current)"),
-    "encoder_ok": Knob("bool", CAUSES, "false: encoder communication lost (encoder fault)"),
+    "encoder_ok": Knob("bool", CAUSES, "false: the encoder is broken or unplugged (encoder "
+                       "fault, also after a power-cycle); lost: its link is lost until the "
+                       "next power-cycle (what `sim inject encoder` sets)", words=("lost",)),
     "enabled": Knob("bool", CAUSES, "true: the drive in Operation Enabled, as if a "
-                    "controller had enabled it (not in FAULT); false: disabled"),
+                    "controller had enabled it (not in FAULT) and kept commanding it "
+                    "(controller=true, unless given); false: disabled"),
+    "controller": Knob("bool", CAUSES, "true: an external master commands the enabled drive "
+                       "every cycle, so its fieldbus watchdog stays fed; false: nobody does "
+                       "(an enabled drive latches 0x5000 500 ms after its last command: a "
+                       "controlword write or an RPDO)"),
     "powered": Knob("bool", BUS, "false: switched off (silent); true: on again, without "
                     "the reboot of sim power-cycle"),
     "latency_ms": Knob("float", BUS, "delay before each SDO answer, ms", 0, 1000),
@@ -70,6 +80,10 @@ KNOBS: dict[str, Knob] = {
                       "the next one", words=("next",)),
     "has_history_object": Knob("bool", BUS, "false: firmware without 0x1003 (abort "
                                "0x06020000)"),
+    "emcy_form": Knob("choice", BUS, "standard: EMCY, 0x603F and 0x1003 carry the CiA "
+                      "301/402 code of the cause, the TK fault code beside it; tk: firmware "
+                      "that puts the TK code itself there; bare: the CiA code alone",
+                      words=("standard", "tk", "bare")),
     "refuse_next_save": Knob("bool", ONE_SHOT, "true: the next 0x1010 'save' is refused "
                              "(abort 0x06060000, nothing stored); silent: it is stored "
                              "but its answer is lost", words=("silent",)),

@@ -18,24 +18,19 @@ The drive's torque in each mode (the firmware reference):
 Every mode is limited to the model's peak torque. A disabled drive holds nothing, and its
 joint is taken to be at rest (held by its brake).
 
-The targets are CiA 402 objects (0x607A i32 counts, 0x60FF i32 counts/s, 0x6071 i16 per
-mille of rated torque); :func:`write_target` and :func:`read_target` are the sim's object
-dictionary for them, in the model's scaling.
+The targets are the CiA 402 objects 0x607A, 0x60FF, 0x6071 (the actuator's object
+dictionary keeps them in SI, ``ActuatorState.target_*``), written over SDO or by RPDO.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 
-from tkcli.device.model import ActuatorModel
 from tkcli.device.physics import JointPhysics
 from tkcli.sim.state import ActuatorState
 
 MAX_STEP = 0.001  # s: integration at 1 kHz or finer
 IMPEDANCE, POSITION, VELOCITY, TORQUE = 32, 8, 9, 10
-TARGET_POSITION, TARGET_VELOCITY, TARGET_TORQUE = 0x607A, 0x60FF, 0x6071
-TARGETS = {TARGET_POSITION: "<i", TARGET_VELOCITY: "<i", TARGET_TORQUE: "<h"}
 _REST = 1e-9  # rad/s: below this a joint counts as at rest (Coulomb friction sticks)
 
 
@@ -179,29 +174,3 @@ def _rk4(a: ActuatorState, jp: JointPhysics, t: float, dt: float) -> float:
     a.position, a.velocity = new_theta, new_omega
     a.torque = tau0
     return tau0
-
-
-# -- the target objects ----------------------------------------------------------------------
-
-
-def write_target(a: ActuatorState, m: ActuatorModel | None, index: int, data: bytes) -> None:
-    """A download to 0x607A/0x60FF/0x6071, in the model's CiA 402 units."""
-    if m is None or len(data) < struct.calcsize(TARGETS[index]):
-        return
-    raw = struct.unpack_from(TARGETS[index], data)[0]
-    if index == TARGET_POSITION:
-        a.target_position = m.position_to_si(raw)
-    elif index == TARGET_VELOCITY:
-        a.target_velocity = m.velocity_to_si(raw)
-    else:
-        a.target_torque = m.torque_to_si(raw)
-
-
-def read_target(a: ActuatorState, m: ActuatorModel | None, index: int) -> int:
-    if m is None:
-        return 0
-    if index == TARGET_POSITION:
-        return max(-2**31, min(2**31 - 1, m.position_from_si(a.target_position)))
-    if index == TARGET_VELOCITY:
-        return max(-2**31, min(2**31 - 1, m.velocity_from_si(a.target_velocity)))
-    return max(-32768, min(32767, m.torque_from_si(a.target_torque)))

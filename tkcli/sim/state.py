@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,6 +22,7 @@ RESTORE_KEYS = ("kp", "kd", "theta_ref", "tau_sat", "control_mode", "heartbeat")
 
 DEFAULT_BITRATE = 1_000_000
 FACTORY_NODE_ID = 1
+UNCONFIGURED = 0xFF  # CiA 305: no node ID yet (reachable by LSS only)
 
 
 @dataclass
@@ -48,16 +50,12 @@ class ActuatorState:
     fault: int = 0
     history: list[int] = field(default_factory=list)
     error_register: int = 0
-    enable_count: int = 0  # transitions into Operation Enabled since the bench was made
     # physics and causes
     position: float = 0.0
     velocity: float = 0.0
     torque: float = 0.0
     hold_position: float = 0.0  # position mode: the profile's setpoint, rad
-    # the CiA 402 targets (0x607A, 0x60FF, 0x6071) in SI, and the drive's own loop state
-    target_position: float = 0.0
-    target_velocity: float = 0.0
-    target_torque: float = 0.0
+    # the drive's own loop state (the CiA 402 targets are below)
     setpoint_velocity: float = 0.0  # position mode: the profile's velocity, rad/s
     applied_torque: float = 0.0  # torque mode: the FOC loop's present command, Nm
     torque_tick: float = 0.0  # torque mode: the FOC loop period it was taken in
@@ -65,16 +63,27 @@ class ActuatorState:
     housing_temp: float = 25.0
     ambient_temp: float = 25.0
     supply_voltage: float = 48.0
-    encoder_ok: bool = True
+    # True; False: encoder broken or unplugged; "lost": its link lost until a power-cycle
+    encoder_ok: bool | str = True
     overcurrent: bool = False
     load_torque: float = 0.0  # external torque on the output (gravity, a held load), Nm
     last_command: float = 0.0
+    # an external master commands the enabled drive every cycle (its watchdog stays fed)
+    controller: bool = False
+    # CiA 402 targets of the cyclic-sync modes (0x607A, 0x60FF, 0x6071), SI units
+    target_position: float = 0.0
+    target_velocity: float = 0.0
+    target_torque: float = 0.0
+    # PDO configuration where it differs from the EDS defaults (tkcli.sim.pdo): active, saved
+    pdo: dict[str, int] = field(default_factory=dict)
+    pdo_saved: dict[str, int] = field(default_factory=dict)
     pending_faults: list[list[float]] = field(default_factory=list)  # [due sim time, code]
     # test and reliability knobs
     latency_ms: float = 0.0
     mute: bool | str = False  # True, False or "on-reset"
     garble: bool = False
     has_history_object: bool = True
+    emcy_form: str = "standard"  # standard, tk or bare (tkcli.sim.cia301)
     # one-shot switches for reliability tests (DESIGN §8): each acts once, then clears
     # the next 0x1010 'save': True aborts 0x06060000; "silent": stores, answer lost
     refuse_next_save: bool | str = False
@@ -82,10 +91,29 @@ class ActuatorState:
     drop_next_nmt: bool = False  # the next NMT command to this node is lost
     malformed: bool | str = False  # True: every SDO answer is 2 bytes; "next": one answer
     reboot_mid_transfer: bool = False  # the next segmented transfer: reboot after 1 frame
+    # factory benches (DESIGN §8): on the bench's cable or not; a CiA 305 LSS slave or not
+    plugged: bool = True
+    lss: bool = False
+    # what a test asks afterwards: transitions into Operation Enabled, and what the LSS
+    # slave was made to do (entries into configuration state, configure services, stores)
+    enable_count: int = 0
+    lss_selected: int = 0
+    lss_configured: int = 0
+    lss_stored: int = 0
 
     @property
     def enabled(self) -> bool:
         return self.drive_state == "operation_enabled"
+
+    @property
+    def configured(self) -> bool:
+        """It has a node ID (an unconfigured LSS node answers nothing but LSS)."""
+        return self.node_id != UNCONFIGURED
+
+    @property
+    def on_bus(self) -> bool:
+        """Plugged in and switched on: it hears and sends."""
+        return self.powered and self.plugged
 
 
 @dataclass
@@ -197,36 +225,69 @@ def _codes(where: str, v: Any) -> list[int]:
 
 
 def _pending(where: str, v: Any) -> list[list[float]]:
+    """[due time, fault code] (latch the bare code) or [due time, fault code, 1] (set the
+    fault's physical cause, which latches it)."""
     if not isinstance(v, list):
         raise ValueError(f"{where}: not a list")
     code = _integer(0, 0xFFFF)
+    flag = _integer(0, 1)
     out: list[list[float]] = []
     for i, item in enumerate(v):
-        if not isinstance(item, list) or len(item) != 2:
-            raise ValueError(f"{where}[{i}]: not a [due time, fault code] pair")
-        out.append([_number(f"{where}[{i}][0]", item[0]), code(f"{where}[{i}][1]", item[1])])
+        if not isinstance(item, list) or len(item) not in (2, 3):
+            raise ValueError(f"{where}[{i}]: not a [due time, fault code, cause] entry")
+        entry: list[float] = [_number(f"{where}[{i}][0]", item[0]),
+                              code(f"{where}[{i}][1]", item[1])]
+        if len(item) == 3:
+            entry.append(flag(f"{where}[{i}][2]", item[2]))
+        out.append(entry)
     return out
+
+
+_PDO_KEY = re.compile(r"^(1005|1[468A]0[0-3]):[0-8]$")
+
+
+def _pdo_values(where: str, v: Any) -> dict[str, int]:
+    if not isinstance(v, dict):
+        raise ValueError(f"{where}: not an object")
+    value = _integer(0, 0xFFFFFFFF)
+    out: dict[str, int] = {}
+    for k, x in v.items():
+        if not isinstance(k, str) or not _PDO_KEY.match(k.upper()):
+            raise ValueError(f"{where}: {k!r} is not a PDO configuration object "
+                             "(INDEX:SUB of 0x1005, 0x1400-0x1603, 0x1800-0x1A03)")
+        out[k.upper()] = value(f"{where}.{k}", x)
+    return out
+
+
+def _node_id(where: str, v: Any) -> int:
+    if v == UNCONFIGURED and not isinstance(v, bool):
+        return UNCONFIGURED
+    return _integer(1, 127)(where, v)
 
 
 NMT_STATES = ("pre-operational", "operational", "stopped")
 _U32 = _integer(0, 0xFFFFFFFF)
+_COUNT = _integer(0, 2**31)
 _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "uid": _integer(0, 1_000_000), "serial": _U32, "vendor_id": _U32, "product_code": _U32,
     "revision": _U32, "firmware": _U32, "kind": _one_of("tk", "generic"), "model": _text,
-    "device_name": _text, "hardware_version": _text, "node_id": _integer(1, 127),
+    "device_name": _text, "hardware_version": _text, "node_id": _node_id,
     "baud": _integer(0, 255), "eeprom": _values, "ram": _values, "nmt": _one_of(*NMT_STATES),
     "drive_state": _one_of(*STATES), "controlword": _integer(0, 0xFFFF),
     "fault": _integer(0, 0xFFFF), "history": _codes, "error_register": _integer(0, 0xFF),
-    "enable_count": _integer(0, 2**31 - 1),
     "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
     "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
-    "latency_ms": _number,
+    "latency_ms": _number, "encoder_ok": _flag("lost"), "pdo": _pdo_values,
+    "emcy_form": _one_of("standard", "tk", "bare"),
+    "pdo_saved": _pdo_values, "enable_count": _COUNT, "lss_selected": _COUNT,
+    "lss_configured": _COUNT, "lss_stored": _COUNT,
     # top level
     "bitrate": _integer(1, 1_000_000), "clock": _one_of("session", "wall"),
     "clock_offset": _number, "sim_time": _number, "wire": _one_of("timed", "instant"),
 }
-_BOOLS = {"powered", "restore_pending", "encoder_ok", "overcurrent", "garble",
-          "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer"}
+_BOOLS = {"powered", "restore_pending", "overcurrent", "garble", "controller",
+          "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer",
+          "plugged", "lss"}
 
 
 def _checked(where: str, key: str, v: Any) -> Any:
