@@ -2,18 +2,20 @@
 
     python bench/bench_tune.py [--runs N] [--monitor-seconds S]
 
-All in one process through the library on the virtual actuators (``-i sim``, the instant
-wire), medians of N runs:
+All in one process through the library on the virtual actuators (``-i sim``, the timed
+wire at 1 Mbit/s), medians of N runs:
 
-- tune of one joint (node 3, TK-A80, step 0.1 rad, 1 s each way at the default 500 Hz):
-  the achieved sample rate and the sample-interval p50/p99/max (target: 500 Hz or more,
-  p99 in the output). Baseline, same process: the same cycle (θ_ref write, position,
-  velocity, torque reads; controlword and statusword every fifth cycle) back to back
-  without pacing, i.e. the most this SDO path gives on this machine.
+- tune of one joint (node 3, TK-A80, step 0.1 rad, 1 s each way at the default 500 Hz,
+  sampled by SYNC + TPDO): the achieved sample rate and the sample-interval p50/p99/max
+  (target: 500 Hz or more, p99 in the output). Baseline, same process: the SDO cycle
+  tune uses where a node has no TPDOs (θ_ref write, position, velocity, torque reads;
+  controlword and statusword every fifth cycle) back to back without pacing, i.e. the
+  most the SDO path gives on this machine.
 - the analytic comparison: overshoot and settling time of a linear joint (the model
   without Coulomb friction) against the second-order prediction (target: within 5 %).
-- monitor of 6 nodes at 200 Hz for S seconds (default 10): the share of skipped samples
-  (target: at most 0.1 %), beside the same at 50 Hz.
+- monitor of 6 nodes at 200 Hz for S seconds (default 10), the nodes OPERATIONAL so that
+  SYNC + TPDO samples them: the share of skipped samples (target: at most 0.1 %), beside
+  the same over SDO (``--sdo``).
 """
 
 from __future__ import annotations
@@ -93,16 +95,20 @@ def back_to_back(state: Path, cycles: int = 2000) -> float:
         return cycles / (time.perf_counter() - start)
 
 
-def monitor_once(state: Path, rate: float, seconds: float) -> tuple[int, int]:
+def monitor_once(state: Path, rate: float, seconds: float, sync: bool = True) \
+        -> tuple[int, int, bool]:
+    """(samples, skipped slots, sampled by SYNC) of one run; the nodes OPERATIONAL."""
     from tkcli.ops import monitor
     from tkcli.ops.job import JobContext
 
     with bench(state) as link:
-        plan = monitor.plan(link, [1, 2, 3, 4, 5, 6], rate=rate, duration=seconds)
+        for n in range(1, 7):
+            link.nmt(n, "start")
+        plan = monitor.plan(link, [1, 2, 3, 4, 5, 6], rate=rate, duration=seconds, sync=sync)
         stream = monitor.run(link, plan, JobContext())
         for _ in stream:
             pass
-    return stream.result.samples, stream.result.skipped_slots
+    return stream.result.samples, stream.result.skipped_slots, bool(plan.sync)
 
 
 def linear_models(directory: Path) -> str:
@@ -134,12 +140,14 @@ def main(runs: int = 5, monitor_seconds: float = 10.0) -> dict[str, Any]:
         m, p = run.metrics, run.prediction
         os_err.append(abs(m.overshoot / p.overshoot - 1))
         ts_err.append(abs(m.settling_time_s / p.settling_time_s - 1))
-    skip200, skip50 = [], []
+    skip200, skip_sdo = [], []
+    by_sync = True
     for _ in range(max(1, runs // 2)):
-        count, skipped = monitor_once(state, 200.0, monitor_seconds)
+        count, skipped, sync = monitor_once(state, 200.0, monitor_seconds)
+        by_sync = by_sync and sync
         skip200.append(100.0 * skipped / max(1, count + skipped))
-        count, skipped = monitor_once(state, 50.0, monitor_seconds)
-        skip50.append(100.0 * skipped / max(1, count + skipped))
+        count, skipped, _ = monitor_once(state, 200.0, monitor_seconds, sync=False)
+        skip_sdo.append(100.0 * skipped / max(1, count + skipped))
     med = statistics.median
     m_rate, m_floor = med(rates), med(floors)
     ok_rate = m_rate >= RATE_TARGET
@@ -156,9 +164,10 @@ def main(runs: int = 5, monitor_seconds: float = 10.0) -> dict[str, Any]:
     print(f"  analytic match (linear TK-A80, kp 40, kd 1): overshoot {med(os_err):.2%}, "
           f"settling time {med(ts_err):.2%} off   target <= {MATCH_TARGET:.0%}   "
           f"{'OK' if ok_match else 'MISSED'}")
-    print(f"  monitor 6 nodes @ 200 Hz for {monitor_seconds:g} s: {med(skip200):6.2f} % "
+    via = "SYNC + TPDO" if by_sync else "SDO (no TPDOs?)"
+    print(f"  monitor 6 nodes @ 200 Hz for {monitor_seconds:g} s, {via}: {med(skip200):6.2f} % "
           f"skipped   target <= {SKIP_TARGET_PCT} %   {'OK' if ok_skip else 'MISSED'}")
-    print(f"    baseline: the same @ 50 Hz {med(skip50):6.2f} % skipped")
+    print(f"    baseline: the same over SDO (--sdo) {med(skip_sdo):6.2f} % skipped")
     return {"runs": runs, "tune_rate_hz": round(m_rate, 1),
             "tune_interval_p50_s": round(med(p50), 6),
             "tune_interval_p99_s": round(med(p99), 6),
@@ -167,7 +176,7 @@ def main(runs: int = 5, monitor_seconds: float = 10.0) -> dict[str, Any]:
             "overshoot_error": round(med(os_err), 5),
             "settling_error": round(med(ts_err), 5),
             "monitor_200hz_6_nodes_skipped_pct": round(med(skip200), 3),
-            "monitor_50hz_6_nodes_skipped_pct": round(med(skip50), 3),
+            "monitor_200hz_6_nodes_sdo_skipped_pct": round(med(skip_sdo), 3),
             "ok": ok_rate and ok_match and ok_skip}
 
 

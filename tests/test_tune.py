@@ -641,3 +641,69 @@ def test_monitor_plot_charts_live_on_a_terminal_and_writes_a_picture(
             str(png), "--plot", "velocity")
     assert r.exit_code == 0, r.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# -- how the samples come: SYNC + TPDO, or SDO -----------------------------------------------
+
+
+def _syncs(recorder: Recorder) -> int:
+    return sum(1 for f in recorder.frames if f[1] == 0x080 and f[2] == b"")
+
+
+def test_sampled_by_sync_where_the_tpdos_carry_the_values(sim: Sim,
+                                                         recorder: Recorder) -> None:
+    """The shipped EDS maps statusword + position, velocity, torque to TPDO2-4 at every
+    SYNC: tune sends one SYNC per cycle and reads no actual value over SDO."""
+    _fast_heartbeat(sim)
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json", "--duration",
+            "0.2")
+    assert r.exit_code == 0, r.stderr
+    (run,) = _doc(r)["runs"]
+    assert run["sampling"]["via"] == "sync"
+    assert _syncs(recorder) >= run["sampling"]["samples"]
+    uploads = [f for f in recorder.requests(3) if f[2][0] == 0x40]
+    actual = [f for f in uploads if f[2][1:3] in (b"\x64\x60", b"\x6c\x60", b"\x77\x60")]
+    assert len(actual) == 1  # the planning read of the present angle, nothing after it
+
+
+def test_sampled_over_sdo_where_no_tpdo_carries_them(sim: Sim, recorder: Recorder) -> None:
+    """TPDO3 (velocity) switched off on node 3 (COB-ID bit 31, in PRE-OPERATIONAL): the
+    plan says why, and tune reads the values over SDO; it changes no PDO configuration."""
+    _fast_heartbeat(sim)
+    assert sim("sdo", "write", "3", "0x1802:1", "0x80000383", "--type", "u32").exit_code == 0
+    dry = sim("tune", 3, "--step", "0.1", "--dry-run")
+    assert "none, SDO (no TPDO sent at every SYNC carries velocity (0x606C))" in dry.stdout
+    recorder.clear()
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json", "--duration",
+            "0.2")
+    assert r.exit_code == 0, r.stderr
+    (run,) = _doc(r)["runs"]
+    assert run["sampling"]["via"] == "sdo"
+    assert _syncs(recorder) == 0
+    assert not recorder.downloads(3, 0x1802)
+    with sim.link() as link:
+        assert link.upload(3, 0x1802, 1) == bytes.fromhex("83030080")
+
+
+def test_monitor_samples_by_sync_when_the_nodes_are_operational(sim: Sim,
+                                                                recorder: Recorder) -> None:
+    """monitor changes no NMT state: PRE-OPERATIONAL nodes are read over SDO (after one
+    probe SYNC that nothing answers); OPERATIONAL ones by one SYNC per sample, the slow
+    fields over SDO in turn; --sdo keeps to SDO."""
+    r = sim("monitor", "1-3", "--duration", "0.3", "--rate", "50", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert _syncs(recorder) <= 1
+    assert sim("nmt", "start", "1-3", "--yes").exit_code == 0
+    recorder.clear()
+    r = sim("monitor", "1-3", "--duration", "0.3", "--rate", "50", "--json")
+    assert r.exit_code == 0, r.stderr
+    lines = [json.loads(x) for x in r.lines()]
+    for doc in lines:
+        check_schema(doc)
+    assert _syncs(recorder) >= len(lines) + 1
+    first = lines[-1]["nodes"][0]
+    assert first["winding_temp_c"] is not None and first["control_mode"] == "position"
+    assert first["position_rad"] == 0.0 and first["faulted"] is False
+    recorder.clear()
+    r = sim("monitor", "1-3", "--duration", "0.2", "--rate", "50", "--json", "--sdo")
+    assert r.exit_code == 0 and _syncs(recorder) == 0

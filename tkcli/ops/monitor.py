@@ -138,14 +138,14 @@ def plan(link: Link, nodes: Sequence[int] | None, rate: float = DEFAULT_RATE,
                                               "0x1A00-0x1A03 of each node, then one SYNC: "
                                               "do its TPDOs come back?"))
     if by_sync:
-        from tkcli.ops.monitor_sync import SLOW, SLOW_EVERY
+        from tkcli.ops.monitor_sync import SLOW, SLOW_REFRESH
 
         slow = ", ".join(model.param(p).object for p in SLOW)
         steps.append(job.Step(None, job.POLL, f"SYNC {frames.sync().text} every "
                                               f"{1 / rate:g} s {until}; the TPDOs "
                                               "bring statusword, position, velocity, torque"))
-        steps += [job.Step(n, job.POLL, f"SDO read  node {n} {slow}, one object of one "
-                                        f"node every {SLOW_EVERY} samples in turn "
+        steps += [job.Step(n, job.POLL, f"SDO read  node {n} {slow}, a few objects per "
+                                        f"sample in turn, each every {SLOW_REFRESH:g} s "
                                         f"({by_sync[n].text()})")
                   for n in (t.node_id for t in ok.targets)]
     else:

@@ -1,8 +1,9 @@
 """monitor by SYNC + TPDO (DESIGN §11): one SYNC frame per sample, every node's TPDOs
 bring position, velocity, torque and the statusword; the slow JointState fields
-(temperatures, mode, the fault code) are read over SDO, one object of one node every
-``SLOW_EVERY`` samples in turn (so they take little of the bus and of the period), and
-carried between; the fault code at once when a statusword shows a fault.
+(temperatures, mode, the fault code) are read over SDO a few objects at a time, in turn,
+so that each is read again every ``SLOW_REFRESH`` seconds (at 200 Hz one object every
+fourth sample: little of the bus and of the period), and carried between; the fault code
+at once when a statusword shows a fault.
 
 Used where every node to monitor has TPDOs that carry those objects at every SYNC (read
 over SDO while planning: :mod:`tkcli.ops.pdo_sampling`) and answers a probe SYNC, i.e. is
@@ -30,7 +31,7 @@ if TYPE_CHECKING:
 
 SLOW = ("winding_temp", "housing_temp", "control_mode", "last_fault")
 PROBE_WAIT = 0.05  # s the probe SYNC's TPDOs may take
-SLOW_EVERY = 4  # samples between two reads of a slow field (one object of one node)
+SLOW_REFRESH = 0.5  # s in which every slow field of every node is read once
 
 
 def probe(link: Link, targets: Sequence[Identity]) -> tuple[dict[int, SyncSampling], str]:
@@ -105,6 +106,7 @@ def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
     # one slow field of one node per sample, in turn; all of them before the first sample
     turns = [(n, name) for name in SLOW for n in models]
     read_slow(turns)
+    per_sample = len(turns) / (SLOW_REFRESH * plan.rate)  # slow reads per sample
 
     with link.capture(lambda cob, data: cob in cobs) as cap:
         while not stopping():
@@ -137,8 +139,10 @@ def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
                 if left <= 0 and link.quiet():
                     break
                 cap.since(seen, max(0.0002, min(left, 0.005)))
-            if result.samples % SLOW_EVERY == 0:
-                read_slow([turns[result.samples // SLOW_EVERY % len(turns)]])
+            due_reads = int((result.samples + 1) * per_sample) - int(result.samples * per_sample)
+            if due_reads:
+                first = int(result.samples * per_sample)
+                read_slow([turns[(first + j) % len(turns)] for j in range(due_reads)])
             joints = []
             faulted_now = []
             for n, am in models.items():

@@ -1,8 +1,8 @@
 """tune's motion sampled by SYNC + TPDO (see :mod:`tkcli.ops.tune_cycle` for the SDO one).
 
-Per cycle: θ_ref (and every fifth cycle the controlword) written over SDO, each confirmed;
-then one SYNC frame, answered by the node's TPDOs with statusword, position, velocity and
-torque (:mod:`tkcli.ops.pdo_sampling`). The sample's time is the TPDOs' bus timestamp.
+Per cycle: one SYNC frame, answered by the node's TPDOs with statusword, position, velocity
+and torque (:mod:`tkcli.ops.pdo_sampling`), and meanwhile θ_ref (and every fifth cycle the
+controlword) written over SDO, each confirmed. The sample's time is the TPDOs' bus timestamp.
 A cycle whose TPDOs do not all arrive within three sample periods (counted only while this
 machine has handled every frame it received) is a missed deadline.
 """
@@ -45,8 +45,15 @@ def motion(link: Link, plan: TunePlan, r: TuneRun, sampling: SyncSampling,
     cobs = sampling.cob_ids
     cycle = 0
 
+    marks: dict[str, float] = {}
+
     def commands(ref: float, keepalive: bool) -> Generator[sdo.SdoRequest, sdo.SdoOutcome,
                                                             None]:
+        # the SYNC goes out first, and its TPDOs come while θ_ref's write is answered (SYNC
+        # and TPDOs win arbitration over SDO; they are not SDO: no transfer waits for them)
+        marks["tpdo"] = float(len(tpdo.snapshot()))
+        marks["t"] = clock.now()
+        link.send(can_frames.sync(sampling.sync_cob))
         _check((yield _download(model, "theta_ref", float(ref))))
         if keepalive:  # the command the watchdog counts (an SDO parameter write is not one)
             _check((yield _download(model, "controlword", cia402.CW_ENABLE_OPERATION)))
@@ -87,10 +94,9 @@ def motion(link: Link, plan: TunePlan, r: TuneRun, sampling: SyncSampling,
                         raise Interrupted("interrupted", node=n)
                     if isinstance(got, TkError):
                         raise _End(FAILED, got)
-                    mark = len(tpdo.snapshot())
-                    t = clock.now()
-                    link.send(can_frames.sync(sampling.sync_cob))
-                    answers = _await(link, tpdo, mark, cobs, plan.deadline)
+                    mark, t = int(marks["tpdo"]), marks["t"]
+                    answers = _await(link, tpdo, mark, cobs,
+                                     max(0.0, plan.deadline - (clock.now() - t)))
                     if answers is None:
                         raise _End(DEADLINE, NoResponse(
                             f"node {n} sent no TPDO within {plan.deadline * 1000:g} ms of a "
