@@ -16,6 +16,7 @@ from tkcli.device.model import DeviceModel, parse_bitrate
 from tkcli.errors import BusError, UsageError
 from tkcli.link import BusConfig, Link
 from tkcli.link.config import DEFAULT_TIMEOUT
+from tkcli.link.link import SIM_SCAN_BASE
 
 SIM = "sim"
 
@@ -31,7 +32,7 @@ def resolve(interface: str | None = None, channel: str | None = None,
     channel = channel or env.get("TKCLI_CHANNEL") or None
     if bitrate is None and env.get("TKCLI_BITRATE"):
         bitrate = env["TKCLI_BITRATE"]
-    rate = parse_bitrate(bitrate) if isinstance(bitrate, str) else bitrate
+    rate = None if bitrate is None else parse_bitrate(str(bitrate))
     if timeout is None and env.get("TKCLI_TIMEOUT"):
         timeout = env["TKCLI_TIMEOUT"]
     t = _timeout(timeout)
@@ -99,7 +100,7 @@ def open_link(config: BusConfig, model: DeviceModel, *, clock: Clock = MONOTONIC
         with sim_session(sim_state, model, name=config.channel, clock=clock) as bench:
             cfg = dataclasses.replace(
                 config, channel=bench.name, bitrate=config.bitrate or bench.state.bitrate,
-                scan_window=0.02 + 2 * max_latency(bench))
+                scan_window=SIM_SCAN_BASE + 2 * max_latency(bench))
             link = Link(cfg, model, clock)
             link.peer_busy = bench.busy
             link.opener = bench.wire.open_port  # the sim's medium, not a virtual channel

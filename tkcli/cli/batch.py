@@ -181,8 +181,11 @@ def run(batch: Batch, lines: list[Parsed], source: str,
         before: Callable[[Parsed], None]) -> BatchResult:
     """Every line in order until one stops the batch; ``before(line)`` as a line starts,
     ``on_line(outcome)`` after each (skipped ones too)."""
+    from tkcli.cli import interrupt
+
     result = BatchResult(source, lines, dry_run=batch.dry_run, keep_going=batch.keep_going)
     shared = SharedLink(batch.rt.model)
+    ctrl_c = interrupt.stop_event()
     start = time.monotonic()
     try:
         for parsed in lines:
@@ -190,7 +193,9 @@ def run(batch: Batch, lines: list[Parsed], source: str,
             result.outcomes.append(outcome)
             on_line(outcome)
             code = outcome.exit_code
-            if outcome.interrupted:
+            if outcome.interrupted or (ctrl_c is not None and ctrl_c.is_set()):
+                # a line that finished before Ctrl-C reached it keeps its result; the
+                # batch stops there
                 result.interrupted = True
                 break
             if code is None:

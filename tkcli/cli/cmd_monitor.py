@@ -83,7 +83,7 @@ def monitor(nodes: NodeList, rate: float, duration: float | None, as_csv: bool,
         plan = job.plan(link, nodes.as_list(), rate, duration, sync=not sdo_only)
         rt.quiet()  # the samples from here on
         ctx = rt.job_context()
-        ctx.stop = threading.Event()
+        ctx.stop = ctx.stop or threading.Event()  # Ctrl-C during planning: stopped
         stream = job.run(link, plan, ctx)
         # a person at a terminal gets a table: live (rich) unless NO_COLOR, then plain rows;
         # with --plot a chart instead (live, or with NO_COLOR drawn once at the end)

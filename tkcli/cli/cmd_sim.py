@@ -45,6 +45,13 @@ def sim() -> None:
 sim.add_command(sim_serve)
 
 
+def runtime_begin() -> None:
+    """The state file is about to change: Ctrl-C no longer ends the process at once."""
+    from tkcli.cli import interrupt
+
+    interrupt.begin()
+
+
 @contextlib.contextmanager
 def _bench(write: bool = True) -> Iterator[BenchState]:
     """The bench of the state file, caught up to now, under the file's lock."""
@@ -53,11 +60,12 @@ def _bench(write: bool = True) -> Iterator[BenchState]:
 
     rt = runtime()
     path = rt.sim_state_path
+    runtime_begin()
     with store.locked(path):
         bench = store.load(path, rt.model)
         catch_up(rt.model, bench)
         yield bench
-        if write:
+        if write:  # an explicit change (a heated winding, advanced time): always written
             store.save(path, bench)
 
 
@@ -168,6 +176,7 @@ def sim_init(nodes: NodeList, bitrate: int, factory: int | None, factory_id: str
         raise click.UsageError(exc.message, click.get_current_context()) from None
     bench.wire = wire
     path = rt.sim_state_path
+    runtime_begin()
     with store.locked(path):
         store.save(path, bench)
     t = now(bench)
@@ -412,6 +421,7 @@ def sim_reset() -> None:
     rt = runtime()
     path = rt.sim_state_path
     bench = default_bench(rt.model)
+    runtime_begin()
     with store.locked(path):
         store.save(path, bench)
     t = now(bench)

@@ -13,7 +13,6 @@ from tkcli.cli.types import NODE, Finite
 from tkcli.errors import TkError, UsageError
 
 if TYPE_CHECKING:
-    from tkcli.ops.job import Event
     from tkcli.ops.tune import TuneResult
 
 
@@ -112,7 +111,7 @@ def tune(node: int, step: float | None, enable_motion: bool, max_step: float, du
                              "--profile")
     except TkError as exc:
         raise click.UsageError(exc.message) from None
-    if not enable_motion and not dry_run:
+    if not enable_motion and not rt.dry(dry_run):
         raise click.UsageError("tune enables the drive and moves the joint: pass "
                                "--enable-motion to allow it (or --dry-run to see the plan)")
     if csv_file is not None:
@@ -125,21 +124,13 @@ def tune(node: int, step: float | None, enable_motion: bool, max_step: float, du
     with rt.link() as link:
         plan = job.plan(link, node, step, specs=specs, max_step=max_step, duration=duration,
                         rate=rate, keep=keep, journal_dir=_journal_dir())
-        if dry_run:
+        if rt.dry(dry_run):
             rt.show_plan("tune", plan)
             return
-        rt.confirm(render.question(plan), yes)
+        with link.meter.paused():  # a person's time is no bus time
+            rt.confirm(render.question(plan), yes)
         ctx = rt.job_context()
-        ctx.stop = threading.Event()
-        tell = ctx.events
-
-        def events(event: Event) -> None:
-            if event.kind == "motion":  # the drive's power: said even off a terminal
-                click.echo(event.text, err=True)
-            else:
-                tell(event)
-
-        ctx.events = events
+        ctx.stop = ctx.stop or threading.Event()  # Ctrl-C during planning: stopped
         with ctrl_c_stops(ctx.stop):
             result = job.run(link, plan, ctx)
     file_error = _files(result, plot_file, csv_file)
@@ -183,13 +174,13 @@ def _files(result: TuneResult, plot_file: Path | None, csv_file: Path | None) \
         -> UsageError | None:
     """The picture and the CSV, written even when the motion ended early (its samples are
     what a diagnosis needs)."""
-    from tkcli.files import replace_file
+    from tkcli.files import write_atomic
     from tkcli.render import tune as render
     from tkcli.render.plot import tune_picture
 
     try:
         if csv_file is not None:
-            replace_file(csv_file, render.csv_text(result))
+            write_atomic(csv_file, render.csv_text(result))
         if plot_file is not None:
             tune_picture(result, plot_file)
     except OSError as exc:

@@ -130,6 +130,7 @@ class Runtime:
         While the bus is open, a job that takes longer than half a second shows its
         progress on a terminal (until its result is printed)."""
         from tkcli import bus as connect
+        from tkcli.cli import interrupt
 
         auto = (self.auto_bitrate and bitrate is None) or find_rates
         config = connect.resolve(self.interface, self.channel,
@@ -142,6 +143,7 @@ class Runtime:
             listen_only_kwargs(config.interface, config.simulated)  # refuse before opening
             if not config.simulated and config.bitrate is None:
                 config = config.with_bitrate(autobaud.RATES[0])
+        interrupt.begin()  # from here on Ctrl-C stops the job at a safe point
         self._arm_progress()
         try:
             with contextlib.ExitStack() as stack:
@@ -151,6 +153,7 @@ class Runtime:
                     link = stack.enter_context(connect.open_link(
                         config, self.model, sim_state=self.sim_state_path,
                         listen_only=auto))
+                link.stop = interrupt.stop_event()
                 if auto:
                     self._find_rate(link, find_rates)
                 if self.pin is not None:
@@ -191,16 +194,20 @@ class Runtime:
         link.meter.reset()
 
     def job_context(self) -> JobContext:
+        from tkcli.cli import interrupt
         from tkcli.ops.job import JobContext
 
-        return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ))
+        return JobContext(events=self.on_event, backup_dir=paths.backup_dir(os.environ),
+                          stop=interrupt.stop_event())
 
     def on_event(self, event: Event) -> None:
         display = self._display
         if event.kind == "warning":
             self._note(f"warning: {event.text}")
-        elif event.kind == "prompt":
-            self._note(event.text)  # a job asks the person at the terminal to act
+        elif event.kind in ("prompt", "motion"):
+            # a job asks the person at the terminal to act; or (tune) the drive's power
+            # changes: said even off a terminal
+            self._note(event.text)
         elif event.kind == "backup":
             if not self.json:
                 self._note(event.text)
@@ -260,8 +267,12 @@ class Runtime:
         """On a terminal, ask (after the plan is known); --yes skips the question."""
         if self.confirmed(yes) or not self.interactive:
             return
+        from tkcli.cli import interrupt
+
         self.quiet()
-        if not click.confirm(question, default=False, err=True):
+        with interrupt.prompting():  # Ctrl-C at the question: no (nothing was sent yet)
+            answer = click.confirm(question, default=False, err=True)
+        if not answer:
             raise UsageError("cancelled; nothing was changed")
 
     # -- running and rendering -------------------------------------------------------------

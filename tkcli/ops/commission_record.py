@@ -309,17 +309,20 @@ class PreviousRun:
 
 def load_record(path: str | Path) -> PreviousRun:
     """A record written by ``commission``; UsageError (exit 2) for anything else."""
+    from tkcli.files import read_text
     from tkcli.ops.commission import StageOutcome
 
     p = Path(path)
+    hint = "give the .json record that an earlier `tkcli commission` wrote (records/...)"
+    if not p.exists():
+        raise UsageError(f"{p}: no such record file", hint=hint)
+    try:  # a regular file of a record's size (a FIFO or a device would block)
+        text = read_text(p, limit=MAX_BYTES)
+    except UsageError as exc:
+        raise UsageError(exc.message, hint=hint) from None
     try:
-        if not p.is_file():
-            raise UsageError(f"{p}: no such record file", hint="give the .json record that "
-                             "an earlier `tkcli commission` wrote (records/...)")
-        with p.open("rb") as fh:
-            data = fh.read(MAX_BYTES + 1)
-        doc = json.loads(data.decode("utf-8"))
-    except (OSError, ValueError) as exc:
+        doc = json.loads(text)
+    except ValueError as exc:
         raise UsageError(f"{p}: not a commissioning record ({exc})") from None
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise UsageError(f"{p}: not a commissioning record (schema {SCHEMA})")

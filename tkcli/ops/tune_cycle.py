@@ -109,6 +109,9 @@ def run(link: Link, plan: TunePlan, ctx: job.JobContext) -> TuneResult:
     def tell(kind: str, text: str) -> None:
         ctx.tell(kind, text, n)
 
+    if _stopping(ctx):  # Ctrl-C before the first write: nothing is written
+        result.interrupted = True
+        return result
     journal = None
     if plan.journal_dir is not None and plan.ident.serial is not None:
         b = plan.before

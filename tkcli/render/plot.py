@@ -47,11 +47,11 @@ def save(fig: Any, path: Path) -> None:
     """Write atomically (a half-written picture never replaces a good one)."""
     import io
 
-    from tkcli.files import replace_file
+    from tkcli.files import write_atomic
 
     buf = io.BytesIO()
     fig.savefig(buf, format=path.suffix.lower().lstrip("."))
-    replace_file(path, buf.getvalue())
+    write_atomic(path, buf.getvalue())
 
 
 def tune_picture(result: TuneResult, path: Path) -> None:

@@ -84,6 +84,8 @@ KNOBS: dict[str, Knob] = {
                       "301/402 code of the cause, the TK fault code beside it; tk: firmware "
                       "that puts the TK code itself there; bare: the CiA code alone",
                       words=("standard", "tk", "bare")),
+    "load_resets_id": Knob("bool", BUS, "true: firmware whose 0x1011 'load' also restores "
+                           "node ID (1) and bitrate (1M) at the next reset"),
     "refuse_next_save": Knob("bool", ONE_SHOT, "true: the next 0x1010 'save' is refused "
                              "(abort 0x06060000, nothing stored); silent: it is stored "
                              "but its answer is lost", words=("silent",)),

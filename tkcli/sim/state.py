@@ -9,6 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from tkcli.device import codec
 from tkcli.device.cia402 import STATES
 from tkcli.device.model import DeviceModel
 
@@ -22,6 +23,7 @@ RESTORE_KEYS = ("kp", "kd", "theta_ref", "tau_sat", "control_mode", "heartbeat")
 
 DEFAULT_BITRATE = 1_000_000
 FACTORY_NODE_ID = 1
+FACTORY_BAUD = 2  # index of 1 Mbit/s
 UNCONFIGURED = 0xFF  # CiA 305: no node ID yet (reachable by LSS only)
 
 
@@ -84,6 +86,9 @@ class ActuatorState:
     garble: bool = False
     has_history_object: bool = True
     emcy_form: str = "standard"  # standard, tk or bare (tkcli.sim.cia301)
+    # a firmware variant whose 0x1011 'load' restores node ID and bitrate too (factory ID 1,
+    # 1 Mbit/s) at the next reset, where the TK firmware keeps them
+    load_resets_id: bool = False
     # one-shot switches for reliability tests (DESIGN §8): each acts once, then clears
     # the next 0x1010 'save': True aborts 0x06060000; "silent": stores, answer lost
     refuse_next_save: bool | str = False
@@ -188,6 +193,15 @@ def _number(where: str, v: Any) -> float:
     return float(v)
 
 
+def _number_in(lo: float, hi: float) -> Callable[[str, Any], float]:
+    def check(where: str, v: Any) -> float:
+        x = _number(where, v)
+        if not lo <= x <= hi:
+            raise ValueError(f"{where}: {v} is out of range; allowed: {lo:g} to {hi:g}")
+        return x
+    return check
+
+
 def _flag(*words: str) -> Callable[[str, Any], bool | str]:
     def check(where: str, v: Any) -> bool | str:
         if isinstance(v, bool) or v in words:
@@ -277,7 +291,13 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "fault": _integer(0, 0xFFFF), "history": _codes, "error_register": _integer(0, 0xFF),
     "pending_faults": _pending, "last_command": _number, "mute": _flag("on-reset"),
     "refuse_next_save": _flag("silent"), "malformed": _flag("next"),
-    "latency_ms": _number, "encoder_ok": _flag("lost"), "pdo": _pdo_values,
+    "latency_ms": _number_in(0, 1000), "supply_voltage": _number_in(0, 100),
+    "ambient_temp": _number_in(-40, 80), "load_torque": _number_in(-200, 200),
+    # physics: anything finite a joint can reach (a bound keeps nonsense like 1e308 out)
+    "winding_temp": _number_in(-273.15, 1000), "housing_temp": _number_in(-273.15, 1000),
+    "position": _number_in(-1e6, 1e6), "hold_position": _number_in(-1e6, 1e6),
+    "velocity": _number_in(-1e6, 1e6), "torque": _number_in(-1e6, 1e6),
+    "encoder_ok": _flag("lost"), "pdo": _pdo_values,
     "emcy_form": _one_of("standard", "tk", "bare"),
     "pdo_saved": _pdo_values, "enable_count": _COUNT, "lss_selected": _COUNT,
     "lss_configured": _COUNT, "lss_stored": _COUNT,
@@ -287,7 +307,7 @@ _CHECKS: dict[str, Callable[[str, Any], Any]] = {
 }
 _BOOLS = {"powered", "restore_pending", "overcurrent", "garble", "controller",
           "has_history_object", "ignore_next_write", "drop_next_nmt", "reboot_mid_transfer",
-          "plugged", "lss"}
+          "plugged", "lss", "load_resets_id"}
 
 
 def _checked(where: str, key: str, v: Any) -> Any:
@@ -299,6 +319,57 @@ def _checked(where: str, key: str, v: Any) -> Any:
             raise ValueError(f"{where}: {v!r} is not true or false")
         return v
     return _number(where, v)  # the physical quantities
+
+
+def check_against(bench: BenchState, model: DeviceModel) -> None:
+    """What only the device model can judge: the saved parameters of every actuator in
+    their ranges (node ID, bitrate index, mode, gains, heartbeat), the bench's bitrate one
+    the actuators run at, each uid once. ValueError naming the key."""
+    rates = sorted(model.baud_table.values())
+    if bench.bitrate not in rates:
+        raise ValueError(f"bitrate: {bench.bitrate} is not one of "
+                         f"{', '.join(map(str, rates))}")
+    seen: dict[int, int] = {}
+    for i, a in enumerate(bench.actuators):
+        if a.uid in seen:
+            raise ValueError(f"actuators[{i}].uid: {a.uid} is also actuators[{seen[a.uid]}]'s")
+        seen[a.uid] = i
+        if a.baud not in model.baud_table:
+            raise ValueError(f"actuators[{i}].baud: {a.baud} is not a bitrate index; "
+                             f"allowed: {', '.join(map(str, sorted(model.baud_table)))}")
+        for part in ("ram", "eeprom"):
+            values = getattr(a, part)
+            for key in EEPROM_KEYS:
+                _check_saved(f"actuators[{i}].{part}.{key}", model, key, values[key])
+
+
+def _check_saved(where: str, model: DeviceModel, key: str, v: float) -> None:
+    if key == "baud":
+        if v not in model.baud_table:
+            raise ValueError(f"{where}: {v:g} is not a bitrate index; allowed: "
+                             f"{', '.join(map(str, sorted(model.baud_table)))}")
+        return
+    if key == "control_mode":
+        if v not in model.mode_names:
+            raise ValueError(f"{where}: {v:g} is not a control mode; allowed: "
+                             f"{', '.join(map(str, sorted(model.mode_names)))}")
+        return
+    param = model.params[key]
+    lo = param.minimum if param.minimum is not None else -math.inf
+    hi = param.maximum if param.maximum is not None else math.inf
+    if key == "node_id":  # 0x2001 holds 1-127 (a TK node answers at 1-63 after set-node-id)
+        if v == UNCONFIGURED:  # CiA 305: waiting for an ID by LSS
+            return
+        lo, hi = 1, 127
+    if key == "tau_sat":  # the rated torque of whichever model: the sim checks the rest
+        hi = max(m.rated_torque_nm for m in model.models.values()) \
+            if model.models else math.inf
+    if codec.is_float(param.dtype):  # a REAL32 bound (pi) is held rounded to float32
+        slack = 1e-6 * max(1.0, abs(lo) if math.isfinite(lo) else 1.0,
+                           abs(hi) if math.isfinite(hi) else 1.0)
+        lo, hi = lo - slack, hi + slack
+    if not lo <= v <= hi or (codec.is_int(param.dtype) and not float(v).is_integer()):
+        raise ValueError(f"{where}: {v:g} is out of range; allowed: {lo:g} to {hi:g}")
 
 
 def _plain(value: Any) -> Any:
