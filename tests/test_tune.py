@@ -397,6 +397,28 @@ def test_missed_sample_deadline_ends_the_motion(sim: Sim) -> None:
     _as_before(sim, 3)
 
 
+@pytest.mark.parametrize("via", ["sync", "sdo"])
+def test_the_watchdog_is_fed_by_the_controlword_at_any_rate(sim: Sim, recorder: Recorder,
+                                                            via: str) -> None:
+    """At 10 Hz the controlword goes out every cycle (every fifth would be 500 ms apart, the
+    whole fieldbus timeout; the sim counts only a controlword or an RPDO as a command,
+    never θ_ref's SDO write): a motion of over twice the timeout latches no 0x5000."""
+    _fast_heartbeat(sim)
+    if via == "sdo":  # TPDO3 off: sampled over SDO
+        assert sim("sdo", "write", "3", "0x1802:1", "0x80000383", "--type",
+                   "u32").exit_code == 0
+    recorder.clear()
+    r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--json", "--rate", "10",
+            "--duration", "0.6")
+    assert r.exit_code == 0, r.stderr
+    (run,) = _doc(r)["runs"]
+    assert run["sampling"]["via"] == via and run["ended"] == "completed"
+    keepalives = [f for f in recorder.downloads(3, 0x6040) if f[2][4:6] == b"\x0f\x00"]
+    assert len(keepalives) >= run["sampling"]["samples"]  # one per cycle, and the enable
+    a = _as_before(sim, 3)
+    assert a["fault"] is None and a["history"] == []
+
+
 def _tune_process(sim: Sim, *args: str, interface: tuple[str, ...] = ()) \
         -> subprocess.Popen[str]:
     bus = interface or ("-i", "sim", "-c", sim.channel)

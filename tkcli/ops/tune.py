@@ -56,6 +56,8 @@ DEFAULT_RATE = 500.0  # Hz
 HOLD = 0.05  # s sampled at θ_ref = the start angle before the step
 STATUS_EVERY = 5  # cycles between controlword writes and statusword reads (EMCY says a
 # fault at once; 10 ms of controlwords keep a 500 ms watchdog fed with a wide margin)
+COMMAND_GAP = 0.05  # s: the longest time between controlwords at any --rate (a tenth of
+# the 500 ms fieldbus timeout; at 10 Hz every fifth cycle would be the whole timeout)
 ENABLE_TIMEOUT = 0.5  # s each CiA 402 transition may take
 STOP_TIMEOUT = 0.5  # s a quick stop may take to bring the joint to rest
 REST_VELOCITY = 0.01  # rad/s: at rest after a quick stop
@@ -156,6 +158,12 @@ class TunePlan:
     @property
     def deadline(self) -> float:
         return DEADLINE_PERIODS * self.period
+
+    @property
+    def status_every(self) -> int:
+        """Cycles between controlword writes (and statusword reads over SDO): every
+        fifth, or more often where five periods exceed :data:`COMMAND_GAP`."""
+        return max(1, min(STATUS_EVERY, int(self.rate * COMMAND_GAP + 1e-9)))
 
     @property
     def target(self) -> float:
@@ -399,7 +407,7 @@ def _cycle_text(plan: TunePlan, ref: str, seconds: float, what: str) -> str:
     n = plan.node_id
     if plan.sync is not None:
         return (f"every {plan.period * 1000:g} ms for {seconds:g} s ({what}): SDO write node "
-                f"{n} theta_ref (0x2012) = {ref} (every {STATUS_EVERY}th cycle also "
+                f"{n} theta_ref (0x2012) = {ref} ({_every(plan)} also "
                 "controlword (0x6040) = 0x000F, the command the watchdog counts); SYNC "
                 f"{can_frames.sync(plan.sync.sync_cob).text}; the TPDOs "
                 + ", ".join(f"0x{c:03X}" for c in sorted(plan.sync.cob_ids))
@@ -407,9 +415,15 @@ def _cycle_text(plan: TunePlan, ref: str, seconds: float, what: str) -> str:
                 f"{plan.deadline * 1000:g} ms ends the motion")
     return (f"every {plan.period * 1000:g} ms for {seconds:g} s ({what}): SDO write node {n} "
             f"theta_ref (0x2012) = {ref}; read position (0x6064), velocity (0x606C), torque "
-            f"(0x6077); every {STATUS_EVERY}th cycle also controlword (0x6040) = 0x000F (the "
+            f"(0x6077); {_every(plan)} also controlword (0x6040) = 0x000F (the "
             "command the watchdog counts) and read statusword (0x6041); a request "
             f"unanswered for {plan.deadline * 1000:g} ms ends the motion")
+
+
+def _every(plan: TunePlan) -> str:
+    k = plan.status_every
+    return "every cycle" if k == 1 else "every 2nd cycle" if k == 2 else \
+        "every 3rd cycle" if k == 3 else f"every {k}th cycle"
 
 
 def _run_steps(plan: TunePlan) -> list[job.Step]:

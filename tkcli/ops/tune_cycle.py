@@ -52,7 +52,6 @@ from tkcli.ops.tune import (
     IMPEDANCE,
     INTERRUPTED,
     REST_VELOCITY,
-    STATUS_EVERY,
     STOP_TIMEOUT,
     Restore,
     Sample,
@@ -368,7 +367,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                     first = False
                 got = yield _download(model, "theta_ref", float(ref))
                 _check(got)
-                if cycle % STATUS_EVERY == 0:
+                if cycle % plan.status_every == 0:
                     # the command the watchdog counts (an SDO parameter write is not one)
                     got = yield _download(model, "controlword", cia402.CW_ENABLE_OPERATION)
                     _check(got)
@@ -379,7 +378,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                     _check(got)
                     values.append(_si(plan, name, _value(n, model, name, got)))
                 state = None
-                if cycle % STATUS_EVERY == 0:
+                if cycle % plan.status_every == 0:
                     got = yield _upload(model, "statusword")
                     _check(got)
                     state = _state(n, model, got)

@@ -2,7 +2,8 @@
 
 Per cycle: one SYNC frame, answered by the node's TPDOs with statusword, position, velocity
 and torque (:mod:`tkcli.ops.pdo_sampling`), and meanwhile θ_ref (and every fifth cycle the
-controlword) written over SDO, each confirmed. The sample's time is the TPDOs' bus timestamp.
+controlword, every cycle at low rates) written over SDO, each confirmed. The sample's time
+is the TPDOs' bus timestamp.
 A cycle whose TPDOs do not all arrive within three sample periods (counted only while this
 machine has handled every frame it received) is a missed deadline.
 """
@@ -27,7 +28,6 @@ from tkcli.ops.tune import (
     FAULT,
     HOLD,
     INTERRUPTED,
-    STATUS_EVERY,
     TunePlan,
     TuneRun,
 )
@@ -87,7 +87,8 @@ def motion(link: Link, plan: TunePlan, r: TuneRun, sampling: SyncSampling,
                         trace.marks[phase] = clock.now()
                         trace.first[phase] = cycle
                         first = False
-                    done = link.run({n: commands(ref, cycle % STATUS_EVERY == 0)}, ctx.stop,
+                    keepalive = cycle % plan.status_every == 0
+                    done = link.run({n: commands(ref, keepalive)}, ctx.stop,
                                     timeout=plan.deadline)
                     got = done.results[n]
                     if done.interrupted or isinstance(got, Interrupted):
