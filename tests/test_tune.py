@@ -237,6 +237,27 @@ def test_compare_gives_one_row_per_gain_set(sim: Sim) -> None:
                                                                    ["stiff", "150", "6"]]
 
 
+def test_tau_sat_reached_is_measured_and_marks_the_prediction(sim: Sim) -> None:
+    """A trial τ_sat below Kp·step: the torque stays at τ_sat (the sim saturates the
+    impedance law), the metrics say τ_sat was reached, the prediction is approximate and
+    says why, and the τ_sat in force before is put back."""
+    _fast_heartbeat(sim)
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--json", "--duration",
+            "0.3", "--tau-sat", "0.5")
+    assert r.exit_code == 0, r.stderr
+    doc = _doc(r)
+    (run,) = doc["runs"]
+    assert run["gain_set"]["tau_sat"] == 0.5
+    m, p = run["metrics"], run["predicted"]
+    assert m["tau_sat_hit"] is True
+    assert 0.5 - 0.08 <= m["peak_torque_nm"] <= 0.5 + 1e-6  # 0x6077: 1/1000 of 80 Nm
+    assert p["approximate"] is True
+    assert any("τ_sat 0.5 Nm below the 2 Nm the step needs" in why for why in p["reasons"])
+    assert {x["param"] for x in doc["restored"]} == {"theta_ref", "tau_sat", "control_mode"}
+    a = _as_before(sim, 3)
+    assert a["ram"]["tau_sat"] == pytest.approx(80.0)
+
+
 def test_trial_gains_are_put_back_unless_keep(sim: Sim) -> None:
     _fast_heartbeat(sim)
     r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--duration", "0.2",
@@ -475,10 +496,8 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-@pytest.fixture
-def served(sim: Sim) -> Iterator[str]:
-    """`tkcli sim serve` in a process of its own on this test's state file; its URL."""
-    pytest.importorskip("can_remote")
+def _serve(sim: Sim) -> tuple[subprocess.Popen[str], str]:
+    """`tkcli sim serve` in a process of its own on this test's state file, and its URL."""
     proc = subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(sim.state),
                              "sim", "serve", "--port", "0"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -488,14 +507,31 @@ def served(sim: Sim) -> Iterator[str]:
         assert ready, "the server printed no URL"
         m = re.search(r"(ws://127\.0\.0\.1:\d+/)", proc.stdout.readline())
         assert m
-        yield m.group(1)
+    except BaseException:
+        _end(proc, signal.SIGKILL)
+        raise
+    return proc, m.group(1)
+
+
+def _end(proc: subprocess.Popen[str], how: signal.Signals) -> None:
+    if proc.poll() is None:
+        proc.send_signal(how)
+    try:
+        proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+
+
+@pytest.fixture
+def served(sim: Sim) -> Iterator[str]:
+    """`tkcli sim serve` up for the test; its URL."""
+    pytest.importorskip("can_remote")
+    proc, url = _serve(sim)
+    try:
+        yield url
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
+        _end(proc, signal.SIGTERM)
 
 
 def test_sigkill_mid_step_leaves_the_watchdog_to_disable(sim: Sim, served: str) -> None:
@@ -525,6 +561,57 @@ def test_sigkill_mid_step_leaves_the_watchdog_to_disable(sim: Sim, served: str) 
     a = sim.node(3)
     assert a["ram"]["theta_ref"] == 0.0 and a["ram"]["control_mode"] == 8
     assert a["nmt_state"] == "pre-operational"
+
+
+def test_bus_lost_mid_step_leaves_the_watchdog_as_the_backstop(sim: Sim) -> None:
+    """The bus lost while the joint moves (`sim serve`, tune's adapter, killed): tune cannot
+    reach the drive, says it is not confirmed disabled and that the fieldbus timeout is the
+    backstop (exit 3), and keeps its journal. On the actuator time passes without a command
+    (`sim advance 1`): its watchdog latches 0x5000 and the drive is off; `tune --recover`
+    then puts θ_ref, mode and NMT state back."""
+    pytest.importorskip("can_remote")
+    sim.set("1-6", "heartbeat=50")
+    server, url = _serve(sim)
+    try:
+        proc = _tune_process(sim, "3", "--step", "0.1", "--enable-motion", "--yes",
+                             "--duration", "10", "--rate", "50", "--json",
+                             interface=("-i", "remote", "-c", url))
+        try:
+            _wait_for_line(proc, r"node 3: step \+0\.1 rad")
+            _end(server, signal.SIGKILL)
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    finally:
+        _end(server, signal.SIGKILL)
+    assert proc.returncode == 3, err
+    assert "Traceback" not in err
+    assert "drive NOT confirmed disabled (its fieldbus timeout is the backstop)" in err
+    doc = json.loads(out)
+    check_schema(doc)
+    assert doc["error"]["type"] == "bus"
+    assert "not put back: theta_ref = 0, control_mode = position" in doc["error"]["message"]
+    (run,) = _doc_of(doc)["runs"]
+    assert run["ended"] == "bus_error" and run["disabled"] is False
+    assert sim.sim("advance", "1").exit_code == 0
+    a = sim.node(3)
+    assert a["fault"]["code"] == 0x5000 and a["drive_state"] == "fault"
+    assert a["enable_count"] == 1
+    r = sim("tune", 3, "--recover", "--yes", "--json")
+    assert r.exit_code == 0, r.stderr
+    check_schema(r.json)
+    a = sim.node(3)
+    assert a["ram"]["theta_ref"] == 0.0 and a["ram"]["control_mode"] == 8
+    assert a["nmt_state"] == "pre-operational" and a["enable_count"] == 1
+
+
+def _doc_of(doc: dict[str, Any]) -> dict[str, Any]:
+    result = doc["error"]["result"]
+    check_schema(result)
+    assert isinstance(result, dict)
+    return result
 
 
 def _recover(sim: Sim, url: str) -> subprocess.CompletedProcess[str]:

@@ -572,7 +572,7 @@ def tune_failure(r: TuneResult) -> TkError | None:
     leftover = ""
     if undone:
         leftover = "; not put back: " + ", ".join(
-            f"{x.param.name} = {shown(r.plan.model, x.param, x.value)}" for x in undone)
+            f"{x.param.name} = {_shown(r.plan.model, x.param, x.value)}" for x in undone)
     not_off = [run for run in r.runs if run.disabled is False]
     if not_off:
         leftover += ("; the drive could not be confirmed disabled: its fieldbus timeout "
@@ -586,14 +586,14 @@ def tune_failure(r: TuneResult) -> TkError | None:
             code = fault_text(r.plan.model, run.fault_code) if run.fault_code else \
                 "a fault"
             return FaultActive(f"node {n}: {code} during the step of gain set "
-                               f"{run.gains.name!r}; quick stop, then disabled" + leftover,
+                               f"{run.gains.name!r}; {_stop_text(run)}" + leftover,
                                node=n, hint=f"see `tkcli faults {n}`; clear it with "
                                             f"`tkcli faults {n} --clear` once the cause is gone")
         if run.ended == DEADLINE:
             return NoResponse(f"node {n} missed the sample deadline (no answer for "
                               f"{DEADLINE_PERIODS} sample periods, "
                               f"{r.plan.deadline * 1000:g} ms) during gain set "
-                              f"{run.gains.name!r}; quick stop, then disabled" + leftover,
+                              f"{run.gains.name!r}; {_stop_text(run)}" + leftover,
                               node=n, hint="a slow or loaded bus: try a lower --rate")
         if run.ended in (BUS_ERROR, FAILED) and run.error is not None:
             e = run.error
@@ -609,6 +609,18 @@ def tune_failure(r: TuneResult) -> TkError | None:
     if not_off:
         return BusError(f"node {n}:{leftover[1:]}", node=n)
     return None
+
+
+def _stop_text(run: TuneRun) -> str:
+    """How the drive was stopped (the leftover says it when it was not confirmed off)."""
+    if run.disabled:
+        return "quick stop, then disabled" if run.stopped else "disabled"
+    return "quick stop sent" if run.stopped else "the drive could not be stopped"
+
+
+def _shown(model: DeviceModel, param: Param, value: float) -> str:
+    """A value put back, as the user reads it (a mode by its name)."""
+    return shown(model, param, int(value) if param.enum == "modes" else value)
 
 
 def account(r: TuneResult) -> str:

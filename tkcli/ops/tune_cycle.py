@@ -190,7 +190,7 @@ def _one_set(link: Link, plan: TunePlan, i: int, r: TuneRun, ctx: job.JobContext
                 link.run({n: _disable(link.model, plan, r, aborted, ctx.clock)}, None)
             except BusError as exc:
                 r.disabled = False
-                if r.error is None:
+                if r.error is None or r.ended == DEADLINE:  # the silence was the bus lost
                     r.ended, r.error = BUS_ERROR, exc
             tell("motion", f"node {n}: drive " + (
                 f"disabled ({cia402.NAMES.get(r.drive_state or 'unknown', '?')})"
