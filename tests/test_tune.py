@@ -296,6 +296,27 @@ def test_refused_with_exit_2_and_zero_frames(sim: Sim, recorder: Recorder,
     assert recorder.tool_frames() == []
 
 
+def test_plot_without_matplotlib_names_the_extra(sim: Sim, recorder: Recorder,
+                                                 monkeypatch: pytest.MonkeyPatch,
+                                                 tmp_path: Path) -> None:
+    """matplotlib not installed (an import of it fails): --plot (tune) and --plot-file
+    (monitor) are exit 2 naming the extra to install, before anything is sent; the
+    terminal chart and --csv need nothing more."""
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if not installed
+    out = tmp_path / "out.png"
+    r = sim("tune", 3, "--step", "0.1", "--enable-motion", "--yes", "--plot", str(out))
+    assert r.exit_code == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and 'pip install "tkcli[plot]"' in r.stderr
+    r = sim("monitor", "3", "--duration", "0.1", "--plot-file", str(out))
+    assert r.exit_code == 2 and 'pip install "tkcli[plot]"' in r.stderr
+    assert recorder.tool_frames() == [] and not out.exists()
+    _fast_heartbeat(sim)
+    r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--duration", "0.1",
+            "--csv", str(tmp_path / "s.csv"))
+    assert r.exit_code == 0, r.stderr
+    assert sim.node(3)["enable_count"] == 1
+
+
 def test_without_enable_motion_the_message_says_so(sim: Sim, recorder: Recorder) -> None:
     r = sim("tune", "3", "--step", "0.1", "--yes")
     assert r.exit_code == 2
