@@ -444,7 +444,8 @@ def test_the_watchdog_is_fed_by_the_controlword_at_any_rate(sim: Sim, recorder: 
                                                             via: str) -> None:
     """At 10 Hz the controlword goes out every cycle (every fifth would be 500 ms apart, the
     whole fieldbus timeout; the sim counts only a controlword or an RPDO as a command,
-    never θ_ref's SDO write): a motion of over twice the timeout latches no 0x5000."""
+    never θ_ref's SDO write, which also goes out every cycle): a motion of over twice the
+    timeout latches no 0x5000."""
     _fast_heartbeat(sim)
     if via == "sdo":  # TPDO3 off: sampled over SDO
         assert sim("sdo", "write", "3", "0x1802:1", "0x80000383", "--type",
@@ -457,6 +458,7 @@ def test_the_watchdog_is_fed_by_the_controlword_at_any_rate(sim: Sim, recorder: 
     assert run["sampling"]["via"] == via and run["ended"] == "completed"
     keepalives = [f for f in recorder.downloads(3, 0x6040) if f[2][4:6] == b"\x0f\x00"]
     assert len(keepalives) >= run["sampling"]["samples"]  # one per cycle, and the enable
+    assert len(recorder.downloads(3, 0x2012)) >= run["sampling"]["samples"]  # θ_ref too
     a = _as_before(sim, 3)
     assert a["fault"] is None and a["history"] == []
 

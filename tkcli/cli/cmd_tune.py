@@ -32,15 +32,16 @@ known, the step at most --max-step (default 0.25 rad) and the target within ±pi
 Then: NMT operational, impedance mode, theta_ref at the present angle, enable
 (Shutdown, Switch On, Enable Operation), hold 50 ms, step, sample for --duration,
 step back, sample again, disable; theta_ref, gains, mode and NMT state put back.
-Every cycle sends theta_ref and the controlword and reads position, velocity and
-torque. A fault, an EMCY, a missed sample deadline (3 periods), a bus error or
-Ctrl-C ends it with a quick stop, then disable. If the bus is lost the drive's
-own fieldbus timeout (no command for 500 ms) is the backstop.
+Every cycle sends theta_ref (and the controlword, which feeds the drive's watchdog,
+at least every 50 ms) and samples position, velocity and torque (SYNC + TPDO where
+the node's TPDOs carry them, else SDO). A fault, an EMCY, a missed sample deadline
+(3 periods), a bus error or Ctrl-C ends it with a quick stop, then disable. If the
+bus is lost the drive's own fieldbus timeout (no command for 500 ms) is the backstop.
 A journal of what to put back is kept while tune runs: if tune is killed, the next
 tune of that actuator refuses to start until `tkcli tune NODE --recover` has put
 its configuration back.
-Exit 8 when a fault ended the step, 4 a missed deadline, 9 an unfinished earlier
-tune (run --recover), 130 Ctrl-C.""")
+Exit 8 when a fault ended the step, 4 a missed deadline, 3 the bus lost (the drive
+not confirmed disabled), 9 an unfinished earlier tune (run --recover), 130 Ctrl-C.""")
 @click.argument("node", type=NODE)
 @click.option("--step", "step", type=Finite(-math.pi, math.pi, unit="rad"),
               metavar="RAD", help="Step of theta_ref, rad (sign = direction); required.")
