@@ -96,8 +96,10 @@ def back_to_back(state: Path, cycles: int = 2000) -> float:
 
 
 def monitor_once(state: Path, rate: float, seconds: float, sync: bool = True) \
-        -> tuple[int, int, bool]:
-    """(samples, skipped slots, sampled by SYNC) of one run; the nodes OPERATIONAL."""
+        -> tuple[int, int, bool, float]:
+    """(samples, skipped slots, sampled by SYNC, CPU seconds per second) of one run; the
+    nodes OPERATIONAL. The CPU figure is this process's (the tool and the simulated bench
+    together): above what the machine has free, slots are skipped however fast the bus."""
     from tkcli.ops import monitor
     from tkcli.ops.job import JobContext
 
@@ -106,9 +108,11 @@ def monitor_once(state: Path, rate: float, seconds: float, sync: bool = True) \
             link.nmt(n, "start")
         plan = monitor.plan(link, [1, 2, 3, 4, 5, 6], rate=rate, duration=seconds, sync=sync)
         stream = monitor.run(link, plan, JobContext())
+        cpu, wall = time.process_time(), time.perf_counter()
         for _ in stream:
             pass
-    return stream.result.samples, stream.result.skipped_slots, bool(plan.sync)
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    return stream.result.samples, stream.result.skipped_slots, bool(plan.sync), cpu / wall
 
 
 def linear_models(directory: Path) -> str:
@@ -140,13 +144,14 @@ def main(runs: int = 5, monitor_seconds: float = 10.0) -> dict[str, Any]:
         m, p = run.metrics, run.prediction
         os_err.append(abs(m.overshoot / p.overshoot - 1))
         ts_err.append(abs(m.settling_time_s / p.settling_time_s - 1))
-    skip200, skip_sdo = [], []
+    skip200, skip_sdo, cpu200 = [], [], []
     by_sync = True
     for _ in range(max(1, runs // 2)):
-        count, skipped, sync = monitor_once(state, 200.0, monitor_seconds)
+        count, skipped, sync, cpu = monitor_once(state, 200.0, monitor_seconds)
         by_sync = by_sync and sync
         skip200.append(100.0 * skipped / max(1, count + skipped))
-        count, skipped, _ = monitor_once(state, 200.0, monitor_seconds, sync=False)
+        cpu200.append(cpu)
+        count, skipped, _, _ = monitor_once(state, 200.0, monitor_seconds, sync=False)
         skip_sdo.append(100.0 * skipped / max(1, count + skipped))
     med = statistics.median
     m_rate, m_floor = med(rates), med(floors)
@@ -167,6 +172,8 @@ def main(runs: int = 5, monitor_seconds: float = 10.0) -> dict[str, Any]:
     via = "SYNC + TPDO" if by_sync else "SDO (no TPDOs?)"
     print(f"  monitor 6 nodes @ 200 Hz for {monitor_seconds:g} s, {via}: {med(skip200):6.2f} % "
           f"skipped   target <= {SKIP_TARGET_PCT} %   {'OK' if ok_skip else 'MISSED'}")
+    print(f"    CPU of the tool and the simulated bench together: {med(cpu200):.2f} s per s "
+          f"(of {os.cpu_count()} cores; the load average counts the others)")
     print(f"    baseline: the same over SDO (--sdo) {med(skip_sdo):6.2f} % skipped")
     return {"runs": runs, "tune_rate_hz": round(m_rate, 1),
             "tune_interval_p50_s": round(med(p50), 6),
@@ -177,6 +184,8 @@ def main(runs: int = 5, monitor_seconds: float = 10.0) -> dict[str, Any]:
             "settling_error": round(med(ts_err), 5),
             "monitor_200hz_6_nodes_skipped_pct": round(med(skip200), 3),
             "monitor_200hz_6_nodes_sdo_skipped_pct": round(med(skip_sdo), 3),
+            "monitor_200hz_cpu_s_per_s": round(med(cpu200), 3),
+            "load_average": round(os.getloadavg()[0], 1),
             "ok": ok_rate and ok_match and ok_skip}
 
 
