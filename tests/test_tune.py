@@ -47,8 +47,11 @@ def _font_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture
 def plotting(_font_cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """matplotlib present, with one font cache for the session (each test has a HOME of
-    its own, where matplotlib would build its cache again)."""
-    pytest.importorskip("matplotlib")
+    its own, where matplotlib would build its cache again). It is in the `test` extra
+    (CI installs it): missing, these tests fail rather than skip."""
+    import matplotlib
+
+    assert matplotlib.__version__
     monkeypatch.setenv("MPLCONFIGDIR", str(_font_cache))
 
 
