@@ -8,6 +8,7 @@ friction in the user's model directory (the sim and the prediction read the same
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -101,22 +102,53 @@ GRID = {3: [(20, 1.0), (40, 1.0), (150, 1.0)],  # TK-A80: J 0.05 kg·m², b 0.2 
         4: [(10, 0.3), (20, 0.3), (40, 0.3)]}  # TK-A40: J 0.02 kg·m², b 0.1 Nm·s/rad
 
 
+STALL = 0.006  # s: three periods at 500 Hz without a sample
+NEAR = 0.03  # s either side of the predicted peak and settling time
+
+
+def _stalled(csv_text: str, name: str, predicted: dict[str, Any]) -> bool:
+    """Whether this machine stalled (no sample for three periods) near the instants the
+    metrics rest on (the predicted peak and the 2 % settling time): there the samples
+    cannot show the response, whatever the joint did."""
+    times = sorted(float(row.split(",")[2]) for row in csv_text.splitlines()[1:]
+                   if row.split(",")[:2] == [name, "step"])
+    moments = [predicted["peak_time_s"], predicted["settling_time_s"]]
+    return any(b - a > STALL and a - NEAR <= t <= b + NEAR
+               for a, b in itertools.pairwise(times) for t in moments)
+
+
 @pytest.mark.parametrize("node", sorted(GRID))
 def test_linear_step_response_matches_the_second_order_prediction(
         sim: Sim, isolated: Path, tmp_path: Path, node: int) -> None:
     """No Coulomb friction, no load, τ_sat not reached: overshoot and settling time of
     the measured response within 5 % of the analytic ones (ωn = √(Kp/J), ζ = (Kd + b) /
-    (2√(Kp·J))), each gain set run by `--compare`; the prediction is not approximate."""
+    (2√(Kp·J))), each gain set run by `--compare`; the prediction is not approximate.
+    A gain set whose samples have a stall of this machine near its peak or settling time
+    (a busy machine: three periods without a sample) is measured again, up to twice."""
     _linear_models(isolated)
     _fast_heartbeat(sim)
-    files = [_profile(tmp_path / f"g{i}.yaml", f"g{i}", kp, kd)
-             for i, (kp, kd) in enumerate(GRID[node])]
-    r = sim("tune", node, "--step", "0.1", "--enable-motion", "--yes", "--json",
-            "--duration", "0.6", "--compare", ",".join(files))
-    assert r.exit_code == 0, r.stderr
-    doc = _doc(r)
-    assert [run["gain_set"]["name"] for run in doc["runs"]] == ["g0", "g1", "g2"]
-    for run, (kp, kd) in zip(doc["runs"], GRID[node]):
+    gains = dict(enumerate(GRID[node]))
+    files = {i: _profile(tmp_path / f"g{i}.yaml", f"g{i}", kp, kd) for i, (kp, kd) in
+             gains.items()}
+    pending, runs, enables = sorted(gains), {}, 0
+    for _ in range(3):
+        data = tmp_path / "samples.csv"
+        r = sim("tune", node, "--step", "0.1", "--enable-motion", "--yes", "--json",
+                "--duration", "0.6", "--csv", str(data), "--compare",
+                ",".join(files[i] for i in pending))
+        assert r.exit_code == 0, r.stderr
+        doc = _doc(r)
+        assert [run["gain_set"]["name"] for run in doc["runs"]] == [f"g{i}" for i in pending]
+        enables += len(pending)
+        text = data.read_text(encoding="utf-8")
+        for i, run in zip(list(pending), doc["runs"]):
+            runs[i] = run
+            if not _stalled(text, f"g{i}", run["predicted"]):
+                pending.remove(i)
+        if not pending:
+            break
+    for i, (kp, kd) in gains.items():
+        run = runs[i]
         p, m = run["predicted"], run["metrics"]
         j, b = (0.05, 0.2) if node == 3 else (0.02, 0.1)
         assert p["omega_n_rad_s"] == pytest.approx(math.sqrt(kp / j), rel=1e-4)
@@ -126,7 +158,7 @@ def test_linear_step_response_matches_the_second_order_prediction(
         assert m["settling_time_s"] == pytest.approx(p["settling_time_s"], rel=0.05), (kp, kd)
         assert m["tau_sat_hit"] is False
         assert run["ended"] == "completed" and run["disabled"] is True
-    _as_before(sim, node, enables=3, nmt="pre-operational")
+    _as_before(sim, node, enables=enables, nmt="pre-operational")
 
 
 def test_friction_marks_the_prediction_approximate(sim: Sim) -> None:
