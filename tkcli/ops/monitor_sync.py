@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 SLOW = ("winding_temp", "housing_temp", "control_mode", "last_fault")
 PROBE_WAIT = 0.05  # s the probe SYNC's TPDOs may take
 SLOW_REFRESH = 0.5  # s in which every slow field of every node is read once
+CATCH_UP = 4  # periods a sample may start late and still keep its slot (see samples())
 
 
 def probe(link: Link, targets: Sequence[Identity]) -> tuple[dict[int, SyncSampling], str]:
@@ -60,7 +61,13 @@ def probe(link: Link, targets: Sequence[Identity]) -> tuple[dict[int, SyncSampli
 
 def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
         -> Generator[Sample, None, MonitorResult]:
-    """The SYNC form of ``monitor._samples`` (same schedule, same Result)."""
+    """The SYNC form of ``monitor._samples`` (same schedule, same Result), except that a
+    sample that starts late (this machine was busy) keeps its slot up to ``CATCH_UP``
+    periods late, and the next samples follow at once until the schedule is kept again:
+    one SYNC cycle takes far less than a period of the bus (the TPDOs of 6 nodes, about
+    2 ms at 1 Mbit/s), so a stall of a few milliseconds costs no sample. Each sample
+    carries the time its SYNC went out; beyond ``CATCH_UP`` the slots are skipped and
+    counted."""
     from tkcli.ops.monitor import JointState, MonitorResult, Sample
 
     model = link.model
@@ -114,7 +121,7 @@ def samples(link: Link, plan: MonitorPlan, ctx: job.JobContext) \
             if plan.duration is not None and due - start >= plan.duration - 1e-9:
                 break
             now = clock.now()
-            if now - due >= period:
+            if now - due >= CATCH_UP * period:
                 missed = int((now - due) / period)
                 k += missed
                 skipped += missed
