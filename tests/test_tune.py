@@ -636,6 +636,9 @@ def test_bus_lost_mid_step_leaves_the_watchdog_as_the_backstop(sim: Sim) -> None
                              interface=("-i", "remote", "-c", url))
         try:
             _wait_for_line(proc, r"node 3: step \+0\.1 rad")
+            # the server has written the enabled drive to the state file (it writes every
+            # 50 ms, later on a busy machine): what the actuator is when the bus goes
+            _eventually(lambda: sim.node(3)["drive_state"] == "operation_enabled")
             _end(server, signal.SIGKILL)
             out, err = proc.communicate(timeout=60)
         finally:
