@@ -199,7 +199,7 @@ def test_json_reports_metrics_and_the_sample_interval_p99(sim: Sim) -> None:
                 "peak_torque_nm", "tau_sat_hit"):
         assert m[key] is not None
     # Kp·step at the instant of the step, less by the time the first sample is taken (one
-    # period later: 1.9 Nm; still above 0.5 Nm if this machine stalled for 25 ms there)
+    # period later: 1.9 Nm; still above 0.5 Nm if this machine stalled for 20 ms there)
     assert 0.5 < m["peak_torque_nm"] <= 2.0 + 0.01
     assert run["predicted"]["peak_torque_nm"] == pytest.approx(2.0)
     assert run["enabled"] and run["disabled"] and run["quick_stop"] is False
