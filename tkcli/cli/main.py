@@ -16,6 +16,7 @@ import click
 
 from tkcli import __version__
 from tkcli.cli.auto_rate import RATE_OR_AUTO
+from tkcli.cli.buses import BUS_HELP, add_bus_option, set_bus
 from tkcli.cli.complete import complete_interfaces
 from tkcli.cli.runtime import Runtime, set_json
 from tkcli.cli.types import Finite, Group
@@ -74,6 +75,7 @@ class LazyGroup(Group):
         module, _, attr = entry[0].partition(":")
         cmd = getattr(importlib.import_module(module), attr)
         assert isinstance(cmd, click.Command)
+        add_bus_option(cmd)
         return cmd
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
@@ -118,6 +120,8 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
               help="State file of the virtual actuators. [env: TKCLI_SIM_STATE]")
 @click.option("--json", "json_", is_flag=True, expose_value=False, callback=set_json,
               help="Output one JSON document (streams: one object per line).")
+@click.option("--bus", "bus_", envvar="TKCLI_BUS", metavar="NAME[,NAME]|all",
+              expose_value=False, callback=set_bus, help=BUS_HELP)
 @click.option("--debug", is_flag=True, help="Show tracebacks and library logs.")
 @click.pass_context
 def cli(ctx: click.Context, interface: str | None, channel: str | None,
@@ -125,6 +129,9 @@ def cli(ctx: click.Context, interface: str | None, channel: str | None,
         debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
+    if rt.bus is not None and ctx.invoked_subcommand == "batch":
+        raise click.UsageError("--bus (or TKCLI_BUS) with batch: a batch runs every line on "
+                               "one bus; give it -i/-c/-b", ctx)
     rt.interface = interface.strip().lower() if interface else None
     rt.auto_bitrate = bitrate == "auto"
     rt.channel, rt.timeout = channel, timeout
@@ -165,9 +172,16 @@ def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) ->
     """One command line through the click tree and the error boundary: its exit code.
 
     ``rt`` is the Runtime it runs in (a batch line's: the batch's open bus, --yes...)."""
+    from tkcli.cli.fanout import FanOut
+
     rt = rt or Runtime()
     try:
-        cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
+        try:
+            cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)
+        except FanOut:  # --bus a,b: the line again on each bus, in parallel
+            from tkcli.cli import fanout
+
+            return fanout.run(args, rt, prog_name)
         return 0
     except click.exceptions.Exit as exc:
         return int(exc.exit_code)
@@ -202,12 +216,12 @@ def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) ->
 def _report(rt: Runtime, kind: str, message: str, hint: str | None, code: int,
             doc: dict[str, Any] | None = None) -> int:
     line = f"error: {message}" + (f" ({hint})" if hint else "")
-    click.echo(line, err=True)
+    if rt.sink is None:  # one bus of several: the merged report says it (tkcli.cli.fanout)
+        click.echo(line, err=True)
     if rt.json and not rt.emitted:
         from tkcli.render.common import schema
-        from tkcli.render.output import dump_json
 
         err = doc or {"type": kind, "message": message, "hint": hint, "node": None,
                       "exit_code": code}
-        dump_json({"schema": schema("error"), "error": err})
+        rt.emit({"schema": schema("error"), "error": err})
     return code
