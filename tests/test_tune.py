@@ -393,6 +393,22 @@ def test_a_shared_id_is_refused(sim: Sim, recorder: Recorder) -> None:
     assert recorder.downloads(3) == [] and recorder.nmt() == []
 
 
+def test_several_buses_one_at_a_time(two_buses: Sim,
+                                     bus_recorders: dict[str, Recorder]) -> None:
+    """tune moves one joint of one bus: `--bus arm,hand` is exit 2 with nothing sent;
+    `--bus hand` moves node 3 of the hand and leaves node 3 of the arm alone."""
+    r = two_buses.on("arm,hand")("tune", 3, "--step", "0.1", "--enable-motion", "--yes")
+    assert r.exit_code == 2 and "one bus at a time" in r.stderr
+    assert all(rec.tool_frames() == [] for rec in bus_recorders.values())
+    r = two_buses.on("hand")("tune", 3, "--step", "0.05", "--enable-motion", "--yes",
+                             "--duration", "0.1", "--json")
+    assert r.exit_code == 0, r.stderr
+    assert _doc(r)["runs"][0]["disabled"] is True
+    assert bus_recorders["arm"].tool_frames() == []
+    counts = {(a["bus"], a["node_id"]): a["enable_count"] for a in two_buses.nodes()}
+    assert counts[("hand", 3)] == 1 and counts[("arm", 3)] == 0
+
+
 def test_dry_run_lists_every_step_and_the_frames_sent_are_the_plans(
         sim: Sim, recorder: Recorder) -> None:
     """The dry run moves nothing and needs no --enable-motion; the frames a run sends are
