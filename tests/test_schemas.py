@@ -21,7 +21,8 @@ FILES = sorted(p.name for p in resources.files("tkcli.schemas").iterdir()
                if p.name.endswith(".json"))
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
 SHARED = {"common", "error", "plan", "buses"}  # not one command's: every command's
-GROUPS = ("sim", "sdo", "faults", "backups", "lss", "tune")  # faults: --clear, --watch
+# faults: the --clear and --watch documents; trace: --stats; tune: --recover
+GROUPS = ("sim", "sdo", "faults", "backups", "lss", "trace", "export", "tune")
 
 
 def _refs(node: Any) -> Iterator[str]:

@@ -276,11 +276,15 @@ class Bus:
         plan = job.plan(self.link, node_list(nodes), reset_timeout)
         return self._do(plan, job.run, dry_run, check)
 
-    def dump(self, nodes: Nodes = "all", *, check: bool = True) -> Any:
-        """The bus file of NODES (``result.document`` holds it). -> DumpResult"""
+    def dump(self, nodes: Nodes = "all", *, dcf_dir: str | Path | None = None,
+             check: bool = True) -> Any:
+        """The bus file of NODES (``result.document`` holds it); with ``dcf_dir`` also a
+        CiA 306 DCF per node written there (``result.dcf_files``). -> DumpResult"""
         from tkcli.ops import dump as job
 
-        return self._do(job.plan(self.link, node_list(nodes)), job.run, False, check)
+        directory = Path(dcf_dir) if dcf_dir is not None else None
+        return self._do(job.plan(self.link, node_list(nodes), dcf_dir=directory), job.run,
+                        False, check)
 
     def diff(self, file: str | Path, nodes: Nodes | None = None, *,
              check: bool = True) -> Any:
@@ -365,6 +369,17 @@ class Bus:
         return job.run(self.link, job.plan(self.link, node_list(nodes), duration, poll),
                        self.context)
 
+    def trace(self, *, nodes: Nodes | None = None, kinds: Sequence[str] | None = None,
+              until: float | None = None, tk: Nodes | None = None,
+              all_heartbeats: bool = False, stats: bool = False) -> Any:
+        """A Stream of the decoded events on this bus (listen-only: the bus link then
+        refuses to send), until ``until`` s or the context's stop event. -> TraceResult"""
+        from tkcli.ops import trace as job
+
+        options = _trace_options(nodes, kinds, None, until, tk, all_heartbeats, stats,
+                                 1.0, None)
+        return job.run(self.link, job.plan_live(self.link, options), self.context)
+
 
 @contextlib.contextmanager
 def connect(interface: str | None = None, channel: str | None = None,
@@ -392,6 +407,115 @@ def connect(interface: str | None = None, channel: str | None = None,
         ctx.events = events
     with _connect.open_link(config, model, clock=clock, sim_state=state) as link:
         yield Bus(link, ctx)
+
+
+def export_ros2_canopen(robot: str | Path, directory: str | Path, *,
+                        master_id: int | None = None,
+                        environ: Mapping[str, str] | None = None) -> Any:
+    """ros2_canopen's bus.yml per bus, a DCF per joint and the namespace table of a robot
+    file, written into ``directory`` (all files or none). No bus needed.
+    -> export_ros2.ExportResult"""
+    from tkcli.ops import export_ros2 as job
+    from tkcli.ops.robot import load_robot
+
+    env = dict(os.environ if environ is None else environ)
+    model = load_model(str(paths.config_dir(env) / "models"))
+    plan = job.plan(load_robot(robot, model), Path(directory), model, master=master_id)
+    return job.run(plan)
+
+
+def commission_robot(robot: str | Path, *, next_: bool = False,
+                     resume: str | Path | None = None,
+                     records_dir: str | Path | None = None, cut_off_devices: bool = False,
+                     allow_enabled: bool = False, boot_timeout: float = 3.0,
+                     lss_timeout: float | None = None, timeout: float | None = None,
+                     sim_state: str | Path | None = None, sim_channel: str | None = None,
+                     backup_dir: str | Path | None = None,
+                     events: Callable[[Event], None] | None = None,
+                     environ: Mapping[str, str] | None = None, check: bool = True) -> Any:
+    """Commission a robot whose joints are on several buses (DESIGN §12, §15): every bus of
+    the robot file opened (``interface: sim``: the sim bench's bus of that name, on
+    ``sim_channel`` as ``-i sim -c`` gives it), each bus's stages side by side, one record.
+    -> commission_buses.BusesResult"""
+    from tkcli import buses
+    from tkcli.ops import commission as one
+    from tkcli.ops import commission_buses as job
+    from tkcli.ops.commission_record import load_record
+    from tkcli.ops.robot import load_robot
+
+    env = dict(os.environ if environ is None else environ)
+    model = load_model(str(paths.config_dir(env) / "models"))
+    r = load_robot(robot, model)
+    state = Path(sim_state) if sim_state is not None else (
+        Path(env["TKCLI_SIM_STATE"]) if env.get("TKCLI_SIM_STATE") else
+        paths.sim_state_file(env))
+    previous = None
+    if resume is not None:
+        previous = job.load_buses_record(resume, load_record(resume))
+    options = one.Options(next_=next_, cut_off_devices=cut_off_devices,
+                          allow_enabled=allow_enabled, boot_timeout=boot_timeout,
+                          lss_timeout=lss_timeout,
+                          records_dir=Path(records_dir) if records_dir is not None else None)
+    ctx = JobContext(backup_dir=_backup_dir(backup_dir, env))
+    if events is not None:
+        ctx.events = events
+    named = []
+    for name, spec in r.buses.items():
+        if r.joints_on(name):
+            nb = buses.from_spec(spec)
+            named.append(buses.sim_bus(name, sim_channel, spec.bitrate) if nb.simulated
+                         else nb)
+    with buses.open_buses(named, model, timeout=timeout, sim_state=state) as opened:
+        links = {}
+        for name, got in opened.items():
+            if isinstance(got, TkError):
+                raise got
+            links[name] = got
+        result = job.run(links, job.plan(links, r, options, resume=previous), ctx)
+    failure = result.failure()
+    if check and failure is not None:
+        failure.result = result
+        raise failure
+    return result
+
+
+def _trace_options(nodes: Nodes | None, kinds: Sequence[str] | None, since: float | None,
+                   until: float | None, tk: Nodes | None, all_heartbeats: bool,
+                   stats: bool, interval: float, sdo_timeout: float | None) -> Any:
+    from tkcli.ops import trace as job
+
+    ids = node_list(nodes) if nodes is not None else None
+    tk_ids = node_list(tk) if tk is not None else ()
+    return job.Options(job.Filters(frozenset(ids) if ids else None,
+                                   job.parse_kinds(",".join(kinds)) if kinds else None,
+                                   since, until),
+                       frozenset(tk_ids or ()), tk is not None and tk_ids is None,
+                       all_heartbeats, stats, interval,
+                       sdo_timeout or job.DEFAULT_SDO_TIMEOUT)
+
+
+def trace(path: str | Path, *, nodes: Nodes | None = None, kinds: Sequence[str] | None = None,
+          since: float | None = None, until: float | None = None, tk: Nodes | None = None,
+          all_heartbeats: bool = False, stats: bool = False, interval: float = 1.0,
+          bitrate: int | str | None = None, sdo_timeout: float | None = None) -> Any:
+    """Decode a log file (candump .log, .asc, .blf, .trc, .csv): a Stream of events
+    (``Event.kind``, ``.node``, ``.fields`` as in ``tkcli trace --json``), then its
+    TraceResult (``.stats`` with ``stats=True``; ``bitrate`` for the bus load). No bus is
+    opened.
+
+        stream = api.trace("run.log", nodes=[3], kinds=["sdo"])
+        for event in stream:
+            print(event.t, event.fields["object"], event.fields["value"])
+    """
+    from tkcli.device.model import parse_bitrate
+    from tkcli.ops import trace as job
+    from tkcli.ops.job import JobContext
+
+    options = _trace_options(nodes, kinds, since, until, tk, all_heartbeats, stats,
+                             interval, sdo_timeout)
+    rate = parse_bitrate(bitrate) if isinstance(bitrate, str) else bitrate
+    plan = job.plan_file(load_model(), Path(path), options, bitrate=rate)
+    return job.run(None, plan, JobContext())
 
 
 def _backup_dir(backup_dir: str | Path | None, environ: Mapping[str, str] | None) -> Path:
@@ -431,4 +555,4 @@ def prune_backups(*, keep: int | None = None, older_than_days: float | None = No
     return result
 
 
-__all__ = ["Bus", "TkError", "backups", "connect", "node_list", "prune_backups"]
+__all__ = ["Bus", "TkError", "backups", "connect", "node_list", "prune_backups", "trace"]

@@ -85,6 +85,7 @@ class Batch:
                      else "this is not a terminal",
                      yes_hint="pass --yes on the line, or to `tkcli batch` for every line",
                      pin=pin)
+        self.rt.share_recording(rt)  # --record on the batch: every line's frames
         rt.progress(f"line {parsed.line.number}: {parsed.line.text}")
         return rt
 

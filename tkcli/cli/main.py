@@ -47,8 +47,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "nmt": ("tkcli.cli.cmd_nmt:nmt", "Send NMT commands (start, stop, preop, reset...)."),
     "commission": ("tkcli.cli.cmd_commission:commission",
                    "Bring up a robot from factory-fresh actuators, recorded."),
+    "export": ("tkcli.cli.cmd_export:export", "Export a robot for ROS 2 (ros2_canopen)."),
     "lss": ("tkcli.cli.cmd_lss:lss", "CiA 305 LSS: find unconfigured actuators, assign IDs."),
     "sim": ("tkcli.cli.cmd_sim:sim", "Manage the virtual actuators (-i sim)."),
+    "trace": ("tkcli.cli.cmd_trace:trace", "Decode bus traffic, live or from a log file."),
     "completion": ("tkcli.cli.cmd_completion:completion", "Print a shell completion script."),
     "batch": ("tkcli.cli.cmd_batch:batch", "Run many tkcli commands in one process, one bus."),
     "backups": ("tkcli.cli.cmd_backups:backups", "List, show and prune configuration backups."),
@@ -118,6 +120,11 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.option("--sim-state", envvar="TKCLI_SIM_STATE", metavar="PATH",
               type=click.Path(dir_okay=False, path_type=Path),
               help="State file of the virtual actuators. [env: TKCLI_SIM_STATE]")
+@click.option("--record", envvar="TKCLI_RECORD", metavar="FILE",
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="Write every frame this invocation sends and receives to FILE "
+                   "(.log candump, .asc, .blf, .trc, .csv); decode it with `tkcli trace "
+                   "FILE`. [env: TKCLI_RECORD]")
 @click.option("--json", "json_", is_flag=True, expose_value=False, callback=set_json,
               help="Output one JSON document (streams: one object per line).")
 @click.option("--bus", "bus_", envvar="TKCLI_BUS", metavar="NAME[,NAME]|all",
@@ -126,7 +133,7 @@ Exit codes: 0 ok, 1 internal error, 2 usage, 3 bus unavailable, 4 no response,
 @click.pass_context
 def cli(ctx: click.Context, interface: str | None, channel: str | None,
         bitrate: int | str | None, timeout: float | None, sim_state: Path | None,
-        debug: bool) -> None:
+        record: Path | None, debug: bool) -> None:
     """Configure and diagnose Tendonkindle TK actuators over CANopen."""
     rt = ctx.ensure_object(Runtime)
     if rt.bus is not None and ctx.invoked_subcommand == "batch":
@@ -137,6 +144,13 @@ def cli(ctx: click.Context, interface: str | None, channel: str | None,
     rt.channel, rt.timeout = channel, timeout
     rt.bitrate = bitrate if isinstance(bitrate, int) else None
     rt.sim_state, rt.debug = sim_state, debug
+    if record is not None:
+        from tkcli.link.record import check_target
+
+        check_target(record)
+        rt.record = record
+        rt.record_given = ctx.get_parameter_source("record") is \
+            click.core.ParameterSource.COMMANDLINE
     _quiet_libraries(debug)
 
 
@@ -171,10 +185,24 @@ def main(argv: list[str] | None = None) -> None:
 def run(args: list[str], prog_name: str = "tkcli", rt: Runtime | None = None) -> int:
     """One command line through the click tree and the error boundary: its exit code.
 
-    ``rt`` is the Runtime it runs in (a batch line's: the batch's open bus, --yes...)."""
+    ``rt`` is the Runtime it runs in (a batch line's: the batch's open bus, --yes...).
+    The --record file is finished here, whatever happened."""
+    rt = rt or Runtime()
+    code = 1
+    try:
+        code = _run(rt, args, prog_name)
+    finally:
+        try:
+            rt.close_recording()
+        except OSError as exc:
+            click.echo(f"error: the --record file could not be written: {exc}", err=True)
+            code = code or 2
+    return code
+
+
+def _run(rt: Runtime, args: list[str], prog_name: str) -> int:
     from tkcli.cli.fanout import FanOut
 
-    rt = rt or Runtime()
     try:
         try:
             cli.main(args=args, prog_name=prog_name, standalone_mode=False, obj=rt)

@@ -23,7 +23,8 @@ if TYPE_CHECKING:
     from tkcli.cli.progress import ProgressDisplay
     from tkcli.cli.shared_link import SharedLink
     from tkcli.device.model import DeviceModel
-    from tkcli.link import Link
+    from tkcli.link import BusConfig, Link
+    from tkcli.link.link import Observer
     from tkcli.ops.job import Event, JobContext
     from tkcli.render.output import Out
 
@@ -60,6 +61,8 @@ class Runtime:
     bus_link: Link | None = None
     sink: Callable[[dict[str, Any]], None] | None = None
     emitted: bool = False  # a JSON document went out: an error after it goes to stderr only
+    record: Path | None = None  # --record FILE: every frame of every bus opened
+    record_given: bool = False  # --record on the command line (not TKCLI_RECORD)
     auto_bitrate: bool = False  # -b auto: find the rate (listen-only first) before the job
     autobaud: Any = None  # what -b auto found (tkcli.ops.autobaud.AutoResult)
     rate_found: int | None = None  # the one rate -b auto chose (a batch follows it)
@@ -76,6 +79,8 @@ class Runtime:
     pin_failed: bool = False
     interrupted: bool = False  # Ctrl-C ended the command (a stream ends normally on it)
     _model: Any = field(default=None, repr=False)
+    _recording: Any = field(default=None, repr=False)
+    _owns_recording: bool = field(default=True, repr=False)
     _display: ProgressDisplay | None = field(default=None, repr=False)
     _title: str | None = field(default=None, repr=False)
 
@@ -123,14 +128,17 @@ class Runtime:
     # -- bus -------------------------------------------------------------------------------
 
     @contextlib.contextmanager
-    def link(self, bitrate: int | None = None, *, find_rates: bool = False) \
-            -> Iterator[Link]:
+    def link(self, bitrate: int | None = None, *, find_rates: bool = False,
+             listen: bool = False) -> Iterator[Link]:
         """The open bus; with ``-i sim`` the bench of the state file runs meanwhile. In a
         batch, the bus the batch holds open (opened for these options if it is not).
 
         With ``-b auto`` (or ``find_rates``: scan --all-bitrates) the rate is found first
         (DESIGN §4, :mod:`tkcli.ops.autobaud`) and the link opened there; nodes at several
         rates are a usage error unless ``find_rates`` (the caller then visits each).
+
+        ``listen`` (trace): the adapter opened in its listen-only mode where python-can
+        offers one for it (elsewhere as usual; the job itself sends nothing).
 
         While the bus is open, a job that takes longer than half a second shows its
         progress on a terminal (until its result is printed)."""
@@ -147,6 +155,11 @@ class Runtime:
 
             if several(self):
                 from tkcli.cli import fanout
+
+                if self.record is not None:
+                    raise UsageError(f"--record {self.record}: one file records one bus; "
+                                     "with several buses record each on its own "
+                                     "(--bus NAME --record FILE)")
 
                 ctx = click.get_current_context()
                 fanout.check(self, ctx.info_name or "", ctx.params)
@@ -167,15 +180,25 @@ class Runtime:
             listen_only_kwargs(config.interface, config.simulated)  # refuse before opening
             if not config.simulated and config.bitrate is None:
                 config = config.with_bitrate(autobaud.RATES[0])
+        silent = auto
+        if listen:
+            from tkcli.link.link import supports_listen_only
+
+            silent = silent or supports_listen_only(config.interface, config.simulated)
+        observers = self._recorders(config)  # before the bus opens: no frame missed
         interrupt.begin()  # from here on Ctrl-C stops the job at a safe point
         self._arm_progress()
         try:
             with contextlib.ExitStack() as stack:
                 if self.shared is not None:
-                    link = self.shared.get(config, self.sim_state_path, listen_only=auto)
+                    link = self.shared.get(config, self.sim_state_path, listen_only=silent,
+                                           observers=observers)
                 else:
-                    link = stack.enter_context(self._open(config, auto))
+                    link = stack.enter_context(self._open(config, silent, observers))
                 link.stop = interrupt.stop_event()
+                if self._recording is not None and observers:
+                    self._recording.bus_opened = True
+                stack.enter_context(self._recorded(link, observers))
                 if auto:
                     self._find_rate(link, find_rates)
                 if self.pin is not None:
@@ -184,13 +207,15 @@ class Runtime:
         finally:
             self.quiet()
 
-    def _open(self, config: Any, listen_only: bool) -> contextlib.AbstractContextManager[Link]:
-        """The one bus of this command: -i/-c/-b, or the one ``--bus`` names."""
+    def _open(self, config: Any, listen_only: bool, observers: tuple[Observer, ...] = ()) \
+            -> contextlib.AbstractContextManager[Link]:
+        """The one bus of this command: -i/-c/-b, or the one ``--bus`` names (the
+        recording is attached to that one once it is open)."""
         from tkcli import bus as connect
 
         if self.bus is None:
             return connect.open_link(config, self.model, sim_state=self.sim_state_path,
-                                     listen_only=listen_only)
+                                     listen_only=listen_only, observers=observers)
         from tkcli.cli.buses import open_single
 
         return open_single(self, config, listen_only)
@@ -225,6 +250,58 @@ class Runtime:
                            f"{format_bitrate(rate)})")
         link.reopen(rate)
         link.meter.reset()
+
+    def _recorders(self, config: BusConfig) -> tuple[Observer, ...]:
+        """With --record, the observer that records (the file opened at the first bus)."""
+        if self.record is None:
+            return ()
+        if self._recording is None or self._recording.path != self.record:
+            from tkcli.link.record import Recording
+
+            self._recording = Recording(self.record)
+            self._owns_recording = True
+        channel = "sim" if config.simulated else \
+            "remote" if config.interface == "remote" else config.channel
+        try:
+            self._recording.start(channel)
+        except OSError as exc:
+            raise UsageError(f"--record {self.record}: cannot write: "
+                             f"{exc.strerror or exc}") from None
+        return (self._recording.observe,)
+
+    @contextlib.contextmanager
+    def _recorded(self, link: Link, observers: tuple[Observer, ...]) -> Iterator[None]:
+        """The recording sees the link's frames while the command has it (a batch's
+        open bus too), and no longer."""
+        for obs in observers:
+            if obs not in link.observers:
+                link.observers.append(obs)
+        try:
+            yield
+        finally:
+            for obs in observers:
+                with contextlib.suppress(ValueError):
+                    link.observers.remove(obs)
+
+    def close_recording(self) -> None:
+        """Finish the --record file (at the end of the invocation, whatever happened); a
+        batch line leaves the batch's file to the batch."""
+        rec, self._recording = self._recording, None
+        if rec is not None and self._owns_recording:
+            rec.close()
+
+    def share_recording(self, line: Runtime) -> None:
+        """A batch line records into the batch's --record file (one file, every line's
+        frames), unless the line names a file of its own."""
+        if self.record is None:
+            return
+        if self._recording is None:
+            from tkcli.link.record import Recording
+
+            self._recording = Recording(self.record)
+            self._owns_recording = True
+        line.record, line._recording, line._owns_recording = \
+            self.record, self._recording, False
 
     def job_context(self) -> JobContext:
         from tkcli.cli import interrupt

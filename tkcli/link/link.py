@@ -37,6 +37,10 @@ class Frame(NamedTuple):
     cob_id: int
     data: bytes
     timestamp: float
+    # only observers see these kinds (captures get data frames only)
+    remote: bool = False  # an RTR frame (node guarding)
+    error: bool = False  # an error frame: cob_id 0, no data
+    extended: bool = False  # a 29-bit identifier
 
 
 class Capture:
@@ -106,6 +110,7 @@ class Link:
         # the in-process sim: True while it holds frames it has not answered yet
         self.peer_busy: Callable[[], bool] | None = None
         self.frames_sent = 0
+        self.sending_refused = False  # a live trace runs: any send is a bug, never a frame
         self.error_frames = 0
         self.served_sim = False
         # the caller's Ctrl-C (the CLI's): an engine run given no stop event of its own
@@ -238,14 +243,15 @@ class Link:
     def _deliver(self, msg: Any) -> None:
         if msg.is_error_frame:
             self.error_frames += 1
+            self._observe("rx", Frame(0, b"", msg.timestamp, error=True))
             return
+        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp,
+                      remote=bool(msg.is_remote_frame), extended=bool(msg.is_extended_id))
+        self._observe("rx", frame)
         if msg.is_remote_frame:
             return
-        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
         if frames.SDO_TX < frame.cob_id < frames.SDO_TX + 0x80:
             self.meter.count(frame.cob_id, frame.data)
-        for obs in list(self.observers):
-            obs("rx", frame)
         with self._captures_lock:
             caps = list(self._captures)
         for c in caps:
@@ -261,6 +267,11 @@ class Link:
             return False
         queue = getattr(self._bus, "queue", None)
         return queue is None or queue.unfinished_tasks == 0
+
+    def check(self) -> None:
+        """Raise the bus error if the receive side died (adapter gone, server closed)."""
+        if self.failure is not None:
+            raise self._gone()
 
     def _wake_all(self) -> None:
         with self._captures_lock:
@@ -280,19 +291,25 @@ class Link:
     def send(self, frame: CanFrame) -> None:
         if self._bus is None:
             raise BusError("the bus is not open")
+        if self.sending_refused:
+            raise BusError(f"this link listens only; it does not send ({frame.text})")
         if self.failure is not None:
             raise self._gone()
         import can
 
         msg = can.Message(arbitration_id=frame.cob_id, data=frame.data, is_extended_id=False)
         with self._send_lock:
+            # observed before it goes out, so an observer (--record) has the request before
+            # the answer can arrive
+            if self.observers:
+                self._observe("tx", Frame(frame.cob_id, frame.data, time.time()))
             self._send_paced(msg)
         self.frames_sent += 1
         self.meter.count(frame.cob_id, frame.data)
-        if self.observers:
-            sent = Frame(frame.cob_id, frame.data, time.time())
-            for obs in list(self.observers):
-                obs("tx", sent)
+
+    def _observe(self, direction: str, frame: Frame) -> None:
+        for obs in list(self.observers):
+            obs(direction, frame)
 
     def _send_paced(self, msg: Any) -> None:
         """Send; a full transmit queue (SocketCAN's ENOBUFS, python-can's "buffer full") is

@@ -62,10 +62,9 @@ class Trace:
         self.frames = 0
 
     def __call__(self, direction: str, frame: Frame) -> None:
-        import can
+        from tkcli.link.record import message
 
-        msg = can.Message(timestamp=frame.timestamp, arbitration_id=frame.cob_id,
-                          data=frame.data, is_extended_id=False, is_rx=direction == "rx")
+        msg = message(direction, frame, frame.timestamp)  # error and remote frames as such
         with self._lock:
             self._writer.on_message_received(msg)
             self.frames += 1
@@ -149,9 +148,11 @@ def record_document(res: CommissionResult) -> dict[str, Any]:
         "started_utc": utc_text(res.started),
         "finished_utc": utc_text(res.finished) if res.finished else None,
         "duration_s": res.duration_s,
-        "joints": [_joint_doc(model, j) for j in res.joints],
+        "joints": [{**_joint_doc(model, j), "bus": robot.joint(j.name).bus}
+                   for j in res.joints],
         "joints_left": list(res.left),
-        "devices": [_device_doc(res, d.name) for d in robot.devices_on(plan.robot_bus)],
+        "devices": [{**_device_doc(res, d.name), "bus": d.bus}
+                    for d in robot.devices_on(plan.robot_bus)],
         "stages": [stage_doc(s) for s in res.stages],
         "warnings": list(res.warnings),
         "attempts": list(res.attempts),
@@ -241,10 +242,13 @@ def markdown(doc: dict[str, Any]) -> str:
              f"({doc['duration_s']} s); tkcli {doc['tool_version']}", ""]
     if doc["error"]:
         lines += [f"**Error:** {doc['error']['message']}", ""]
+    several = bool(doc.get("buses"))  # a robot on several buses: each joint's bus too
     lines += ["## Joints", "",
-              "| joint | node | serial | model | firmware | mode | kp | kd | theta_ref "
-              "| tau_sat | heartbeat | fault | winding °C |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| joint | " + ("bus | " if several else "") + "node | serial | model | "
+              "firmware | mode | kp | kd | theta_ref | tau_sat | heartbeat | fault | "
+              "winding °C |",
+              "|---|" + ("---|" if several else "") + "---|---|---|---|---|---|---|---|---|"
+              "---|---|---|"]
     for j in doc["joints"]:
         g = j["gains"] or {}
         fault = "none" if j["faulted"] is False else (j["fault"] or {}).get("name", "?") \
@@ -253,7 +257,8 @@ def markdown(doc: dict[str, Any]) -> str:
         def v(x: Any) -> str:
             return "?" if x is None else f"{x:g}" if isinstance(x, float) else str(x)
 
-        lines.append(f"| {j['name']} | {j['node_id']} | {v(j['serial'])} | {j['model']} | "
+        bus = f"{j.get('bus', '')} | " if several else ""
+        lines.append(f"| {j['name']} | {bus}{j['node_id']} | {v(j['serial'])} | {j['model']} | "
                      f"{v(j['firmware_version'])} | {v(j['control_mode'])} | "
                      f"{v(g.get('kp'))} | {v(g.get('kd'))} | {v(g.get('theta_ref'))} | "
                      f"{v(g.get('tau_sat'))} | {v(j['heartbeat_ms'])} | {fault} | "
