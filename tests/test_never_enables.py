@@ -41,6 +41,10 @@ RUNS: list[tuple[str, tuple[str, ...], int]] = [
     ("commission", ("commission", "{tmp}/robot.yaml", "--yes", "--records",
                     "{tmp}/records"), 0),
     ("backups", ("backups", "list"), 0),
+    ("set", ("--record", "{tmp}/run.log", "set", "3", "kd=1.2"), 0),
+    ("trace", ("trace", "{tmp}/run.log"), 0),
+    ("trace", ("trace", "--until", "0.2"), 0),  # live, listen-only
+    ("export", ("export", "ros2-canopen", "{tmp}/robot.yaml", "-o", "{tmp}/ros2"), 0),
     ("set-baud", ("set-baud", "all", "500k", "--yes"), 0),
 ]
 # commands without a bus (`tkcli ...`): before the runs above, and after them
