@@ -314,8 +314,10 @@ class Runtime:
         display = self._display
         if event.kind == "warning":
             self._note(f"warning: {event.text}")
-        elif event.kind == "prompt":
-            self._note(event.text)  # a job asks the person at the terminal to act
+        elif event.kind in ("prompt", "motion"):
+            # a job asks the person at the terminal to act; or (tune) the drive's power
+            # changes: said even off a terminal
+            self._note(event.text)
         elif event.kind == "backup":
             if not self.json:
                 self._note(event.text)

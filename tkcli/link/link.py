@@ -360,10 +360,12 @@ class Link:
     # -- SDO -----------------------------------------------------------------------------
 
     def run(self, programs: Mapping[int, sdo.Program[R]],
-            stop: threading.Event | None = None, *, linger: bool = False) -> sdo.Run[R]:
-        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`); with
+            stop: threading.Event | None = None, timeout: float | None = None, *,
+            linger: bool = False) -> sdo.Run[R]:
+        """One SDO program per node, all nodes at once (see :mod:`tkcli.link.sdo`);
+        ``timeout`` replaces the SDO timeout for this run (a cyclic job's deadline); with
         ``linger``, listening :meth:`duplicate_window` longer for second answers."""
-        result = sdo.run(self, programs, self.config.timeout,
+        result = sdo.run(self, programs, self.config.timeout if timeout is None else timeout,
                          stop if stop is not None else self.stop,
                          self.duplicate_window() if linger else 0.0)
         if self.failure is not None:

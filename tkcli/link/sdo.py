@@ -33,6 +33,7 @@ from tkcli.link.frames import CanFrame
 
 MAX_UPLOAD = 65536  # bytes; a device that announces or sends more is not believed
 POLL_CAP = 0.05  # s: the longest the engine sleeps without looking at the clock
+BUSY_GRACE = 0.002  # s a timed-out transfer must see the machine quiet (a frame's flight)
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,7 @@ class _Transfer:
     buffer: bytearray = field(default_factory=bytearray)
     size: int | None = None
     chunks: list[bytes] = field(default_factory=list)
+    quiet_since: float | None = None  # past its deadline, this machine quiet since then
 
     @property
     def action(self) -> str:
@@ -153,10 +155,18 @@ class Engine:
                 while any(not n.done for n in self.nodes.values()):
                     now = self.clock.now()
                     deadlines = [n.transfer.deadline for n in self.nodes.values()
-                                 if n.transfer is not None]
+                                 if n.transfer is not None and n.transfer.phase != "pause"]
+                    pauses = [n.transfer.deadline for n in self.nodes.values()
+                              if n.transfer is not None and n.transfer.phase == "pause"]
                     # at least 1 ms: a deadline that passed while the sim is still busy must
-                    # not turn this loop into a spin that keeps the sim from running
-                    wait = min(POLL_CAP, max(0.001, min(deadlines, default=now) - now))
+                    # not turn this loop into a spin that keeps the sim from running; a
+                    # pause ends on time (it passes once: no spin), so paced polls keep
+                    # their schedule
+                    wait = POLL_CAP
+                    if deadlines:
+                        wait = min(wait, max(0.001, min(deadlines) - now))
+                    if pauses:
+                        wait = min(wait, max(0.0, min(pauses) - now))
                     fresh = cap.since(seen, wait)
                     seen += len(fresh)
                     for f in fresh:
@@ -171,7 +181,13 @@ class Engine:
                         elif t is not None and now > t.deadline:
                             if quiet is None:
                                 quiet = self.wire.quiet()
-                            if quiet:
+                            # quiet for a moment first: an answer this machine held up
+                            # (until just now) may be on its way, a frame on the wire
+                            if not quiet:
+                                t.quiet_since = None
+                            elif t.quiet_since is None:
+                                t.quiet_since = now
+                            elif now - t.quiet_since >= BUSY_GRACE:
                                 self._timed_out(node, t)
                 if linger > 0:
                     self._linger(cap, seen, linger)

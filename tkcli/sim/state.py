@@ -62,7 +62,11 @@ class ActuatorState:
     position: float = 0.0
     velocity: float = 0.0
     torque: float = 0.0
-    hold_position: float = 0.0
+    hold_position: float = 0.0  # position mode: the profile's setpoint, rad
+    # the drive's own loop state (the CiA 402 targets are below)
+    setpoint_velocity: float = 0.0  # position mode: the profile's velocity, rad/s
+    applied_torque: float = 0.0  # torque mode: the FOC loop's present command, Nm
+    torque_tick: float = 0.0  # torque mode: the FOC loop period it was taken in
     winding_temp: float = 25.0
     housing_temp: float = 25.0
     ambient_temp: float = 25.0
