@@ -48,6 +48,7 @@ from tkcli.ops import identity, job, pdo_sampling, tune_journal
 from tkcli.ops.identity import Identity
 from tkcli.ops.pdo_sampling import SyncSampling
 from tkcli.ops.step_response import Metrics, Prediction, predict
+from tkcli.ops.tune_journal import Restore
 from tkcli.ops.write import check_tau_sat, shown
 
 DEFAULT_STEP_CAP = 0.25  # rad
@@ -537,17 +538,6 @@ class TuneRun:
     @property
     def target(self) -> float | None:
         return None if self.start is None else self.start + self.step
-
-
-@dataclass
-class Restore:
-    """One value put back at the end."""
-
-    param: Param
-    value: float
-    read_back: Value | None = None
-    ok: bool = False
-    error: TkError | None = None
 
 
 @dataclass

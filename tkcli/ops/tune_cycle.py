@@ -53,13 +53,13 @@ from tkcli.ops.tune import (
     INTERRUPTED,
     REST_VELOCITY,
     STOP_TIMEOUT,
-    Restore,
     Sample,
     Sampling,
     TunePlan,
     TuneResult,
     TuneRun,
 )
+from tkcli.ops.tune_journal import Restore
 from tkcli.ops.write import same, shown
 
 POLL = 0.002  # s between statusword reads while a transition completes
@@ -392,10 +392,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                 if state in ("fault", "fault_reaction_active"):
                     code = yield from _fault_code(n, model)
                     raise _End(FAULT, code=code)
-                if state is not None and state != "operation_enabled":
-                    raise _End(FAILED, Mismatch(
-                        f"node {n} left Operation Enabled during the motion (it is "
-                        f"{cia402.NAMES[state]}): another master?", node=n))
+                _still_enabled(n, state)
                 k += 1
                 cycle += 1
     except Interrupted:
@@ -405,6 +402,15 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
         r.ended, r.error, r.fault_code = end.how, end.error, end.code or r.fault_code
         return
     r.ended = COMPLETED
+
+
+def _still_enabled(n: int, state: str | None) -> None:
+    """A drive that leaves Operation Enabled mid-step without a fault: someone else
+    commands it, and the motion must end."""
+    if state is not None and state != "operation_enabled":
+        raise _End(FAILED, Mismatch(
+            f"node {n} left Operation Enabled during the motion (it is "
+            f"{cia402.NAMES[state]}): another master?", node=n))
 
 
 def _check(got: sdo.SdoOutcome) -> None:

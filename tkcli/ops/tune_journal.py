@@ -182,7 +182,9 @@ def plan_recover(link: Link, node: int, directory: Path) -> RecoverPlan:
 
 
 @dataclass
-class Restored:
+class Restore:
+    """One value put back at the end (of a tune, or by --recover)."""
+
     param: Param
     value: float
     read_back: Value | None = None
@@ -195,7 +197,7 @@ class RecoverResult:
     plan: RecoverPlan
     stopped: bool = False
     drive_state: str | None = None
-    restores: list[Restored] = field(default_factory=list)
+    restores: list[Restore] = field(default_factory=list)
     nmt_sent: str | None = None
     removed: bool = False
     error: TkError | None = None
@@ -219,7 +221,7 @@ def run_recover(link: Link, plan: RecoverPlan, ctx: job.JobContext) -> RecoverRe
     if plan.journal is None:
         return result
     n, model = plan.node_id, link.model
-    result.restores = [Restored(model.param(k), v) for k, v in plan.writes()]
+    result.restores = [Restore(model.param(k), v) for k, v in plan.writes()]
 
     def program() -> Generator[sdo.SdoRequest, sdo.SdoOutcome, None]:
         cw = model.param("controlword")

@@ -14,7 +14,7 @@ from collections.abc import Generator
 
 from tkcli.device import cia402
 from tkcli.device.emcy import decode_emcy
-from tkcli.errors import BusError, Interrupted, Mismatch, NoResponse, TkError
+from tkcli.errors import BusError, Interrupted, NoResponse, TkError
 from tkcli.link import Link, sdo
 from tkcli.link import frames as can_frames
 from tkcli.link.link import Capture, Frame
@@ -31,7 +31,16 @@ from tkcli.ops.tune import (
     TunePlan,
     TuneRun,
 )
-from tkcli.ops.tune_cycle import CATCH_UP, Tell, _check, _download, _End, _fault_code, _Trace
+from tkcli.ops.tune_cycle import (
+    CATCH_UP,
+    Tell,
+    _check,
+    _download,
+    _End,
+    _fault_code,
+    _still_enabled,
+    _Trace,
+)
 
 WAIT_SLICE = 0.05  # s: the longest sleep before the stop event is looked at again
 
@@ -122,10 +131,7 @@ def motion(link: Link, plan: TunePlan, r: TuneRun, sampling: SyncSampling,
                     if state in ("fault", "fault_reaction_active"):
                         code = _last_fault(link, n)
                         raise _End(FAULT, code=code)
-                    if state is not None and state != "operation_enabled":
-                        raise _End(FAILED, Mismatch(
-                            f"node {n} left Operation Enabled during the motion (it is "
-                            f"{cia402.NAMES[state]}): another master?", node=n))
+                    _still_enabled(n, state)
                     k += 1
                     cycle += 1
     except Interrupted:
