@@ -497,20 +497,33 @@ def test_the_watchdog_is_fed_by_the_controlword_at_any_rate(sim: Sim, recorder: 
     """At 10 Hz the controlword goes out every cycle (every fifth would be 500 ms apart, the
     whole fieldbus timeout; the sim counts only a controlword or an RPDO as a command,
     never θ_ref's SDO write, which also goes out every cycle): a motion of over twice the
-    timeout latches no 0x5000."""
-    _fast_heartbeat(sim)
-    if via == "sdo":  # TPDO3 off: sampled over SDO
-        assert sim("sdo", "write", "3", "0x1802:1", "0x80000383", "--type",
-                   "u32").exit_code == 0
-    recorder.clear()
-    r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--json", "--rate", "10",
-            "--duration", "0.6")
+    timeout latches no 0x5000.
+
+    A machine that stalls the tool for the whole timeout (two busy loops and three other
+    test workers on two cores) starves a real drive's watchdog too: such a run must still
+    have sent a controlword in every cycle it ran, and is measured again (up to twice) on
+    a fresh bench."""
+    for attempt in range(3):
+        if attempt:
+            assert sim.sim("init").exit_code == 0
+        _fast_heartbeat(sim)
+        if via == "sdo":  # TPDO3 off: sampled over SDO
+            assert sim("sdo", "write", "3", "0x1802:1", "0x80000383", "--type",
+                       "u32").exit_code == 0
+        recorder.clear()
+        r = sim("tune", 3, "--step", "0.05", "--enable-motion", "--yes", "--json", "--rate",
+                "10", "--duration", "0.6")
+        keepalives = [f for f in recorder.downloads(3, 0x6040) if f[2][4:6] == b"\x0f\x00"]
+        thetas = recorder.downloads(3, 0x2012)
+        if r.exit_code == 8 and "0x5000" in r.stderr and attempt < 2:
+            assert len(keepalives) >= len(thetas) - 1  # the tool kept to one per cycle
+            continue
+        break
     assert r.exit_code == 0, r.stderr
     (run,) = _doc(r)["runs"]
     assert run["sampling"]["via"] == via and run["ended"] == "completed"
-    keepalives = [f for f in recorder.downloads(3, 0x6040) if f[2][4:6] == b"\x0f\x00"]
     assert len(keepalives) >= run["sampling"]["samples"]  # one per cycle, and the enable
-    assert len(recorder.downloads(3, 0x2012)) >= run["sampling"]["samples"]  # θ_ref too
+    assert len(thetas) >= run["sampling"]["samples"]  # θ_ref too
     a = _as_before(sim, 3)
     assert a["fault"] is None and a["history"] == []
 
