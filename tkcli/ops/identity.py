@@ -105,7 +105,10 @@ def identify(link: Link, nodes: Sequence[int],
     model = link.model
     if not nodes:
         return {}
-    answers = link.collect(nodes, SERIAL_INDEX, SERIAL_SUB, until_all=True)
+    # every node of ``nodes`` got the request: a second device on an ID answers within
+    # the duplicate window of the first answer (a probe's wider window is for unknown IDs)
+    answers = link.collect(nodes, SERIAL_INDEX, SERIAL_SUB, until_all=True,
+                           window=link.duplicate_window())
     refs = [VENDOR, PRODUCT, REVISION, DEVICE_TYPE]
     present = [n for n in nodes if n in answers or probed is not None]
     values = link.read_many(present, refs)

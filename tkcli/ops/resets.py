@@ -188,7 +188,7 @@ def locate(link: Link, serial: int | None) -> list[int]:
     found = sorted(link.probe(ALL_IDS))
     if not found:
         return []
-    answers = link.collect(found, 0x1018, 4, until_all=True)
+    answers = link.collect(found, 0x1018, 4, until_all=True, window=link.duplicate_window())
     return [n for n in found
             if serial in (int.from_bytes(f[4:8], "little") for f in answers.get(n, [])
                           if len(f) == 8 and f[0] & 0xE2 == 0x42)]
