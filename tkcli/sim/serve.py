@@ -277,6 +277,9 @@ class SimServer:
         except ImportError:
             raise BusError("python-can-remote is not installed",
                            hint='pip install "tkcli[sim]" (or python-can-remote)') from None
+        from tkcli.sim import ordered_virtual
+
+        ordered_virtual.install()  # before the bench's taps: cause before effect for clients
         with store.locked(self.path):
             state = self._read_state()
             _check_writable(self.path)
