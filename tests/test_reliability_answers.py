@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from conftest import Sim, check_schema
+from conftest import Served, Sim, check_schema
 
 NAN = struct.pack("<f", float("nan"))
 FAKE_ID = 7
@@ -325,42 +325,20 @@ print(n)
 """
 
 
-@pytest.fixture
-def served(isolated: Path) -> Iterator[str]:
-    """`tkcli sim serve --port 0` in a process of its own; its URL."""
-    pytest.importorskip("can_remote")
-    import re
-    import select
-
-    state = isolated / "state" / "tkcli" / "sim-state.json"
-    proc = subprocess.Popen([sys.executable, "-m", "tkcli", "--sim-state", str(state),
-                             "sim", "serve", "--port", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout is not None
-        ready, _, _ = select.select([proc.stdout], [], [], 30)
-        assert ready, "the server printed no URL within 30 s"
-        m = re.search(r"(ws://127\.0\.0\.1:\d+/)", proc.stdout.readline())
-        assert m
-        yield m.group(1)
-    finally:
-        proc.terminate()
-        proc.communicate(timeout=20)
-
-
-def test_rogue_client_through_sim_serve_never_makes_a_command_exit_1(served: str) -> None:
+def test_rogue_client_through_sim_serve_never_makes_a_command_exit_1(
+        served: Served) -> None:
     """A second client of `sim serve` answers requests with malformed frames, wrong toggle
     bits and garbage values, and floods random frames, while `scan`, `get` and
     `apply --save` run: each ends with its own code (a clean 0, 4, 5, 6, 7 or 9), never 1,
     never a traceback."""
     Path("arm.yaml").write_text(BUS_FILE)
-    rogue = subprocess.Popen([sys.executable, "-c", ROGUE, served, "30"],
+    rogue = subprocess.Popen([sys.executable, "-c", ROGUE, served.url, "30"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         codes = []
         for args in (["scan"], ["get", "3", "kp"], ["apply", "arm.yaml", "--yes", "--save"],
                      ["scan", "--json"]):
-            proc = subprocess.run([sys.executable, "-m", "tkcli", "-i", "remote", "-c", served,
+            proc = subprocess.run([sys.executable, "-m", "tkcli", "-i", "remote", "-c", served.url,
                                    "--timeout", "0.2", *args], capture_output=True, text=True,
                                   timeout=120)
             assert proc.returncode != 1, (args, proc.stderr)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field, replace
 
 from tkcli.clock import Clock
@@ -37,7 +37,7 @@ from tkcli.errors import (
 from tkcli.link import Link, sdo
 from tkcli.link.frames import EMCY as EMCY_COB
 from tkcli.link.frames import SDO_TX
-from tkcli.link.link import Capture, decode
+from tkcli.link.link import Capture, Frame, decode
 from tkcli.ops import job, tune_journal
 from tkcli.ops.step_response import Prediction, measure, predict
 from tkcli.ops.tune import (
@@ -339,15 +339,10 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
     period = plan.period
     cycle = 0
     try:
-        for phase, ref, seconds in (("hold", r.start, HOLD),
-                                    ("step", r.start + plan.step, plan.duration),
-                                    ("back", r.start, plan.duration)):
+        for phase, ref, seconds in phases(plan, r.start):
             t0 = clock.now()
             trace.marks[phase] = t0
-            if phase != "hold":
-                tell("progress" if phase == "back" else "motion",
-                     f"node {n}: step {plan.step:+g} rad" if phase == "step" else
-                     f"node {n}: step back")
+            announce(tell, n, plan, phase)
             k = 0
             first = True
             while k * period < seconds - 1e-9:
@@ -383,12 +378,7 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
                     _check(got)
                     state = _state(n, model, got)
                 trace.raw.append((t, phase, float(ref), values[0], values[1], values[2]))
-                frames = emcy.snapshot()
-                for f in frames[seen:]:  # an EMCY names the fault: before the statusword
-                    e = decode_emcy(model, f.data)
-                    if e is not None and not e.reset:
-                        raise _End(EMCY, code=e.tk_code or e.code)
-                seen = len(frames)
+                seen = emcy_check(model, emcy.snapshot(), seen)
                 if state in ("fault", "fault_reaction_active"):
                     code = yield from _fault_code(n, model)
                     raise _End(FAULT, code=code)
@@ -402,6 +392,30 @@ def _motion(model: DeviceModel, plan: TunePlan, r: TuneRun, clock: Clock, emcy: 
         r.ended, r.error, r.fault_code = end.how, end.error, end.code or r.fault_code
         return
     r.ended = COMPLETED
+
+
+def phases(plan: TunePlan, start: float) -> tuple[tuple[str, float, float], ...]:
+    """(phase, θ_ref, seconds) of a motion: hold the present angle, step, step back."""
+    return (("hold", start, HOLD), ("step", start + plan.step, plan.duration),
+            ("back", start, plan.duration))
+
+
+def announce(tell: Tell, n: int, plan: TunePlan, phase: str) -> None:
+    """The step is said as motion (even off a terminal); the step back as progress."""
+    if phase == "step":
+        tell("motion", f"node {n}: step {plan.step:+g} rad")
+    elif phase == "back":
+        tell("progress", f"node {n}: step back")
+
+
+def emcy_check(model: DeviceModel, frames: Sequence[Frame], seen: int) -> int:
+    """End the motion on a fault EMCY among the frames after ``seen`` (it names the fault:
+    looked at before the statusword); the new count of frames seen."""
+    for f in frames[seen:]:
+        e = decode_emcy(model, f.data)
+        if e is not None and not e.reset:
+            raise _End(EMCY, code=e.tk_code or e.code)
+    return len(frames)
 
 
 def _still_enabled(n: int, state: str | None) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 from collections.abc import Generator
 
 from tkcli.device import cia402
-from tkcli.device.emcy import decode_emcy
 from tkcli.errors import BusError, Interrupted, NoResponse, TkError
 from tkcli.link import Link, sdo
 from tkcli.link import frames as can_frames
@@ -23,10 +22,8 @@ from tkcli.ops.pdo_sampling import SyncSampling, values
 from tkcli.ops.tune import (
     COMPLETED,
     DEADLINE,
-    EMCY,
     FAILED,
     FAULT,
-    HOLD,
     INTERRUPTED,
     TunePlan,
     TuneRun,
@@ -40,6 +37,9 @@ from tkcli.ops.tune_cycle import (
     _fault_code,
     _still_enabled,
     _Trace,
+    announce,
+    emcy_check,
+    phases,
 )
 
 WAIT_SLICE = 0.05  # s: the longest sleep before the stop event is looked at again
@@ -69,15 +69,10 @@ def motion(link: Link, plan: TunePlan, r: TuneRun, sampling: SyncSampling,
 
     try:
         with link.capture(lambda cob, data: cob in cobs) as tpdo:
-            for phase, ref, seconds in (("hold", r.start, HOLD),
-                                        ("step", r.start + plan.step, plan.duration),
-                                        ("back", r.start, plan.duration)):
+            for phase, ref, seconds in phases(plan, r.start):
                 t0 = clock.now()
                 trace.marks[phase] = t0
-                if phase != "hold":
-                    tell("progress" if phase == "back" else "motion",
-                         f"node {n}: step {plan.step:+g} rad" if phase == "step" else
-                         f"node {n}: step back")
+                announce(tell, n, plan, phase)
                 k = 0
                 first = True
                 while k * period < seconds - 1e-9:
@@ -120,12 +115,7 @@ def motion(link: Link, plan: TunePlan, r: TuneRun, sampling: SyncSampling,
                     tq = am.torque_to_si(got_values.get("torque", 0))
                     trace.raw.append((t, phase, float(ref), th, om, tq))
                     trace.positions.append(min(f.timestamp for f in answers.values()))
-                    frames = emcy.snapshot()
-                    for f in frames[seen:]:
-                        e = decode_emcy(model, f.data)
-                        if e is not None and not e.reset:
-                            raise _End(EMCY, code=e.tk_code or e.code)
-                    seen = len(frames)
+                    seen = emcy_check(model, emcy.snapshot(), seen)
                     sw = got_values.get("statusword")
                     state = cia402.decode_state(sw) if sw is not None else None
                     if state in ("fault", "fault_reaction_active"):
